@@ -1,0 +1,3 @@
+pub mod imu;
+pub mod sim;
+pub mod table;

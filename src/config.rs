@@ -1,0 +1,512 @@
+//! `station.toml`: the schema, its defaults, and validation.
+//!
+//! Every key has a default that suits the simulated station; unknown keys are
+//! refused by serde (`deny_unknown_fields`), and values are range-checked
+//! after parsing with the full key name in the error (ICD section 4).
+//! Each section's type lives beside the code that uses it; this file only
+//! assembles them and owns the sections that have no other home.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+pub use station_drivers::sim::SimConfig;
+
+use crate::engine::FilterConfig;
+use crate::path::PathConfig;
+
+/// The whole file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub site: SiteConfig,
+    pub imu: ImuConfig,
+    pub interface: InterfaceConfig,
+    pub table: TableConfig,
+    pub capture: CaptureConfig,
+    pub store: StoreConfig,
+    pub control: ControlConfig,
+    pub filter: FilterConfig,
+    pub path: PathConfig,
+    pub sim: SimConfig,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            site: SiteConfig::default(),
+            imu: ImuConfig::default(),
+            interface: InterfaceConfig::default(),
+            table: TableConfig::default(),
+            capture: CaptureConfig::default(),
+            store: StoreConfig::default(),
+            control: ControlConfig::default(),
+            filter: FilterConfig::default(),
+            path: PathConfig::default(),
+            sim: SimConfig::default(),
+        }
+    }
+}
+
+/// One thing wrong with a config: the key at fault and why.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ConfigIssue {
+    pub key: String,
+    pub reason: String,
+}
+
+impl fmt::Display for ConfigIssue {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}: {}", self.key, self.reason)
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config {path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("config {path} is not valid TOML for the station: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("config {path} has {} problem(s):\n{}", issues.len(), issues.iter().map(|i| format!("  - {i}")).collect::<Vec<_>>().join("\n"))]
+    Invalid { path: PathBuf, issues: Vec<ConfigIssue> },
+}
+
+/// Collects range-check failures, each under its full dotted key name.
+#[derive(Debug, Default)]
+pub struct Checker {
+    prefix: Vec<String>,
+    pub issues: Vec<ConfigIssue>,
+}
+
+impl Checker {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Check the keys of a nested section: `c.section("imu", |c| ...)`.
+    pub fn section(&mut self, name: &str, f: impl FnOnce(&mut Self)) {
+        self.prefix.push(name.to_string());
+        f(self);
+        self.prefix.pop();
+    }
+
+    pub fn key_name(&self, key: &str) -> String {
+        let mut k = self.prefix.join(".");
+        if !k.is_empty() && !key.is_empty() {
+            k.push('.');
+        }
+        k.push_str(key);
+        k
+    }
+
+    pub fn fail(&mut self, key: &str, reason: impl Into<String>) {
+        let key = self.key_name(key);
+        self.issues.push(ConfigIssue { key, reason: reason.into() });
+    }
+
+    /// `value` must be finite and within `[lo, hi]`.
+    pub fn range(&mut self, key: &str, value: f64, lo: f64, hi: f64, unit: &str) {
+        if !value.is_finite() || value < lo || value > hi {
+            self.fail(key, format!("{value} is out of range: expected {lo} to {hi} {unit}"));
+        }
+    }
+
+    pub fn range3(&mut self, key: &str, values: [f64; 3], lo: f64, hi: f64, unit: &str) {
+        for (i, v) in values.iter().enumerate() {
+            self.range(&format!("{key}[{i}]"), *v, lo, hi, unit);
+        }
+    }
+
+    pub fn non_empty(&mut self, key: &str, value: &str) {
+        if value.trim().is_empty() {
+            self.fail(key, "must not be empty");
+        }
+    }
+}
+
+impl Config {
+    /// Read, parse and validate a file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text =
+            std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+        Self::from_toml_str(&text, path)
+    }
+
+    /// Parse and validate; `path` is only used in messages.
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let cfg: Config = toml::from_str(text)
+            .map_err(|e| ConfigError::Parse { path: path.to_path_buf(), message: e.to_string() })?;
+        let issues = cfg.check();
+        if issues.is_empty() {
+            Ok(cfg)
+        } else {
+            Err(ConfigError::Invalid { path: path.to_path_buf(), issues })
+        }
+    }
+
+    /// All range and consistency problems, empty when the config is usable.
+    pub fn check(&self) -> Vec<ConfigIssue> {
+        let mut c = Checker::new();
+        c.section("site", |c| self.site.check(c));
+        c.section("imu", |c| self.imu.check(c));
+        c.section("interface", |c| self.interface.check(c));
+        c.section("table", |c| self.table.check(c));
+        c.section("capture", |c| self.capture.check(c));
+        c.section("store", |c| self.store.check(c));
+        c.section("control", |c| self.control.check(c));
+        c.section("filter", |c| self.filter.check(c));
+        c.section("path", |c| self.path.check(c, &self.table));
+        c.section("sim", |c| self.sim.check(&mut |key, reason| c.fail(key, reason)));
+        c.issues
+    }
+
+    /// The fully defaulted config as TOML (what `station config check` prints).
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_else(|e| format!("# cannot print config: {e}\n"))
+    }
+
+    /// SHA-256 of the canonical TOML of this config, hex: the config digest
+    /// recorded in capture sidecars, results and reports.
+    pub fn digest(&self) -> String {
+        use sha2::{Digest, Sha256};
+        let canonical = serde_json::to_string(self).unwrap_or_default();
+        let hash = Sha256::digest(canonical.as_bytes());
+        hash.iter().map(|b| format!("{b:02x}")).collect()
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SiteConfig {
+    /// Geodetic latitude, degrees north.
+    pub latitude_deg: f64,
+    /// Height above the ellipsoid, metres.
+    pub height_m: f64,
+    /// Measured local gravity; when absent, WGS-84 normal gravity.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gravity_m_s2: Option<f64>,
+}
+
+impl Default for SiteConfig {
+    fn default() -> Self {
+        Self { latitude_deg: 28.22, height_m: 50.0, gravity_m_s2: None }
+    }
+}
+
+impl SiteConfig {
+    fn check(&self, c: &mut Checker) {
+        // Near the poles, gyrocompass alignment has no heading information.
+        c.range("latitude_deg", self.latitude_deg, -85.0, 85.0, "deg");
+        c.range("height_m", self.height_m, -500.0, 10000.0, "m");
+        if let Some(g) = self.gravity_m_s2 {
+            c.range("gravity_m_s2", g, 9.76, 9.84, "m/s^2");
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ImuConfig {
+    pub model: String,
+    pub serial_number: String,
+    pub sample_rate_hz: f64,
+    /// Nominal gyro pulse weights, arcsec per pulse.
+    pub gyro_pulse_arcsec: [f64; 3],
+    /// Nominal accelerometer pulse weights, m/s per pulse.
+    pub accel_pulse_m_s: [f64; 3],
+    /// Gyro angle random walk from the data sheet, deg/sqrt(h).
+    pub arw_deg_rth: f64,
+    /// Accelerometer velocity random walk, ug/sqrt(Hz).
+    pub vrw_ug_rthz: f64,
+}
+
+impl Default for ImuConfig {
+    fn default() -> Self {
+        Self {
+            model: "RLG-IMU".into(),
+            serial_number: "SN0001".into(),
+            sample_rate_hz: 2000.0,
+            gyro_pulse_arcsec: [0.9; 3],
+            accel_pulse_m_s: [1.0e-5; 3],
+            arw_deg_rth: 0.002,
+            vrw_ug_rthz: 10.0,
+        }
+    }
+}
+
+impl ImuConfig {
+    fn check(&self, c: &mut Checker) {
+        c.non_empty("model", &self.model);
+        c.non_empty("serial_number", &self.serial_number);
+        if self.serial_number.chars().any(|ch| ch.is_control() || ch == '/') {
+            c.fail("serial_number", "must not contain control characters or '/'");
+        }
+        c.range("sample_rate_hz", self.sample_rate_hz, 100.0, 4000.0, "Hz");
+        c.range3("gyro_pulse_arcsec", self.gyro_pulse_arcsec, 1e-3, 100.0, "arcsec/pulse");
+        c.range3("accel_pulse_m_s", self.accel_pulse_m_s, 1e-8, 1e-2, "m/s per pulse");
+        c.range("arw_deg_rth", self.arw_deg_rth, 1e-6, 1.0, "deg/sqrt(h)");
+        c.range("vrw_ug_rthz", self.vrw_ug_rthz, 0.01, 10000.0, "ug/sqrt(Hz)");
+    }
+}
+
+/// Where the IMU samples come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InterfaceKind {
+    /// The simulated IMU, served on a pty as a mock serial device.
+    Sim,
+    Serial,
+    Can,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct InterfaceConfig {
+    pub kind: InterfaceKind,
+    pub serial: SerialConfig,
+    pub can: CanConfig,
+    /// Strip the mechanical dither in the station. Default: on for serial and
+    /// sim, off for CAN (the unit strips it before sending).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub strip_dither: Option<bool>,
+}
+
+impl Default for InterfaceConfig {
+    fn default() -> Self {
+        Self {
+            kind: InterfaceKind::Sim,
+            serial: SerialConfig::default(),
+            can: CanConfig::default(),
+            strip_dither: None,
+        }
+    }
+}
+
+impl InterfaceConfig {
+    pub fn strip_dither(&self) -> bool {
+        self.strip_dither.unwrap_or(self.kind != InterfaceKind::Can)
+    }
+
+    fn check(&self, c: &mut Checker) {
+        c.section("serial", |c| {
+            c.non_empty("device", &self.serial.device.to_string_lossy());
+            c.range("baud", self.serial.baud as f64, 1200.0, 12_000_000.0, "baud");
+        });
+        c.section("can", |c| {
+            c.non_empty("interface", &self.can.interface);
+            if self.can.id_base > 0x7FC {
+                c.fail(
+                    "id_base",
+                    format!("{:#x} leaves no room for base+3 in 11-bit ids (max 0x7fc)", self.can.id_base),
+                );
+            }
+        });
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SerialConfig {
+    pub device: PathBuf,
+    pub baud: u32,
+}
+
+impl Default for SerialConfig {
+    fn default() -> Self {
+        Self { device: PathBuf::from("/dev/ttyUSB0"), baud: 921_600 }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CanConfig {
+    pub interface: String,
+    pub id_base: u16,
+}
+
+impl Default for CanConfig {
+    fn default() -> Self {
+        Self { interface: "can0".into(), id_base: 0x180 }
+    }
+}
+
+/// How the unit is turned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TableKind {
+    /// The simulated rate table, served on loopback TCP.
+    Sim,
+    /// A real table over TCP (`address`).
+    Tcp,
+    /// A real table over a serial line (`device`, 9600 8N1).
+    Serial,
+    /// No table: an operator turns the unit by hand on a leveled base.
+    None,
+}
+
+/// The rate table and how the IMU is mounted on it. The same geometry is
+/// used by the path planner, the executor and the simulator.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TableConfig {
+    pub kind: TableKind,
+    /// Number of axes: 1 (outer, vertical) or 2 (outer vertical, inner horizontal).
+    pub axes: u8,
+    pub address: String,
+    pub device: PathBuf,
+    /// The inner axis as a direction in the IMU body frame (normalised on use).
+    /// The default, 45 deg between x and y, lets rotations about the
+    /// horizontal inner axis excite all three scale factors with no re-mount.
+    pub inner_axis_body: [f64; 3],
+    /// The IMU body direction that points up with both axes at zero
+    /// (perpendicular to `inner_axis_body`).
+    pub up_body_at_zero: [f64; 3],
+    pub rate_limit_deg_s: f64,
+    pub accel_limit_deg_s2: f64,
+    /// A move that has not completed after its profiled time plus this fails the run.
+    pub move_timeout_margin_s: f64,
+}
+
+impl Default for TableConfig {
+    fn default() -> Self {
+        Self {
+            kind: TableKind::Sim,
+            axes: 2,
+            address: "127.0.0.1:9878".into(),
+            device: PathBuf::from("/dev/ttyS0"),
+            inner_axis_body: [std::f64::consts::FRAC_1_SQRT_2, std::f64::consts::FRAC_1_SQRT_2, 0.0],
+            up_body_at_zero: [0.0, 0.0, 1.0],
+            rate_limit_deg_s: 50.0,
+            accel_limit_deg_s2: 20.0,
+            move_timeout_margin_s: 20.0,
+        }
+    }
+}
+
+impl TableConfig {
+    fn check(&self, c: &mut Checker) {
+        if !(1..=2).contains(&self.axes) {
+            c.fail("axes", format!("{} axes: the station drives 1 or 2", self.axes));
+        }
+        let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        let (a, u) = (self.inner_axis_body, self.up_body_at_zero);
+        if !(norm(a).is_finite() && norm(a) > 1e-6) {
+            c.fail("inner_axis_body", "must be a non-zero direction");
+        }
+        if !(norm(u).is_finite() && norm(u) > 1e-6) {
+            c.fail("up_body_at_zero", "must be a non-zero direction");
+        }
+        let dot = (a[0] * u[0] + a[1] * u[1] + a[2] * u[2]) / (norm(a) * norm(u));
+        if dot.abs() > 1e-3 {
+            c.fail("up_body_at_zero", "must be perpendicular to inner_axis_body (the inner axis is horizontal)");
+        }
+        c.range("rate_limit_deg_s", self.rate_limit_deg_s, 0.1, 1000.0, "deg/s");
+        c.range("accel_limit_deg_s2", self.accel_limit_deg_s2, 0.1, 1000.0, "deg/s^2");
+        c.range("move_timeout_margin_s", self.move_timeout_margin_s, 1.0, 3600.0, "s");
+        if self.kind == TableKind::Tcp
+            && self.address.parse::<std::net::SocketAddr>().is_err()
+            && !self.address.contains(':')
+        {
+            c.fail("address", format!("'{}' is not host:port", self.address));
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CaptureConfig {
+    /// Raw captures and their sidecars go here (relative to the working directory).
+    pub dir: PathBuf,
+    /// Flush the capture buffer at least this often.
+    pub flush_interval_s: f64,
+}
+
+impl Default for CaptureConfig {
+    fn default() -> Self {
+        Self { dir: PathBuf::from("var/captures"), flush_interval_s: 1.0 }
+    }
+}
+
+impl CaptureConfig {
+    fn check(&self, c: &mut Checker) {
+        c.non_empty("dir", &self.dir.to_string_lossy());
+        c.range("flush_interval_s", self.flush_interval_s, 0.01, 60.0, "s");
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StoreConfig {
+    /// The SQLite run history.
+    pub database: PathBuf,
+    /// Result files are written here.
+    pub results_dir: PathBuf,
+}
+
+impl Default for StoreConfig {
+    fn default() -> Self {
+        Self { database: PathBuf::from("var/station.db"), results_dir: PathBuf::from("var/results") }
+    }
+}
+
+impl StoreConfig {
+    fn check(&self, c: &mut Checker) {
+        c.non_empty("database", &self.database.to_string_lossy());
+        c.non_empty("results_dir", &self.results_dir.to_string_lossy());
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControlConfig {
+    /// The control socket (newline-delimited JSON), created mode 0660.
+    pub socket: PathBuf,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        Self { socket: PathBuf::from("var/station.sock") }
+    }
+}
+
+impl ControlConfig {
+    fn check(&self, c: &mut Checker) {
+        c.non_empty("socket", &self.socket.to_string_lossy());
+        // sun_path is 108 bytes including the NUL.
+        if self.socket.as_os_str().len() > 107 {
+            c.fail("socket", "path is longer than a Unix socket allows (107 bytes)");
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_file_is_the_default() {
+        let cfg = Config::from_toml_str("", Path::new("t.toml")).unwrap();
+        assert_eq!(cfg, Config::default());
+    }
+
+    #[test]
+    fn unknown_key_is_refused_by_name() {
+        let err = Config::from_toml_str("[imu]\nsample_rate = 2000\n", Path::new("t.toml")).unwrap_err();
+        assert!(err.to_string().contains("sample_rate"), "{err}");
+    }
+
+    #[test]
+    fn out_of_range_names_the_key() {
+        let err = Config::from_toml_str("[imu]\nsample_rate_hz = 50\n", Path::new("t.toml")).unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("imu.sample_rate_hz") && msg.contains("100"), "{msg}");
+    }
+
+    #[test]
+    fn printed_config_parses_back_identically() {
+        let cfg = Config::default();
+        let back = Config::from_toml_str(&cfg.to_toml(), Path::new("t.toml")).unwrap();
+        assert_eq!(back, cfg);
+    }
+}

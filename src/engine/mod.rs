@@ -1,0 +1,6 @@
+//! The calibration engine: pure, synchronous, deterministic.
+//! Samples in, events out. No tokio, no I/O, no wall clock.
+
+mod config;
+
+pub use config::FilterConfig;

@@ -1,0 +1,12 @@
+//! The IMU calibration station: library half of the `station` binary.
+//!
+//! Layout: `config` (station.toml), `path` (the path as data), `engine`
+//! (pure calibration engine), `result` (the ICD result file). Drivers and
+//! the simulator are in the `station-drivers` crate.
+
+pub mod config;
+pub mod engine;
+pub mod path;
+pub mod result;
+
+pub use station_drivers as drivers;

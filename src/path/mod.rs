@@ -1,0 +1,340 @@
+//! The calibration path as data: steps, axes, angles, rates and dwells.
+//!
+//! A path is written either for a rate table (orientations as table axis
+//! angles, turns about the `outer` or `inner` axis) or for an operator on a
+//! leveled base (orientations as the IMU face that points `up`, turns about
+//! the `vertical`). [`compile`] turns a path into a flat list of [`Op`]s that
+//! the live executor, the offline simulator and the covariance planner all
+//! follow, so that they cannot disagree about what the path is.
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Checker, TableConfig, TableKind};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TurnAxis {
+    /// The table's outer axis (vertical).
+    Outer,
+    /// The table's inner axis (horizontal, carried by the outer).
+    Inner,
+    /// An operator's turn about the local vertical, on a leveled base.
+    Vertical,
+}
+
+/// An IMU face, for operator re-mounts: "+x", "-z", ...
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum BodyAxis {
+    #[serde(rename = "+x")]
+    PlusX,
+    #[serde(rename = "-x")]
+    MinusX,
+    #[serde(rename = "+y")]
+    PlusY,
+    #[serde(rename = "-y")]
+    MinusY,
+    #[serde(rename = "+z")]
+    PlusZ,
+    #[serde(rename = "-z")]
+    MinusZ,
+}
+
+impl BodyAxis {
+    pub fn vector(self) -> [f64; 3] {
+        match self {
+            BodyAxis::PlusX => [1.0, 0.0, 0.0],
+            BodyAxis::MinusX => [-1.0, 0.0, 0.0],
+            BodyAxis::PlusY => [0.0, 1.0, 0.0],
+            BodyAxis::MinusY => [0.0, -1.0, 0.0],
+            BodyAxis::PlusZ => [0.0, 0.0, 1.0],
+            BodyAxis::MinusZ => [0.0, 0.0, -1.0],
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            BodyAxis::PlusX => "+X",
+            BodyAxis::MinusX => "-X",
+            BodyAxis::PlusY => "+Y",
+            BodyAxis::MinusY => "-Y",
+            BodyAxis::PlusZ => "+Z",
+            BodyAxis::MinusZ => "-Z",
+        }
+    }
+}
+
+/// One turn, then a still dwell.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Turn {
+    pub axis: TurnAxis,
+    /// Signed angle, right-handed about the axis (positive `vertical` and
+    /// `outer` is counter-clockwise seen from above). May exceed 360.
+    pub deg: f64,
+    pub rate_deg_s: f64,
+    /// Still time after the turn.
+    #[serde(default = "default_dwell_s")]
+    pub dwell_s: f64,
+}
+
+fn default_dwell_s() -> f64 {
+    20.0
+}
+
+/// One step of the path: reach an orientation, settle, then turn.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Step {
+    pub name: String,
+    /// Table: absolute inner-axis angle to reach before the step (a 2-axis table).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub inner_deg: Option<f64>,
+    /// Table: absolute outer-axis angle to reach before the step.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub outer_deg: Option<f64>,
+    /// Operator: the IMU face to put up before the step (a re-mount).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub up: Option<BodyAxis>,
+    /// Still time once the orientation is reached, before the first turn.
+    #[serde(default = "default_dwell_s")]
+    pub settle_s: f64,
+    #[serde(default)]
+    pub turns: Vec<Turn>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PathConfig {
+    pub name: String,
+    /// Still time at the very start, for coarse alignment.
+    pub align_s: f64,
+    pub steps: Vec<Step>,
+}
+
+impl Default for PathConfig {
+    fn default() -> Self {
+        default_table_path()
+    }
+}
+
+/// One thing to do, in order. Angles in degrees, times in seconds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "op", rename_all = "snake_case")]
+pub enum Op {
+    /// Marks the start of path step `index` (0-based).
+    StepStart { index: usize, name: String },
+    /// Move a table axis to an absolute angle the short way (|delta| <= 180).
+    MoveTo { axis: TurnAxis, deg: f64, rate_deg_s: f64 },
+    /// Turn an axis by a signed angle (table: rate mode or profiled move;
+    /// operator: a hand turn about the vertical).
+    Turn { axis: TurnAxis, deg: f64, rate_deg_s: f64 },
+    /// Operator: put the unit with this face up on the leveled base.
+    Reorient { up: BodyAxis },
+    /// Keep the unit still.
+    Dwell { seconds: f64 },
+}
+
+/// The path as ops. The table-or-operator choice comes from `table.kind`.
+pub fn compile(path: &PathConfig, table: &TableConfig) -> Vec<Op> {
+    let mut ops = vec![Op::Dwell { seconds: path.align_s }];
+    let move_rate = table.rate_limit_deg_s.min(20.0);
+    for (index, step) in path.steps.iter().enumerate() {
+        ops.push(Op::StepStart { index, name: step.name.clone() });
+        if let Some(up) = step.up {
+            ops.push(Op::Reorient { up });
+        }
+        if let Some(deg) = step.inner_deg {
+            ops.push(Op::MoveTo { axis: TurnAxis::Inner, deg, rate_deg_s: move_rate });
+        }
+        if let Some(deg) = step.outer_deg {
+            ops.push(Op::MoveTo { axis: TurnAxis::Outer, deg, rate_deg_s: move_rate });
+        }
+        ops.push(Op::Dwell { seconds: step.settle_s });
+        for turn in &step.turns {
+            ops.push(Op::Turn { axis: turn.axis, deg: turn.deg, rate_deg_s: turn.rate_deg_s });
+            ops.push(Op::Dwell { seconds: turn.dwell_s });
+        }
+    }
+    ops
+}
+
+/// Nominal duration of the path in seconds (moves at their rates, no ramps).
+pub fn nominal_duration_s(ops: &[Op]) -> f64 {
+    ops.iter()
+        .map(|op| match op {
+            Op::Dwell { seconds } => *seconds,
+            Op::Turn { deg, rate_deg_s, .. } => deg.abs() / rate_deg_s.abs().max(1e-9),
+            Op::MoveTo { rate_deg_s, .. } => 90.0 / rate_deg_s.abs().max(1e-9),
+            Op::Reorient { .. } => 30.0,
+            Op::StepStart { .. } => 0.0,
+        })
+        .sum()
+}
+
+impl PathConfig {
+    pub fn check(&self, c: &mut Checker, table: &TableConfig) {
+        c.non_empty("name", &self.name);
+        c.range("align_s", self.align_s, 10.0, 3600.0, "s");
+        if self.steps.is_empty() {
+            c.fail("steps", "the path has no steps");
+        }
+        let operator = table.kind == TableKind::None;
+        for (i, step) in self.steps.iter().enumerate() {
+            c.section(&format!("steps[{i}]"), |c| {
+                c.range("settle_s", step.settle_s, 0.0, 3600.0, "s");
+                if operator && (step.inner_deg.is_some() || step.outer_deg.is_some()) {
+                    c.fail(
+                        "inner_deg",
+                        "table angles need a table, but table.kind = \"none\": use `up` for an operator path",
+                    );
+                }
+                if !operator && step.up.is_some() && table.axes >= 2 {
+                    // A re-mount on a two-axis table is allowed (mixed mode), but say why it is there.
+                }
+                if table.axes < 2 && step.inner_deg.is_some() {
+                    c.fail("inner_deg", "the table has one axis (table.axes = 1)");
+                }
+                for v in [step.inner_deg, step.outer_deg].into_iter().flatten() {
+                    if !v.is_finite() || !(-360.0..=360.0).contains(&v) {
+                        c.fail("inner_deg", format!("{v} deg: table angles are -360 to 360"));
+                    }
+                }
+                for (j, t) in step.turns.iter().enumerate() {
+                    c.section(&format!("turns[{j}]"), |c| {
+                        c.range("deg", t.deg.abs(), 1.0, 36000.0, "deg (absolute value)");
+                        c.range(
+                            "rate_deg_s",
+                            t.rate_deg_s,
+                            0.1,
+                            table.rate_limit_deg_s,
+                            "deg/s (table.rate_limit_deg_s)",
+                        );
+                        c.range("dwell_s", t.dwell_s, 0.0, 3600.0, "s");
+                        match (operator, t.axis) {
+                            (true, TurnAxis::Outer | TurnAxis::Inner) => {
+                                c.fail("axis", "no table (table.kind = \"none\"): operators turn about \"vertical\"")
+                            }
+                            (false, TurnAxis::Inner) if table.axes < 2 => {
+                                c.fail("axis", "the table has no inner axis (table.axes = 1)")
+                            }
+                            _ => {}
+                        }
+                    });
+                }
+            });
+        }
+    }
+}
+
+fn turn(axis: TurnAxis, deg: f64, rate_deg_s: f64, dwell_s: f64) -> Turn {
+    Turn { axis, deg, rate_deg_s, dwell_s }
+}
+
+fn table_step(name: &str, inner_deg: f64, outer_deg: f64, settle_s: f64, turns: Vec<Turn>) -> Step {
+    Step { name: name.into(), inner_deg: Some(inner_deg), outer_deg: Some(outer_deg), up: None, settle_s, turns }
+}
+
+/// The default six-step path for the default two-axis table (inner axis at
+/// 45 deg between body x and y, z up at zero). Steps follow METHOD.md.
+pub fn default_table_path() -> PathConfig {
+    use TurnAxis::{Inner, Outer};
+    PathConfig {
+        name: "six-step lab path (two-axis table)".into(),
+        align_s: 120.0,
+        steps: vec![
+            table_step(
+                "1: Z up, turns about the vertical Z (two-position alignment)",
+                0.0,
+                0.0,
+                30.0,
+                vec![turn(Outer, 180.0, 20.0, 40.0), turn(Outer, 180.0, 20.0, 40.0), turn(Outer, -360.0, 20.0, 40.0)],
+            ),
+            table_step(
+                "2: inner at 90 deg, turns about the vertical",
+                90.0,
+                0.0,
+                30.0,
+                vec![turn(Outer, 180.0, 20.0, 40.0), turn(Outer, -360.0, 20.0, 40.0)],
+            ),
+            table_step(
+                "3: inner at -90 deg, turns about the vertical",
+                -90.0,
+                0.0,
+                30.0,
+                vec![turn(Outer, 180.0, 20.0, 40.0), turn(Outer, -360.0, 20.0, 40.0)],
+            ),
+            table_step(
+                "4: turns about the horizontal inner axis",
+                0.0,
+                0.0,
+                30.0,
+                vec![turn(Inner, 360.0, 20.0, 30.0), turn(Inner, -360.0, 20.0, 30.0)],
+            ),
+            table_step(
+                "5: inner at 45 deg, turns about the vertical",
+                45.0,
+                90.0,
+                30.0,
+                vec![turn(Outer, 360.0, 20.0, 30.0), turn(Outer, -360.0, 20.0, 30.0)],
+            ),
+            table_step(
+                "6: heading 90 deg, turns about the horizontal inner axis",
+                0.0,
+                90.0,
+                30.0,
+                vec![turn(Inner, 360.0, 20.0, 30.0), turn(Inner, -360.0, 20.0, 30.0)],
+            ),
+        ],
+    }
+}
+
+fn operator_step(name: &str, up: BodyAxis, turns: Vec<Turn>) -> Step {
+    Step { name: name.into(), inner_deg: None, outer_deg: None, up: Some(up), settle_s: 40.0, turns }
+}
+
+/// The field variant: an operator turns the unit by hand on a leveled base,
+/// face by face, with turns about the vertical at a hand's pace.
+pub fn default_operator_path() -> PathConfig {
+    use BodyAxis::{PlusX, PlusY, PlusZ};
+    use TurnAxis::Vertical;
+    let turns = || vec![turn(Vertical, 180.0, 30.0, 40.0), turn(Vertical, 180.0, 30.0, 40.0)];
+    PathConfig {
+        name: "six-step field path (operator, leveled base)".into(),
+        align_s: 120.0,
+        steps: vec![
+            operator_step("1: Z up, turns about the vertical", PlusZ, turns()),
+            operator_step("2: X up, turns about the vertical", PlusX, turns()),
+            operator_step("3: Y up, turns about the vertical", PlusY, turns()),
+            operator_step("4: Z up again", PlusZ, turns()),
+            operator_step("5: X up again", PlusX, turns()),
+            operator_step("6: Y up again", PlusY, turns()),
+        ],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_path_is_valid_and_under_30_minutes() {
+        let table = TableConfig::default();
+        let path = default_table_path();
+        let mut c = Checker::new();
+        path.check(&mut c, &table);
+        assert!(c.issues.is_empty(), "{:?}", c.issues);
+        let s = nominal_duration_s(&compile(&path, &table));
+        assert!(s < 1800.0, "{s} s");
+    }
+
+    #[test]
+    fn operator_path_is_valid_without_a_table() {
+        let table = TableConfig { kind: TableKind::None, ..TableConfig::default() };
+        let mut c = Checker::new();
+        default_operator_path().check(&mut c, &table);
+        assert!(c.issues.is_empty(), "{:?}", c.issues);
+        let mut c = Checker::new();
+        default_table_path().check(&mut c, &table);
+        assert!(!c.issues.is_empty());
+    }
+}

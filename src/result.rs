@@ -1,0 +1,113 @@
+//! The result file, `schema = "station.result/1"` (ICD section 5).
+//!
+//! The field names and units here are a public contract: outside tools parse
+//! them. Add optional fields freely; never rename one without a new schema.
+
+use serde::{Deserialize, Serialize};
+
+pub const RESULT_SCHEMA: &str = "station.result/1";
+
+/// The six off-diagonal coefficients, `xy` = row x (the sensing axis),
+/// column y (the rate or force axis it is sensitive to).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Misalignment {
+    pub xy: f64,
+    pub xz: f64,
+    pub yx: f64,
+    pub yz: f64,
+    pub zx: f64,
+    pub zy: f64,
+}
+
+impl Misalignment {
+    pub const KEYS: [&'static str; 6] = ["xy", "xz", "yx", "yz", "zx", "zy"];
+
+    /// In the order of [`Self::KEYS`] (also the filter's state order).
+    pub fn to_array(&self) -> [f64; 6] {
+        [self.xy, self.xz, self.yx, self.yz, self.zx, self.zy]
+    }
+
+    pub fn from_array(a: [f64; 6]) -> Self {
+        Self { xy: a[0], xz: a[1], yx: a[2], yz: a[3], zx: a[4], zy: a[5] }
+    }
+
+    /// The 3x3 matrix with a zero diagonal: `m[(row, col)]`.
+    pub fn to_matrix(&self) -> nalgebra::Matrix3<f64> {
+        nalgebra::Matrix3::new(0.0, self.xy, self.xz, self.yx, 0.0, self.yz, self.zx, self.zy, 0.0)
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct UnitIdent {
+    pub model: String,
+    pub serial_number: String,
+}
+
+/// Gyro parameters in the paper's units: deg/h, ppm, arcsec.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct GyroResult {
+    pub bias_deg_h: [f64; 3],
+    pub bias_sigma_deg_h: [f64; 3],
+    pub scale_factor_ppm: [f64; 3],
+    pub scale_factor_sigma_ppm: [f64; 3],
+    pub misalignment_arcsec: Misalignment,
+    pub misalignment_sigma_arcsec: Misalignment,
+}
+
+/// Stage-2 accelerometer turn-on bias.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct AccelResult {
+    pub bias_m_s2: [f64; 3],
+    pub bias_sigma_m_s2: [f64; 3],
+}
+
+/// Stage-1 accelerometer parameters (multi-position test on the precise table).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct AccelStage1Result {
+    pub bias_m_s2: [f64; 3],
+    pub bias_sigma_m_s2: [f64; 3],
+    pub scale_factor_ppm: [f64; 3],
+    pub scale_factor_sigma_ppm: [f64; 3],
+    pub misalignment_arcsec: Misalignment,
+    pub misalignment_sigma_arcsec: Misalignment,
+}
+
+/// The whole result file. `gyro` and `accel` are the stage-2 result; a
+/// stage-1 run carries `accel_stage1` and leaves the stage-2 blocks out.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationResult {
+    pub schema: String,
+    pub imu: UnitIdent,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gyro: Option<GyroResult>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub accel: Option<AccelResult>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub accel_stage1: Option<AccelStage1Result>,
+    /// Everything else the station knows about the run: stage, path, counts,
+    /// observability, degraded steps, which stage-1 parameters were applied.
+    /// Free-form for now, but keep its keys stable once tools use them.
+    #[serde(default, skip_serializing_if = "serde_json::Map::is_empty")]
+    pub run: serde_json::Map<String, serde_json::Value>,
+}
+
+impl CalibrationResult {
+    pub fn new(imu: UnitIdent) -> Self {
+        Self {
+            schema: RESULT_SCHEMA.to_string(),
+            imu,
+            gyro: None,
+            accel: None,
+            accel_stage1: None,
+            run: serde_json::Map::new(),
+        }
+    }
+
+    /// Pretty JSON with a trailing newline. Deterministic: same value, same bytes.
+    pub fn to_json_pretty(&self) -> String {
+        let mut s = serde_json::to_string_pretty(self).expect("result serializes");
+        s.push('\n');
+        s
+    }
+}
