@@ -15,6 +15,8 @@ pub use station_drivers::sim::SimConfig;
 
 use crate::engine::FilterConfig;
 use crate::path::PathConfig;
+use crate::report::SpecConfig;
+use crate::stage1::Stage1Config;
 
 /// The whole file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -30,6 +32,8 @@ pub struct Config {
     pub filter: FilterConfig,
     pub path: PathConfig,
     pub sim: SimConfig,
+    pub stage1: Stage1Config,
+    pub spec: SpecConfig,
 }
 
 impl Default for Config {
@@ -45,6 +49,8 @@ impl Default for Config {
             filter: FilterConfig::default(),
             path: PathConfig::default(),
             sim: SimConfig::default(),
+            stage1: Stage1Config::default(),
+            spec: SpecConfig::default(),
         }
     }
 }
@@ -158,6 +164,8 @@ impl Config {
         c.section("filter", |c| self.filter.check(c));
         c.section("path", |c| self.path.check(c, &self.table));
         c.section("sim", |c| self.sim.check(&mut |key, reason| c.fail(key, reason)));
+        c.section("stage1", |c| self.stage1.check(c));
+        c.section("spec", |c| self.spec.check(c));
         c.issues
     }
 

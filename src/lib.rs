@@ -4,9 +4,12 @@
 //! (pure calibration engine), `result` (the ICD result file). Drivers and
 //! the simulator are in the `station-drivers` crate.
 
+pub mod cli;
 pub mod config;
 pub mod engine;
 pub mod path;
+pub mod report;
 pub mod result;
+pub mod stage1;
 
 pub use station_drivers as drivers;

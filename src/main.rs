@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+use station::cli;
 use station::config::Config;
 
 #[derive(Parser)]
@@ -21,6 +22,24 @@ enum Command {
         #[command(subcommand)]
         command: ConfigCommand,
     },
+    /// Decode a capture and print its integrity counters.
+    Decode(cli::decode::Args),
+    /// The simulated station: offline captures and mock devices.
+    Sim(cli::sim::Args),
+    /// Run the engine over a capture and write the result.
+    Replay(cli::replay::Args),
+    /// The whole calibration in the foreground.
+    Run(cli::run::Args),
+    /// The station under systemd, controlled over the control socket.
+    Daemon(cli::daemon::Args),
+    /// Talk to a running station over its control socket.
+    Ctl(cli::ctl::Args),
+    /// The run history: list, show, export, history.
+    Results(cli::results::Args),
+    /// The calibration certificate of a run (HTML and Markdown).
+    Report(cli::report::Args),
+    /// Check a path before it is run.
+    Path(cli::path::Args),
 }
 
 #[derive(Subcommand)]
@@ -64,5 +83,14 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 }
             }
         }
+        Command::Decode(args) => cli::decode::run(args),
+        Command::Sim(args) => cli::sim::run(args),
+        Command::Replay(args) => cli::replay::run(args),
+        Command::Run(args) => cli::run::run(args),
+        Command::Daemon(args) => cli::daemon::run(args),
+        Command::Ctl(args) => cli::ctl::run(args),
+        Command::Results(args) => cli::results::run(args),
+        Command::Report(args) => cli::report::run(args),
+        Command::Path(args) => cli::path::run(args),
     }
 }
