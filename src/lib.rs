@@ -7,6 +7,7 @@
 pub mod cli;
 pub mod config;
 pub mod engine;
+pub mod export;
 pub mod path;
 pub mod report;
 pub mod result;

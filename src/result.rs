@@ -7,16 +7,37 @@ use serde::{Deserialize, Serialize};
 
 pub const RESULT_SCHEMA: &str = "station.result/1";
 
+/// The engine writes a parameter the path left unobservable as NaN, which
+/// JSON spells `null`; reading the file back turns `null` into NaN again.
+mod nullable {
+    use serde::{Deserialize, Deserializer};
+
+    pub fn f64<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
+
+    pub fn f64x3<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 3], D::Error> {
+        let v = <[Option<f64>; 3]>::deserialize(d)?;
+        Ok(v.map(|x| x.unwrap_or(f64::NAN)))
+    }
+}
+
 /// The six off-diagonal coefficients, `xy` = row x (the sensing axis),
 /// column y (the rate or force axis it is sensitive to).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Misalignment {
+    #[serde(deserialize_with = "nullable::f64")]
     pub xy: f64,
+    #[serde(deserialize_with = "nullable::f64")]
     pub xz: f64,
+    #[serde(deserialize_with = "nullable::f64")]
     pub yx: f64,
+    #[serde(deserialize_with = "nullable::f64")]
     pub yz: f64,
+    #[serde(deserialize_with = "nullable::f64")]
     pub zx: f64,
+    #[serde(deserialize_with = "nullable::f64")]
     pub zy: f64,
 }
 
@@ -47,9 +68,13 @@ pub struct UnitIdent {
 /// Gyro parameters in the paper's units: deg/h, ppm, arcsec.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct GyroResult {
+    #[serde(deserialize_with = "nullable::f64x3")]
     pub bias_deg_h: [f64; 3],
+    #[serde(deserialize_with = "nullable::f64x3")]
     pub bias_sigma_deg_h: [f64; 3],
+    #[serde(deserialize_with = "nullable::f64x3")]
     pub scale_factor_ppm: [f64; 3],
+    #[serde(deserialize_with = "nullable::f64x3")]
     pub scale_factor_sigma_ppm: [f64; 3],
     pub misalignment_arcsec: Misalignment,
     pub misalignment_sigma_arcsec: Misalignment,
@@ -58,16 +83,22 @@ pub struct GyroResult {
 /// Stage-2 accelerometer turn-on bias.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct AccelResult {
+    #[serde(deserialize_with = "nullable::f64x3")]
     pub bias_m_s2: [f64; 3],
+    #[serde(deserialize_with = "nullable::f64x3")]
     pub bias_sigma_m_s2: [f64; 3],
 }
 
 /// Stage-1 accelerometer parameters (multi-position test on the precise table).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct AccelStage1Result {
+    #[serde(deserialize_with = "nullable::f64x3")]
     pub bias_m_s2: [f64; 3],
+    #[serde(deserialize_with = "nullable::f64x3")]
     pub bias_sigma_m_s2: [f64; 3],
+    #[serde(deserialize_with = "nullable::f64x3")]
     pub scale_factor_ppm: [f64; 3],
+    #[serde(deserialize_with = "nullable::f64x3")]
     pub scale_factor_sigma_ppm: [f64; 3],
     pub misalignment_arcsec: Misalignment,
     pub misalignment_sigma_arcsec: Misalignment,

@@ -1,5 +1,16 @@
-//! What the user takes away: reports, exports, history.
+//! What the user takes away: the calibration certificate (HTML and
+//! Markdown, with SVG plots), the convergence history recorded during a run,
+//! pass/fail against the `[spec]` limits, and a unit's calibration history.
+//! Exports (json, csv, compensation file) are in [`crate::export`].
 
 mod config;
+pub mod convergence;
+mod document;
+pub mod history;
+pub mod params;
+pub mod plots;
 
-pub use config::SpecConfig;
+pub use config::{Limit, SpecConfig, Verdict};
+pub use convergence::{Convergence, ConvergenceRecorder};
+pub use document::{assess, render, Figure, ParamRow, Report, ReportError, RunMeta};
+pub use history::{analyse, History, HistoryEntry, MOVE_SIGMAS};

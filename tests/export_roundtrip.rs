@@ -1,0 +1,179 @@
+//! Every export read back: json, csv, and the compensation file, whose
+//! matrices applied to raw output generated with the ICD error model
+//! remove the injected errors to within the reported sigmas.
+
+mod report_support;
+
+use nalgebra::{Matrix3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use station::export::{export, parse_csv, Compensation, Format};
+use station::report::params::parameters;
+use station::result::{AccelStage1Result, CalibrationResult, Misalignment};
+
+use report_support::{estimate_of, paper_truth, synthetic_run, FINAL_SIGMAS};
+
+const ARCSEC: f64 = std::f64::consts::PI / 648_000.0;
+const DEG_H: f64 = std::f64::consts::PI / 180.0 / 3600.0;
+
+#[test]
+fn json_export_reads_back_identically() {
+    let r = synthetic_run(3);
+    let text = export(&r, Format::Json).unwrap();
+    let back: CalibrationResult = serde_json::from_str(&text).unwrap();
+    let (a, b) = (parameters(&back), parameters(&r));
+    assert_eq!(a.len(), b.len());
+    for (a, b) in a.iter().zip(&b) {
+        assert_eq!((a.value.to_bits(), a.sigma.to_bits()), (b.value.to_bits(), b.sigma.to_bits()), "{}", a.id());
+    }
+    assert_eq!(back.run.keys().collect::<Vec<_>>(), r.run.keys().collect::<Vec<_>>());
+    let again = export(&back, Format::Json).unwrap();
+    if again != text {
+        let n = again.lines().zip(text.lines()).position(|(x, y)| x != y);
+        panic!("second export differs at line {n:?}");
+    }
+}
+
+#[test]
+fn json_unobservable_null_reads_back_as_nan() {
+    let mut r = paper_truth();
+    r.gyro.as_mut().unwrap().scale_factor_ppm[0] = f64::NAN;
+    let text = export(&r, Format::Json).unwrap();
+    assert!(text.contains("null"), "{text}");
+    let back: CalibrationResult = serde_json::from_str(&text).unwrap();
+    assert!(back.gyro.unwrap().scale_factor_ppm[0].is_nan());
+}
+
+#[test]
+fn csv_has_one_row_per_parameter_with_exact_values() {
+    let mut r = synthetic_run(4);
+    r.accel_stage1 = Some(AccelStage1Result {
+        bias_m_s2: [1e-4, -2e-4, 3e-4],
+        bias_sigma_m_s2: [1e-6; 3],
+        scale_factor_ppm: [10.0, 20.0, 30.0],
+        scale_factor_sigma_ppm: [0.5; 3],
+        misalignment_arcsec: Misalignment::from_array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0]),
+        misalignment_sigma_arcsec: Misalignment::from_array([0.1; 6]),
+    });
+    let text = export(&r, Format::Csv).unwrap();
+    let rows = parse_csv(&text).unwrap();
+    let params = parameters(&r);
+    // 15 stage-2 parameters (the 21 states less velocity and attitude) + 12 stage-1.
+    assert_eq!(rows.len(), 15 + 12);
+    assert_eq!(rows.len(), params.len());
+    for (row, p) in rows.iter().zip(&params) {
+        assert_eq!(row.group, p.group.key());
+        assert_eq!(row.name, p.kind.key());
+        assert_eq!(row.key, p.key);
+        assert_eq!(row.value.unwrap().to_bits(), p.value.to_bits(), "{}", p.id());
+        assert_eq!(row.sigma.unwrap().to_bits(), p.sigma.to_bits(), "{}", p.id());
+        assert_eq!(row.unit, p.unit);
+    }
+    assert!(rows.iter().any(|r| r.group == "gyro" && r.name == "misalignment" && r.key == "zy" && r.unit == "arcsec"));
+    assert!(parse_csv("group,name\n").is_err());
+}
+
+#[test]
+fn comp_file_reads_back_and_documents_its_convention() {
+    let r = synthetic_run(5);
+    let text = export(&r, Format::Comp).unwrap();
+    for needle in ["format station.comp/1", "corrected = C * (measured - b)", "rad/s", "m/s^2", "w_meas = w + eps"] {
+        assert!(text.contains(needle), "missing '{needle}' in:\n{text}");
+    }
+    let c = Compensation::parse(&text).unwrap();
+    let direct = Compensation::from_result(&r).unwrap();
+    assert_eq!(c, direct, "the text carries the matrices exactly");
+    assert_eq!(c.serial_number, "SN0001");
+    // Malformed files are refused with the line.
+    let bad = text.replace("gyro.matrix_row_y", "gyro.matrix_row_q");
+    assert!(Compensation::parse(&bad).unwrap_err().to_string().contains("line"));
+    let missing: String =
+        text.lines().filter(|l| !l.starts_with("accel.bias_m_s2")).map(|l| format!("{l}\n")).collect();
+    assert!(Compensation::parse(&missing).unwrap_err().to_string().contains("accel: no bias"));
+}
+
+/// The unit's raw output by the ICD model: w_meas = w + eps + (dK + M) w.
+fn raw_gyro(truth: &CalibrationResult, w: &Vector3<f64>) -> Vector3<f64> {
+    let g = truth.gyro.as_ref().unwrap();
+    let eps = Vector3::from(g.bias_deg_h) * DEG_H;
+    let k = Matrix3::from_diagonal(&(Vector3::from(g.scale_factor_ppm) * 1e-6))
+        + g.misalignment_arcsec.to_matrix() * ARCSEC;
+    w + eps + k * w
+}
+
+#[test]
+fn comp_file_removes_injected_errors_to_within_the_sigmas() {
+    let truth = paper_truth();
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    // The calibration's estimate: within 1 sigma of the truth.
+    let est = estimate_of(&truth, FINAL_SIGMAS, 1.0, &mut rng);
+    let comp = Compensation::parse(&export(&est, Format::Comp).unwrap()).unwrap();
+    let (gyro, accel) = (comp.gyro.unwrap(), comp.accel.unwrap());
+    let s = FINAL_SIGMAS;
+    let mut worst_ratio: f64 = 0.0;
+    let (mut raw_ss, mut corr_ss) = (0.0, 0.0);
+    for _ in 0..2000 {
+        // Rates up to the table's 50 deg/s on any axis.
+        let w = Vector3::from_fn(|_, _| (rng.gen::<f64>() - 0.5) * 100.0_f64.to_radians());
+        let corrected = gyro.apply(&raw_gyro(&truth, &w));
+        let uncorrected_err = raw_gyro(&truth, &w) - w;
+        for i in 0..3 {
+            // 1-sigma of the corrected rate: bias, scale factor and the two
+            // misalignments of row i, each times its rate.
+            let mut var = (s[0] * DEG_H).powi(2) + (s[1] * 1e-6 * w[i]).powi(2);
+            for j in 0..3 {
+                if j != i {
+                    var += (s[2] * ARCSEC * w[j]).powi(2);
+                }
+            }
+            let err = (corrected[i] - w[i]).abs();
+            worst_ratio = worst_ratio.max(err / var.sqrt());
+            assert!(err <= 3.0 * var.sqrt(), "axis {i}: residual {err:e} rad/s vs 1-sigma {:e}", var.sqrt());
+            raw_ss += uncorrected_err[i].powi(2);
+            corr_ss += (corrected[i] - w[i]).powi(2);
+        }
+    }
+    // The raw error was far larger: the compensation removed it.
+    assert!(raw_ss > 1e4 * corr_ss, "raw {raw_ss:e} vs corrected {corr_ss:e}");
+    assert!(worst_ratio > 0.1, "the estimate was off by up to a sigma; residuals cannot all vanish");
+    // Accelerometer: f_meas = f + nabla (stage 2 only).
+    let nabla = Vector3::from(truth.accel.as_ref().unwrap().bias_m_s2);
+    for _ in 0..100 {
+        let f = Vector3::from_fn(|_, _| (rng.gen::<f64>() - 0.5) * 20.0);
+        let err = accel.apply(&(f + nabla)) - f;
+        assert!(err.amax() <= 3.0 * s[3], "{err:?}");
+    }
+    // Increments: the same over dt.
+    let w = Vector3::new(0.3, -0.2, 0.5);
+    let dt = 0.005;
+    let inc = gyro.apply_increment(&(raw_gyro(&truth, &w) * dt), dt);
+    assert!((inc / dt - gyro.apply(&raw_gyro(&truth, &w))).amax() < 1e-12);
+}
+
+#[test]
+fn comp_file_combines_stage1_and_stage2_accelerometer() {
+    let mut truth = paper_truth();
+    let s1 = AccelStage1Result {
+        bias_m_s2: [2e-4, -1e-4, 3e-4],
+        bias_sigma_m_s2: [2e-6; 3],
+        scale_factor_ppm: [150.0, -80.0, 60.0],
+        scale_factor_sigma_ppm: [1.0; 3],
+        misalignment_arcsec: Misalignment::from_array([20.0, -15.0, 30.0, 5.0, -40.0, 10.0]),
+        misalignment_sigma_arcsec: Misalignment::from_array([0.5; 6]),
+    };
+    truth.accel_stage1 = Some(s1.clone());
+    let comp = Compensation::parse(&export(&truth, Format::Comp).unwrap()).unwrap();
+    let accel = comp.accel.unwrap();
+    let k1 = Matrix3::from_diagonal(&(Vector3::from(s1.scale_factor_ppm) * 1e-6))
+        + s1.misalignment_arcsec.to_matrix() * ARCSEC;
+    let nabla = Vector3::from(truth.accel.as_ref().unwrap().bias_m_s2);
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    for _ in 0..100 {
+        let f = Vector3::from_fn(|_, _| (rng.gen::<f64>() - 0.5) * 20.0);
+        // Stage-1 model, then the stage-2 bias on the stage-1 corrected output:
+        // f_s1 = (I + K1)^-1 (f_meas - b1) = f + nabla.
+        let f_meas = Vector3::from(s1.bias_m_s2) + (Matrix3::identity() + k1) * (f + nabla);
+        let err = accel.apply(&f_meas) - f;
+        assert!(err.amax() < 1e-12, "{err:?}");
+    }
+}
