@@ -11,5 +11,6 @@ pub mod path;
 pub mod report;
 pub mod result;
 pub mod stage1;
+pub mod store;
 
 pub use station_drivers as drivers;
