@@ -1,0 +1,130 @@
+//! The meeting point of a run and its watchers: the current status, a
+//! broadcast of events, operator confirms, and start/abort commands.
+
+use std::sync::{Arc, Mutex};
+
+use tokio::sync::{broadcast, mpsc, oneshot, watch};
+use tokio_util::sync::CancellationToken;
+
+use super::{Message, Prompt, StartRequest, State, Status};
+
+/// A command for whoever runs the jobs (the daemon's supervisor, or the
+/// foreground `station run`).
+#[derive(Debug)]
+pub enum ControlCommand {
+    Start(StartRequest, oneshot::Sender<Result<Status, String>>),
+    Abort(Option<String>, oneshot::Sender<Result<Status, String>>),
+}
+
+pub struct Hub {
+    events: broadcast::Sender<Message>,
+    status: watch::Sender<Status>,
+    confirm_tx: mpsc::UnboundedSender<u64>,
+    confirm_rx: tokio::sync::Mutex<mpsc::UnboundedReceiver<u64>>,
+    commands: mpsc::Sender<ControlCommand>,
+    next_prompt: Mutex<u64>,
+}
+
+impl Hub {
+    /// The hub, and the receiving end of start/abort commands.
+    pub fn new() -> (Arc<Self>, mpsc::Receiver<ControlCommand>) {
+        let (events, _) = broadcast::channel(1024);
+        let (status, _) = watch::channel(Status::default());
+        let (confirm_tx, confirm_rx) = mpsc::unbounded_channel();
+        let (commands, commands_rx) = mpsc::channel(16);
+        let hub = Self {
+            events,
+            status,
+            confirm_tx,
+            confirm_rx: tokio::sync::Mutex::new(confirm_rx),
+            commands,
+            next_prompt: Mutex::new(1),
+        };
+        (Arc::new(hub), commands_rx)
+    }
+
+    pub fn subscribe(&self) -> broadcast::Receiver<Message> {
+        self.events.subscribe()
+    }
+
+    pub fn status(&self) -> Status {
+        self.status.borrow().clone()
+    }
+
+    pub fn watch_status(&self) -> watch::Receiver<Status> {
+        self.status.subscribe()
+    }
+
+    pub fn update_status(&self, f: impl FnOnce(&mut Status)) {
+        self.status.send_modify(f);
+    }
+
+    /// Send an event to every watcher and fold it into the status.
+    pub fn publish(&self, msg: Message) {
+        self.status.send_modify(|s| match &msg {
+            Message::Progress(p) => s.progress = Some(p.clone()),
+            Message::Prompt(p) => {
+                s.prompt = Some(p.clone());
+                if p.confirm {
+                    s.state = State::WaitingConfirm;
+                }
+            }
+            Message::Result(r) => {
+                s.last = Some(r.clone());
+            }
+            _ => {}
+        });
+        let _ = self.events.send(msg);
+    }
+
+    pub fn next_prompt_id(&self) -> u64 {
+        let mut n = self.next_prompt.lock().unwrap_or_else(|e| e.into_inner());
+        let id = *n;
+        *n += 1;
+        id
+    }
+
+    /// The operator says the prompted step is done.
+    pub fn confirm(&self) -> Result<Status, String> {
+        let status = self.status();
+        match (&status.state, &status.prompt) {
+            (State::WaitingConfirm, Some(p)) if p.confirm => {
+                let _ = self.confirm_tx.send(p.id);
+                Ok(status)
+            }
+            _ => Err("nothing to confirm: no prompt is waiting for the operator".into()),
+        }
+    }
+
+    /// Publish `prompt` and wait for its confirm; `None` when cancelled.
+    pub async fn prompt_and_wait(&self, prompt: Prompt, cancel: &CancellationToken) -> Option<()> {
+        let mut rx = self.confirm_rx.lock().await;
+        while rx.try_recv().is_ok() {} // stale confirms do not count
+        let id = prompt.id;
+        self.publish(Message::Prompt(prompt));
+        loop {
+            tokio::select! {
+                _ = cancel.cancelled() => return None,
+                got = rx.recv() => match got {
+                    Some(got) if got == id => break,
+                    Some(_) => continue,
+                    None => return None,
+                },
+            }
+        }
+        self.status.send_modify(|s| {
+            s.prompt = None;
+            if s.state == State::WaitingConfirm {
+                s.state = State::Running;
+            }
+        });
+        Some(())
+    }
+
+    /// Pass a start/abort to the job runner and wait for its answer.
+    pub async fn command(&self, make: impl FnOnce(oneshot::Sender<Result<Status, String>>) -> ControlCommand) -> Result<Status, String> {
+        let (tx, rx) = oneshot::channel();
+        self.commands.send(make(tx)).await.map_err(|_| "the station is shutting down".to_string())?;
+        rx.await.map_err(|_| "the station is shutting down".to_string())?
+    }
+}

@@ -1,0 +1,265 @@
+//! The control socket: newline-delimited JSON on a Unix socket, every object
+//! tagged with a `class` (like gpsd's protocol).
+//!
+//! Requests: `status`, `watch` (then a stream of events), `start` {unit?,
+//! stage, mode?}, `confirm`, `abort` {reason?}. Replies and events:
+//! `status`, `prompt`, `progress`, `estimate`, `result`, `error`. A request
+//! that cannot be parsed gets an `error` object; the connection and any run
+//! carry on.
+
+pub mod client;
+pub mod hub;
+pub mod server;
+
+use serde::{Deserialize, Serialize};
+
+use crate::result::CalibrationResult;
+
+pub use hub::Hub;
+
+/// The longest request line accepted (bytes).
+pub const MAX_LINE: usize = 64 * 1024;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "class", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Request {
+    Status,
+    Watch,
+    Start(StartRequest),
+    Confirm,
+    Abort {
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        reason: Option<String>,
+    },
+}
+
+/// The unit under test; missing fields come from `[imu]`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UnitRequest {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub serial_number: Option<String>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stage {
+    /// Stage 2: the gyros (and accel turn-on bias), absorbers fitted.
+    Gyro,
+    /// Stage 1: the accelerometers, multi-position.
+    Accel,
+}
+
+impl Stage {
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Gyro => "gyro",
+            Stage::Accel => "accel",
+        }
+    }
+}
+
+/// Who turns the unit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunMode {
+    /// The rate table does everything.
+    Table,
+    /// No table: an operator on a leveled base, prompted step by step.
+    Operator,
+    /// A single-axis table, with operator re-mounts between steps.
+    Mixed,
+}
+
+impl RunMode {
+    pub fn name(self) -> &'static str {
+        match self {
+            RunMode::Table => "table",
+            RunMode::Operator => "operator",
+            RunMode::Mixed => "mixed",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StartRequest {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unit: Option<UnitRequest>,
+    pub stage: Stage,
+    /// Default: from `table.kind` (none = operator) and the path.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mode: Option<RunMode>,
+}
+
+/// Replies and events.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "class", rename_all = "snake_case")]
+pub enum Message {
+    Status(Status),
+    Prompt(Prompt),
+    Progress(Progress),
+    Estimate(Estimate),
+    Result(RunResult),
+    Error(ErrorMsg),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum State {
+    #[default]
+    Idle,
+    /// Connecting to the IMU and table.
+    Starting,
+    Running,
+    /// A prompt waits for the operator's confirm.
+    WaitingConfirm,
+    /// The path is done; the second pass over the capture is running.
+    Finishing,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct Status {
+    pub state: State,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub run: Option<i64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub serial_number: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stage: Option<Stage>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mode: Option<RunMode>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub progress: Option<Progress>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prompt: Option<Prompt>,
+    /// The last run's outcome.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last: Option<RunResult>,
+}
+
+/// An instruction for the operator (or, in table mode, what the table is doing).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Prompt {
+    pub run: i64,
+    pub id: u64,
+    pub step: usize,
+    pub text: String,
+    /// The operator must `confirm` once done.
+    pub confirm: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub up: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub turn_deg: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rate_deg_s: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct Progress {
+    pub run: i64,
+    /// 0-based step index (the alignment dwell counts as before step 0).
+    pub step: usize,
+    pub steps: usize,
+    pub step_name: String,
+    /// What the executor is doing now: "dwell 40 s", "turn outer +180 deg", ...
+    pub activity: String,
+    /// 0..1 of the path's nominal duration.
+    pub fraction: f64,
+    /// IMU time since the start of the run.
+    pub elapsed_s: f64,
+    /// Nominal IMU time left.
+    pub remaining_s: f64,
+    pub samples: u64,
+    pub lost_samples: u64,
+}
+
+/// The current estimate with 1-sigma, about once per second of IMU time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Estimate {
+    pub run: i64,
+    pub t_s: f64,
+    pub estimate: Box<CalibrationResult>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunResult {
+    pub run: i64,
+    /// completed | failed | aborted | interrupted
+    pub status: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub result_path: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub capture_path: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub result: Option<Box<CalibrationResult>>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ErrorMsg {
+    pub message: String,
+}
+
+impl Message {
+    pub fn error(message: impl Into<String>) -> Self {
+        Message::Error(ErrorMsg { message: message.into() })
+    }
+
+    /// One line of the protocol, with its newline.
+    pub fn to_line(&self) -> String {
+        let mut s = serde_json::to_string(self).unwrap_or_else(|e| {
+            format!(r#"{{"class":"error","message":"cannot encode a message: {}"}}"#, e.to_string().replace('"', "'"))
+        });
+        s.push('\n');
+        s
+    }
+}
+
+/// Parse one request line; the error text is what the client is told.
+pub fn parse_request(line: &str) -> Result<Request, String> {
+    let v: serde_json::Value =
+        serde_json::from_str(line).map_err(|e| format!("not JSON ({e}); send one JSON object per line"))?;
+    let class = v.get("class").and_then(|c| c.as_str()).map(str::to_string);
+    match class {
+        None => Err("every request needs a \"class\": status, watch, start, confirm or abort".into()),
+        Some(c) => serde_json::from_value(v).map_err(|e| format!("bad \"{c}\" request: {e}")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn requests_parse_and_garbage_is_explained() {
+        assert_eq!(parse_request(r#"{"class":"status"}"#).unwrap(), Request::Status);
+        assert_eq!(
+            parse_request(r#"{"class":"start","stage":"gyro","unit":{"serial_number":"SN9"}}"#).unwrap(),
+            Request::Start(StartRequest {
+                unit: Some(UnitRequest { model: None, serial_number: Some("SN9".into()) }),
+                stage: Stage::Gyro,
+                mode: None
+            })
+        );
+        assert!(parse_request("{").unwrap_err().contains("not JSON"));
+        assert!(parse_request(r#"{"stage":"gyro"}"#).unwrap_err().contains("class"));
+        assert!(parse_request(r#"{"class":"launch"}"#).unwrap_err().contains("launch"));
+        assert!(parse_request(r#"{"class":"start","stage":"both"}"#).is_err());
+        assert!(parse_request(r#"[1,2]"#).is_err());
+    }
+
+    #[test]
+    fn messages_carry_their_class() {
+        let line = Message::error("x").to_line();
+        assert!(line.ends_with('\n'));
+        let v: serde_json::Value = serde_json::from_str(&line).unwrap();
+        assert_eq!(v["class"], "error");
+        let v: serde_json::Value = serde_json::from_str(&Message::Status(Status::default()).to_line()).unwrap();
+        assert_eq!(v["class"], "status");
+        assert_eq!(v["state"], "idle");
+    }
+}
