@@ -470,11 +470,15 @@ impl StoreConfig {
 pub struct ControlConfig {
     /// The control socket (newline-delimited JSON), created mode 0660.
     pub socket: PathBuf,
+    /// A run whose IMU stays disconnected (or silent) this long fails.
+    pub imu_lost_timeout_s: f64,
+    /// IMU seconds to wait for the unit to come to rest before a dwell fails.
+    pub stillness_timeout_s: f64,
 }
 
 impl Default for ControlConfig {
     fn default() -> Self {
-        Self { socket: PathBuf::from("var/station.sock") }
+        Self { socket: PathBuf::from("var/station.sock"), imu_lost_timeout_s: 30.0, stillness_timeout_s: 120.0 }
     }
 }
 
@@ -485,6 +489,8 @@ impl ControlConfig {
         if self.socket.as_os_str().len() > 107 {
             c.fail("socket", "path is longer than a Unix socket allows (107 bytes)");
         }
+        c.range("imu_lost_timeout_s", self.imu_lost_timeout_s, 1.0, 3600.0, "s");
+        c.range("stillness_timeout_s", self.stillness_timeout_s, 5.0, 3600.0, "s");
     }
 }
 

@@ -11,6 +11,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{Checker, TableConfig, TableKind};
 
+pub mod executor;
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum TurnAxis {

@@ -1,0 +1,517 @@
+//! The path executor: runs the compiled ops live, over the rate table or by
+//! prompting an operator, and checks from the data that each motion
+//! happened as asked.
+//!
+//! Time inside a dwell is IMU time (from [`ImuState::t_s`]), never the wall
+//! clock, so an accelerated simulator and a real unit run the same path.
+//! A dwell starts when the engine says the unit is still.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use nalgebra::Vector3;
+use tokio::sync::watch;
+use tokio_util::sync::CancellationToken;
+
+use station_drivers::table::{Axis, TableClient, TableError};
+
+use crate::config::Config;
+use crate::control::{Hub, Message, Progress, Prompt, RunMode};
+use crate::path::{compile, BodyAxis, Op, TurnAxis};
+
+/// What the sample loop knows, published after every batch of samples.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ImuState {
+    /// IMU time since the first sample of the run, s (unwrapped clock).
+    pub t_s: f64,
+    pub samples: u64,
+    pub lost_samples: u64,
+    /// The engine's latest stillness verdict.
+    pub still: bool,
+    /// Running sums of the raw counts since the start of the run (exact).
+    pub gyro_sum: [i64; 3],
+    pub accel_sum: [i64; 3],
+    /// The IMU link is up.
+    pub connected: bool,
+    /// How many times the link was lost so far.
+    pub outages: u64,
+}
+
+/// Something that moves the unit when an operator is prompted: the
+/// simulated operator in a dry run. A real operator needs none.
+pub trait OperatorHands: Send + Sync {
+    /// Start doing what `op` asks (a `Reorient` or a vertical `Turn`).
+    fn perform(&self, op: &Op);
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ExecError {
+    #[error(transparent)]
+    Table(#[from] TableError),
+    #[error("aborted")]
+    Aborted,
+    #[error("{0}")]
+    Imu(String),
+    #[error("step {step}: {reason}")]
+    Motion { step: usize, reason: String },
+    #[error("the path needs a rate table for `{0}`, but table.kind = \"none\"; use an operator path (steps with `up`, turns about \"vertical\")")]
+    NoTable(String),
+}
+
+/// What the run did, per turn (goes into the result's `run` map).
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct ExecReport {
+    pub turns: Vec<TurnCheck>,
+    pub dwell_restarts: u32,
+    pub outages: u64,
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct TurnCheck {
+    pub step: usize,
+    pub axis: TurnAxis,
+    pub asked_deg: f64,
+    /// From the gyro counts about the axis; `None` when the IMU data had a gap.
+    pub measured_deg: Option<f64>,
+    pub attempts: u32,
+}
+
+pub struct Executor<'a> {
+    cfg: &'a Config,
+    mode: RunMode,
+    run_id: i64,
+    table: Option<&'a mut TableClient>,
+    imu: watch::Receiver<ImuState>,
+    hub: Arc<Hub>,
+    cancel: CancellationToken,
+    hands: Option<&'a dyn OperatorHands>,
+    ops: Vec<Op>,
+    nominal_s: Vec<f64>,
+    total_s: f64,
+    op_index: usize,
+    step: usize,
+    step_name: String,
+    steps: usize,
+    activity: String,
+    /// The body-frame up direction measured in the last dwell.
+    up_body: Option<Vector3<f64>>,
+    report: ExecReport,
+    last_progress: Option<tokio::time::Instant>,
+    /// IMU time when the current op started.
+    op_t0_s: f64,
+}
+
+fn op_nominal_s(op: &Op) -> f64 {
+    crate::path::nominal_duration_s(std::slice::from_ref(op))
+}
+
+impl<'a> Executor<'a> {
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        cfg: &'a Config,
+        mode: RunMode,
+        run_id: i64,
+        table: Option<&'a mut TableClient>,
+        imu: watch::Receiver<ImuState>,
+        hub: Arc<Hub>,
+        cancel: CancellationToken,
+        hands: Option<&'a dyn OperatorHands>,
+    ) -> Self {
+        let ops = compile(&cfg.path, &cfg.table);
+        let nominal_s: Vec<f64> = ops.iter().map(op_nominal_s).collect();
+        let total_s = nominal_s.iter().sum();
+        Self {
+            cfg,
+            mode,
+            run_id,
+            table,
+            imu,
+            hub,
+            cancel,
+            hands,
+            ops,
+            nominal_s,
+            total_s,
+            op_index: 0,
+            step: 0,
+            step_name: "alignment".into(),
+            steps: cfg.path.steps.len(),
+            activity: String::new(),
+            up_body: None,
+            report: ExecReport::default(),
+            last_progress: None,
+            op_t0_s: 0.0,
+        }
+    }
+
+    /// The path's nominal IMU duration, s.
+    pub fn nominal_duration_s(&self) -> f64 {
+        self.total_s
+    }
+
+    /// Run every op. On any error the table has already been stopped.
+    pub async fn run(mut self) -> Result<ExecReport, ExecError> {
+        if let Some(t) = self.table.as_deref_mut() {
+            let axes: &[Axis] = if self.cfg.table.axes >= 2 { &[Axis::Inner, Axis::Outer] } else { &[Axis::Outer] };
+            t.prepare(axes).await?;
+        }
+        let ops = self.ops.clone();
+        let mut result = Ok(());
+        for (i, op) in ops.iter().enumerate() {
+            self.op_index = i;
+            self.op_t0_s = self.imu.borrow().t_s;
+            if self.cancel.is_cancelled() {
+                result = Err(ExecError::Aborted);
+                break;
+            }
+            if let Err(e) = self.run_op(op).await {
+                result = Err(e);
+                break;
+            }
+        }
+        if let Some(t) = self.table.as_deref_mut() {
+            t.shutdown().await;
+        }
+        self.report.outages = self.imu.borrow().outages;
+        result.map(|()| {
+            self.op_index = self.ops.len();
+            self.publish_progress(true);
+            self.report
+        })
+    }
+
+    async fn run_op(&mut self, op: &Op) -> Result<(), ExecError> {
+        match op {
+            Op::StepStart { index, name } => {
+                self.step = *index;
+                self.step_name = name.clone();
+                tracing::info!(step = index, %name, "step");
+                self.activity = "starting".into();
+                self.publish_progress(true);
+                Ok(())
+            }
+            Op::Dwell { seconds } => self.dwell(*seconds).await,
+            Op::MoveTo { axis, deg, rate_deg_s } => {
+                let ax = self.table_axis(*axis, op)?;
+                self.activity = format!("table: {} axis to {deg:.1} deg", axis_name(*axis));
+                self.publish_progress(true);
+                let cancel = self.cancel.clone();
+                let t = self.table.as_deref_mut().ok_or_else(|| ExecError::NoTable(format!("{op:?}")))?;
+                t.move_to(ax, *deg, *rate_deg_s, &cancel).await.map_err(|e| self.table_error(e))?;
+                Ok(())
+            }
+            // A vertical turn is the operator's, unless a table does the whole path.
+            Op::Turn { axis: TurnAxis::Vertical, deg, rate_deg_s }
+                if !(self.mode == RunMode::Table && self.table.is_some()) =>
+            {
+                self.operator_turn(*deg, *rate_deg_s).await
+            }
+            Op::Turn { axis, deg, rate_deg_s } => self.table_turn(*axis, *deg, *rate_deg_s).await,
+            Op::Reorient { up } => self.reorient(*up).await,
+        }
+    }
+
+    fn table_error(&self, e: TableError) -> ExecError {
+        if matches!(e, TableError::Aborted { .. }) && self.cancel.is_cancelled() {
+            ExecError::Aborted
+        } else {
+            ExecError::Table(e)
+        }
+    }
+
+    fn table_axis(&self, axis: TurnAxis, op: &Op) -> Result<Axis, ExecError> {
+        if self.table.is_none() {
+            return Err(ExecError::NoTable(format!("{op:?}")));
+        }
+        Ok(match axis {
+            TurnAxis::Inner => Axis::Inner,
+            TurnAxis::Outer | TurnAxis::Vertical => Axis::Outer,
+        })
+    }
+
+    /// The rotation axis in body axes, for the motion check.
+    fn body_axis(&self, axis: TurnAxis) -> Option<Vector3<f64>> {
+        match axis {
+            TurnAxis::Inner => Some(Vector3::from(self.cfg.table.inner_axis_body)),
+            TurnAxis::Outer | TurnAxis::Vertical => self.up_body,
+        }
+        .and_then(|v| v.try_normalize(1e-12))
+    }
+
+    /// Degrees turned about `axis_b` between two states, from the gyro
+    /// counts; `None` if the link dropped in between.
+    fn measured_deg(&self, a: &ImuState, b: &ImuState, axis_b: &Vector3<f64>) -> Option<f64> {
+        if a.outages != b.outages || !b.connected {
+            return None;
+        }
+        let w = self.cfg.imu.gyro_pulse_arcsec;
+        let d: Vector3<f64> = Vector3::from_fn(|i, _| (b.gyro_sum[i] - a.gyro_sum[i]) as f64 * w[i] / 3600.0);
+        Some(d.dot(axis_b))
+    }
+
+    async fn table_turn(&mut self, axis: TurnAxis, deg: f64, rate_deg_s: f64) -> Result<(), ExecError> {
+        let op = Op::Turn { axis, deg, rate_deg_s };
+        let ax = self.table_axis(axis, &op)?;
+        let axis_b = self.body_axis(axis);
+        let tol = 1.0 + 0.01 * deg.abs();
+        let mut attempts = 0;
+        loop {
+            attempts += 1;
+            self.activity = format!("table: turn {} {deg:+.0} deg at {rate_deg_s:.0} deg/s", axis_name(axis));
+            self.publish_progress(true);
+            let before = self.imu.borrow().clone();
+            let cancel = self.cancel.clone();
+            let t = self.table.as_deref_mut().ok_or_else(|| ExecError::NoTable(format!("{op:?}")))?;
+            t.turn(ax, deg, rate_deg_s, &cancel).await.map_err(|e| self.table_error(e))?;
+            // The angle counts once the unit is at rest again.
+            self.wait_still().await?;
+            let after = self.imu.borrow().clone();
+            let measured = axis_b.and_then(|a| self.measured_deg(&before, &after, &a));
+            self.report.turns.push(TurnCheck { step: self.step, axis, asked_deg: deg, measured_deg: measured, attempts });
+            match measured {
+                Some(m) if (m - deg).abs() > tol => {
+                    let why = format!(
+                        "the {} turn of {deg:+.1} deg measured {m:+.1} deg about the axis in the IMU data",
+                        axis_name(axis)
+                    );
+                    if attempts >= 2 {
+                        if let Some(t) = self.table.as_deref_mut() {
+                            t.safe_stop().await;
+                        }
+                        return Err(ExecError::Motion { step: self.step, reason: format!("{why}, twice; check the mounting (is the unit slipping?) and table.inner_axis_body") });
+                    }
+                    tracing::warn!("{why}: repeating the turn once");
+                    self.hub.publish(Message::error(format!("step {}: {why}; repeating the turn", self.step)));
+                }
+                None => {
+                    tracing::warn!(step = self.step, "turn not checked against the IMU data (data gap or no level reference)");
+                    return Ok(());
+                }
+                _ => return Ok(()),
+            }
+        }
+    }
+
+    async fn operator_turn(&mut self, deg: f64, rate_deg_s: f64) -> Result<(), ExecError> {
+        let axis_b = self.body_axis(TurnAxis::Vertical);
+        let tol = 10.0 + 0.05 * deg.abs();
+        let mut asked = deg;
+        let mut total_measured = 0.0;
+        let mut attempts = 0;
+        loop {
+            attempts += 1;
+            let dir = if asked >= 0.0 { "counter-clockwise" } else { "clockwise" };
+            let secs = asked.abs() / rate_deg_s.abs().max(1e-6);
+            let text = format!(
+                "step {}: turn the unit {:.0} deg {dir} (seen from above) about the vertical, at about {rate_deg_s:.0} deg/s ({secs:.0} s), then hold it still and confirm",
+                self.step + 1,
+                asked.abs()
+            );
+            self.activity = format!("operator: turn {asked:+.0} deg about the vertical");
+            let before = self.imu.borrow().clone();
+            let op = Op::Turn { axis: TurnAxis::Vertical, deg: asked, rate_deg_s };
+            self.prompt(text, &op, None, Some(asked), Some(rate_deg_s)).await?;
+            self.wait_still().await?;
+            let after = self.imu.borrow().clone();
+            let measured = axis_b.and_then(|a| self.measured_deg(&before, &after, &a));
+            self.report.turns.push(TurnCheck {
+                step: self.step,
+                axis: TurnAxis::Vertical,
+                asked_deg: asked,
+                measured_deg: measured,
+                attempts,
+            });
+            let Some(m) = measured else { return Ok(()) };
+            total_measured += m;
+            let missing = deg - total_measured;
+            if missing.abs() <= tol {
+                return Ok(());
+            }
+            if attempts >= 2 {
+                return Err(ExecError::Motion {
+                    step: self.step,
+                    reason: format!("asked for a turn of {deg:+.0} deg about the vertical, the IMU measured {total_measured:+.0} deg, also after one correction"),
+                });
+            }
+            self.hub.publish(Message::error(format!(
+                "step {}: the turn measured {m:+.0} deg, asked {deg:+.0} deg: turn {missing:+.0} deg more",
+                self.step + 1
+            )));
+            asked = missing;
+        }
+    }
+
+    async fn reorient(&mut self, up: BodyAxis) -> Result<(), ExecError> {
+        for attempt in 1..=2 {
+            let text = format!(
+                "step {}: put the unit on the leveled base with its {} face up, then hold it still and confirm",
+                self.step + 1,
+                up.name()
+            );
+            self.activity = format!("operator: {} face up", up.name());
+            self.prompt(text, &Op::Reorient { up }, Some(up.name().to_string()), None, None).await?;
+            self.wait_still().await?;
+            // Check the face from gravity over a short still window.
+            let a = self.imu.borrow().clone();
+            self.wait_imu_time(1.0).await?;
+            let b = self.imu.borrow().clone();
+            let Some(f) = self.mean_force(&a, &b) else { return Ok(()) };
+            let want = Vector3::from(up.vector());
+            let angle_deg = f.angle(&want).to_degrees();
+            if angle_deg < 20.0 {
+                return Ok(());
+            }
+            let why = format!("the unit is not {} up: its up direction is {angle_deg:.0} deg away from it", up.name());
+            if attempt == 2 {
+                return Err(ExecError::Motion { step: self.step, reason: why });
+            }
+            self.hub.publish(Message::error(format!("step {}: {why}; try again", self.step + 1)));
+        }
+        Ok(())
+    }
+
+    /// Mean specific force direction (body axes) between two states.
+    fn mean_force(&self, a: &ImuState, b: &ImuState) -> Option<Vector3<f64>> {
+        if a.outages != b.outages || b.samples <= a.samples {
+            return None;
+        }
+        let w = self.cfg.imu.accel_pulse_m_s;
+        let f: Vector3<f64> = Vector3::from_fn(|i, _| (b.accel_sum[i] - a.accel_sum[i]) as f64 * w[i]);
+        f.try_normalize(1e-12)
+    }
+
+    async fn prompt(
+        &mut self,
+        text: String,
+        op: &Op,
+        up: Option<String>,
+        turn_deg: Option<f64>,
+        rate_deg_s: Option<f64>,
+    ) -> Result<(), ExecError> {
+        let id = self.hub.next_prompt_id();
+        let prompt = Prompt { run: self.run_id, id, step: self.step, text, confirm: true, up, turn_deg, rate_deg_s };
+        self.publish_progress(true);
+        if let Some(h) = self.hands {
+            h.perform(op);
+        }
+        let hub = self.hub.clone();
+        hub.prompt_and_wait(prompt, &self.cancel).await.ok_or(ExecError::Aborted)
+    }
+
+    /// Wait for the engine's "still", then `seconds` of IMU time. A data
+    /// gap restarts the dwell (the engine re-aligns on it).
+    async fn dwell(&mut self, seconds: f64) -> Result<(), ExecError> {
+        loop {
+            self.activity = format!("dwell {seconds:.0} s (waiting for still)");
+            self.wait_still().await?;
+            self.activity = format!("dwell {seconds:.0} s");
+            let start = self.imu.borrow().clone();
+            match self.wait_imu_time(seconds).await {
+                Ok(()) => {
+                    let end = self.imu.borrow().clone();
+                    if let Some(f) = self.mean_force(&start, &end) {
+                        self.up_body = Some(f);
+                    }
+                    return Ok(());
+                }
+                Err(ExecError::Imu(why)) if self.report.dwell_restarts < 10 && !why.starts_with("no IMU") => {
+                    self.report.dwell_restarts += 1;
+                    tracing::warn!("{why}: restarting the dwell");
+                    self.hub.publish(Message::error(format!("{why}; the dwell restarts when the data is back")));
+                }
+                Err(e) => return Err(e),
+            }
+        }
+    }
+
+    /// Until the engine says still (IMU-time timeout), riding out outages.
+    async fn wait_still(&mut self) -> Result<(), ExecError> {
+        let t0 = self.imu.borrow().t_s;
+        let limit = self.cfg.control.stillness_timeout_s;
+        loop {
+            let s = self.next_state().await?;
+            if s.connected && s.still {
+                return Ok(());
+            }
+            if s.connected && s.t_s - t0 > limit {
+                return Err(ExecError::Motion {
+                    step: self.step,
+                    reason: format!("the unit did not come to rest within {limit:.0} s (control.stillness_timeout_s); is something vibrating or moving it?"),
+                });
+            }
+        }
+    }
+
+    /// Until `seconds` of IMU time have passed; an outage is an `Imu` error.
+    async fn wait_imu_time(&mut self, seconds: f64) -> Result<(), ExecError> {
+        let s0 = self.imu.borrow().clone();
+        loop {
+            let s = self.next_state().await?;
+            if s.outages != s0.outages || !s.connected {
+                return Err(ExecError::Imu("the IMU link dropped during a dwell".into()));
+            }
+            if s.t_s - s0.t_s >= seconds {
+                return Ok(());
+            }
+        }
+    }
+
+    /// The next IMU state; fails when the IMU stays silent too long.
+    async fn next_state(&mut self) -> Result<ImuState, ExecError> {
+        let timeout = Duration::from_secs_f64(self.cfg.control.imu_lost_timeout_s);
+        let cancel = self.cancel.clone();
+        let got = tokio::select! {
+            _ = cancel.cancelled() => return Err(ExecError::Aborted),
+            r = tokio::time::timeout(timeout, self.imu.changed()) => r,
+        };
+        match got {
+            Err(_) => {
+                let connected = self.imu.borrow().connected;
+                Err(ExecError::Imu(format!(
+                    "no IMU data for {:.0} s (control.imu_lost_timeout_s){}; check the IMU cable and power",
+                    timeout.as_secs_f64(),
+                    if connected { "" } else { ": the IMU port is gone" }
+                )))
+            }
+            Ok(Err(_)) => Err(ExecError::Imu("the IMU sample loop stopped".into())),
+            Ok(Ok(())) => {
+                self.publish_progress(false);
+                Ok(self.imu.borrow().clone())
+            }
+        }
+    }
+
+    fn publish_progress(&mut self, force: bool) {
+        let now = tokio::time::Instant::now();
+        if !force && self.last_progress.is_some_and(|t| now.duration_since(t) < Duration::from_millis(200)) {
+            return;
+        }
+        self.last_progress = Some(now);
+        let s = self.imu.borrow().clone();
+        let i = self.op_index.min(self.ops.len());
+        let in_op = if i < self.ops.len() { (s.t_s - self.op_t0_s).clamp(0.0, self.nominal_s[i]) } else { 0.0 };
+        let done: f64 = self.nominal_s[..i].iter().sum::<f64>() + in_op;
+        let fraction = if self.total_s > 0.0 { (done / self.total_s).clamp(0.0, 1.0) } else { 1.0 };
+        let p = Progress {
+            run: self.run_id,
+            step: self.step,
+            steps: self.steps,
+            step_name: self.step_name.clone(),
+            activity: self.activity.clone(),
+            fraction,
+            elapsed_s: s.t_s,
+            remaining_s: (self.total_s - done).max(0.0),
+            samples: s.samples,
+            lost_samples: s.lost_samples,
+        };
+        self.hub.publish(Message::Progress(p));
+    }
+}
+
+fn axis_name(a: TurnAxis) -> &'static str {
+    match a {
+        TurnAxis::Outer => "outer",
+        TurnAxis::Inner => "inner",
+        TurnAxis::Vertical => "vertical",
+    }
+}
