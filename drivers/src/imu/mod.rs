@@ -1,6 +1,10 @@
 //! The IMU as the station sees it: decoded samples, the ICD frame codec,
 //! and the serial / CAN sources and capture files that produce them.
 
+pub mod frame;
+
+pub use frame::{encode_sample, DecodeCounters, FrameDecoder};
+
 /// One inertial sample as the unit reports it (ICD section 1), before any
 /// scaling. Pulse counts are exact integers of the unit's counters.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
