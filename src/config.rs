@@ -19,7 +19,7 @@ use crate::report::SpecConfig;
 use crate::stage1::Stage1Config;
 
 /// The whole file.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
     pub site: SiteConfig,
@@ -34,25 +34,6 @@ pub struct Config {
     pub sim: SimConfig,
     pub stage1: Stage1Config,
     pub spec: SpecConfig,
-}
-
-impl Default for Config {
-    fn default() -> Self {
-        Self {
-            site: SiteConfig::default(),
-            imu: ImuConfig::default(),
-            interface: InterfaceConfig::default(),
-            table: TableConfig::default(),
-            capture: CaptureConfig::default(),
-            store: StoreConfig::default(),
-            control: ControlConfig::default(),
-            filter: FilterConfig::default(),
-            path: PathConfig::default(),
-            sim: SimConfig::default(),
-            stage1: Stage1Config::default(),
-            spec: SpecConfig::default(),
-        }
-    }
 }
 
 /// One thing wrong with a config: the key at fault and why.
