@@ -1,6 +1,8 @@
 //! The IMU as the station sees it: decoded samples, the ICD frame codec,
 //! and the serial / CAN sources and capture files that produce them.
 
+pub mod can;
+pub mod capture;
 pub mod frame;
 
 pub use frame::{encode_sample, DecodeCounters, FrameDecoder};
