@@ -89,7 +89,7 @@ fn a_corrupt_or_locked_database_gets_a_clear_error() {
     let store = Store::open(&db);
     let err = match store {
         Err(e) => e,
-        Ok(s) => s.begin(&new_run("SN1")).err().expect("an exclusive lock must block writers"),
+        Ok(s) => s.begin(&new_run("SN1")).expect_err("an exclusive lock must block writers"),
     };
     assert!(matches!(err, StoreError::Locked { .. }), "{err}");
     assert!(err.to_string().contains("locked"), "{err}");

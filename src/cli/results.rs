@@ -37,8 +37,9 @@ pub enum Command {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let cfg = super::run::load_config(args.config.as_deref())?;
-    let store = Store::open_existing(&cfg.store.database)
-        .with_context(|| format!("no run history at {} (store.database) yet: run `station run` first", cfg.store.database.display()))?;
+    let store = Store::open_existing(&cfg.store.database).with_context(|| {
+        format!("no run history at {} (store.database) yet: run `station run` first", cfg.store.database.display())
+    })?;
     match args.command {
         Command::List { json } => list(&store, json),
         Command::Show { run, json } => show(&store, run, json),

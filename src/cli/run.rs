@@ -44,7 +44,13 @@ pub fn result_table(r: &CalibrationResult) -> String {
     if let Some(g) = &r.gyro {
         let _ = writeln!(s, "  {:<28} {:>12} {:>12}", "gyro", "estimate", "1-sigma");
         for (i, ax) in ["x", "y", "z"].iter().enumerate() {
-            let _ = writeln!(s, "  {:<28} {:>12.5} {:>12.5}", format!("bias {ax} (deg/h)"), g.bias_deg_h[i], g.bias_sigma_deg_h[i]);
+            let _ = writeln!(
+                s,
+                "  {:<28} {:>12.5} {:>12.5}",
+                format!("bias {ax} (deg/h)"),
+                g.bias_deg_h[i],
+                g.bias_sigma_deg_h[i]
+            );
         }
         for (i, ax) in ["x", "y", "z"].iter().enumerate() {
             let _ = writeln!(
@@ -62,14 +68,24 @@ pub fn result_table(r: &CalibrationResult) -> String {
     }
     if let Some(a) = &r.accel {
         for (i, ax) in ["x", "y", "z"].iter().enumerate() {
-            let _ =
-                writeln!(s, "  {:<28} {:>12.3e} {:>12.3e}", format!("accel bias {ax} (m/s^2)"), a.bias_m_s2[i], a.bias_sigma_m_s2[i]);
+            let _ = writeln!(
+                s,
+                "  {:<28} {:>12.3e} {:>12.3e}",
+                format!("accel bias {ax} (m/s^2)"),
+                a.bias_m_s2[i],
+                a.bias_sigma_m_s2[i]
+            );
         }
     }
     if let Some(a) = &r.accel_stage1 {
         for (i, ax) in ["x", "y", "z"].iter().enumerate() {
-            let _ =
-                writeln!(s, "  {:<28} {:>12.3e} {:>12.3e}", format!("accel bias {ax} (m/s^2)"), a.bias_m_s2[i], a.bias_sigma_m_s2[i]);
+            let _ = writeln!(
+                s,
+                "  {:<28} {:>12.3e} {:>12.3e}",
+                format!("accel bias {ax} (m/s^2)"),
+                a.bias_m_s2[i],
+                a.bias_sigma_m_s2[i]
+            );
         }
         for (i, ax) in ["x", "y", "z"].iter().enumerate() {
             let _ = writeln!(

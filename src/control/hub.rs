@@ -122,7 +122,10 @@ impl Hub {
     }
 
     /// Pass a start/abort to the job runner and wait for its answer.
-    pub async fn command(&self, make: impl FnOnce(oneshot::Sender<Result<Status, String>>) -> ControlCommand) -> Result<Status, String> {
+    pub async fn command(
+        &self,
+        make: impl FnOnce(oneshot::Sender<Result<Status, String>>) -> ControlCommand,
+    ) -> Result<Status, String> {
         let (tx, rx) = oneshot::channel();
         self.commands.send(make(tx)).await.map_err(|_| "the station is shutting down".to_string())?;
         rx.await.map_err(|_| "the station is shutting down".to_string())?

@@ -98,7 +98,7 @@ pub struct StartRequest {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "class", rename_all = "snake_case")]
 pub enum Message {
-    Status(Status),
+    Status(Box<Status>),
     Prompt(Prompt),
     Progress(Progress),
     Estimate(Estimate),
@@ -258,7 +258,7 @@ mod tests {
         assert!(line.ends_with('\n'));
         let v: serde_json::Value = serde_json::from_str(&line).unwrap();
         assert_eq!(v["class"], "error");
-        let v: serde_json::Value = serde_json::from_str(&Message::Status(Status::default()).to_line()).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&Message::Status(Box::default()).to_line()).unwrap();
         assert_eq!(v["class"], "status");
         assert_eq!(v["state"], "idle");
     }

@@ -94,7 +94,7 @@ async fn connection(stream: UnixStream, hub: Arc<Hub>, cancel: CancellationToken
                         Err(e) => Message::error(e),
                         Ok(Request::Watch) => {
                             watch = Some(hub.subscribe());
-                            Message::Status(hub.status())
+                            Message::Status(Box::new(hub.status()))
                         }
                         Ok(req) => handle(&hub, req).await,
                     }
@@ -120,7 +120,7 @@ async fn handle(hub: &Hub, req: Request) -> Message {
         Request::Abort { reason } => hub.command(|tx| ControlCommand::Abort(reason, tx)).await,
     };
     match reply {
-        Ok(status) => Message::Status(status),
+        Ok(status) => Message::Status(Box::new(status)),
         Err(e) => Message::error(e),
     }
 }

@@ -267,7 +267,13 @@ impl<'a> Executor<'a> {
             self.wait_still().await?;
             let after = self.imu.borrow().clone();
             let measured = axis_b.and_then(|a| self.measured_deg(&before, &after, &a));
-            self.report.turns.push(TurnCheck { step: self.step, axis, asked_deg: deg, measured_deg: measured, attempts });
+            self.report.turns.push(TurnCheck {
+                step: self.step,
+                axis,
+                asked_deg: deg,
+                measured_deg: measured,
+                attempts,
+            });
             match measured {
                 Some(m) if (m - deg).abs() > tol => {
                     let why = format!(
@@ -278,13 +284,21 @@ impl<'a> Executor<'a> {
                         if let Some(t) = self.table.as_deref_mut() {
                             t.safe_stop().await;
                         }
-                        return Err(ExecError::Motion { step: self.step, reason: format!("{why}, twice; check the mounting (is the unit slipping?) and table.inner_axis_body") });
+                        return Err(ExecError::Motion {
+                            step: self.step,
+                            reason: format!(
+                                "{why}, twice; check the mounting (is the unit slipping?) and table.inner_axis_body"
+                            ),
+                        });
                     }
                     tracing::warn!("{why}: repeating the turn once");
                     self.hub.publish(Message::error(format!("step {}: {why}; repeating the turn", self.step)));
                 }
                 None => {
-                    tracing::warn!(step = self.step, "turn not checked against the IMU data (data gap or no level reference)");
+                    tracing::warn!(
+                        step = self.step,
+                        "turn not checked against the IMU data (data gap or no level reference)"
+                    );
                     return Ok(());
                 }
                 _ => return Ok(()),

@@ -38,7 +38,9 @@ const MIGRATIONS: &[&str] = &["CREATE TABLE runs (
 
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
-    #[error("cannot create the directory for the run database {path}: {source}; check store.database and the permissions")]
+    #[error(
+        "cannot create the directory for the run database {path}: {source}; check store.database and the permissions"
+    )]
     Dir { path: PathBuf, source: std::io::Error },
     #[error("run database {path} is not a station database or is damaged ({message}); move it aside and start again (the raw captures are kept and can be replayed)")]
     Corrupt { path: PathBuf, message: String },
@@ -223,7 +225,10 @@ impl Store {
             .map_err(|e| self.err(e))?;
         for id in &ids {
             self.finish(*id, &RunStatus::Interrupted, None, None)?;
-            tracing::warn!(run = id, "run was cut off (crash or power loss): marked interrupted; its capture can be replayed");
+            tracing::warn!(
+                run = id,
+                "run was cut off (crash or power loss): marked interrupted; its capture can be replayed"
+            );
         }
         Ok(ids)
     }
@@ -343,7 +348,9 @@ fn summary_from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<RunSummary> {
 fn classify(path: &Path, e: rusqlite::Error) -> StoreError {
     let path = path.to_path_buf();
     match e.sqlite_error_code() {
-        Some(ErrorCode::NotADatabase | ErrorCode::DatabaseCorrupt) => StoreError::Corrupt { path, message: e.to_string() },
+        Some(ErrorCode::NotADatabase | ErrorCode::DatabaseCorrupt) => {
+            StoreError::Corrupt { path, message: e.to_string() }
+        }
         Some(ErrorCode::DatabaseBusy | ErrorCode::DatabaseLocked) => StoreError::Locked { path },
         _ => StoreError::Sqlite { path, source: e },
     }

@@ -489,7 +489,7 @@ mod tests {
         let log = log.lock().unwrap();
         assert!(log.iter().any(|l| l == ":MODE:RATE 2"));
         assert!(log.iter().any(|l| l == ":DEM:RATE 2,-20.000000"));
-        assert_eq!(log.iter().filter(|l| l.starts_with(":DEM:POS")).last().unwrap(), ":DEM:POS 2,10.000000");
+        assert_eq!(log.iter().rfind(|l| l.starts_with(":DEM:POS")).unwrap(), ":DEM:POS 2,10.000000");
     }
 
     #[tokio::test]

@@ -61,8 +61,7 @@ impl StreamLink<tokio_serial::SerialStream> {
             .stop_bits(tokio_serial::StopBits::One);
         let port = tokio_serial::SerialStream::open(&builder).map_err(|e| TableError::Connect {
             target: device.to_string(),
-            source: std::io::Error::new(
-                std::io::ErrorKind::Other,
+            source: std::io::Error::other(
                 if matches!(e.kind, tokio_serial::ErrorKind::Io(std::io::ErrorKind::PermissionDenied)) {
                     format!("{e}; add the user to group dialout")
                 } else {
@@ -105,10 +104,12 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> LineTransport for StreamLink<S> {
     }
 }
 
+type MockHandler = dyn FnMut(&str) -> Option<String> + Send;
+
 /// In-memory link for tests: `handler(line)` gives the reply, `None` drops
 /// the link. Every line sent is recorded in [`MockLink::log`].
 pub struct MockLink {
-    handler: Box<dyn FnMut(&str) -> Option<String> + Send>,
+    handler: Box<MockHandler>,
     log: Arc<Mutex<Vec<String>>>,
     dead: bool,
 }
