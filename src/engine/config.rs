@@ -9,16 +9,100 @@ use crate::config::Checker;
 pub struct FilterConfig {
     /// Navigation / filter rate after dither stripping and decimation.
     pub nav_rate_hz: f64,
+    /// Kalman predict/update rate (the navigation runs at `nav_rate_hz`;
+    /// the transition is accumulated exactly in between).
+    pub kf_rate_hz: f64,
+    /// Coarse alignment uses up to this much of the first still dwell.
+    pub coarse_align_s: f64,
+    /// A still dwell shorter than this cannot align (wait for a longer one).
+    pub min_align_s: f64,
+    /// Zero-velocity measurement noise (1-sigma): residual real motion of a
+    /// still unit on its absorbers, and pulse quantisation.
+    pub zupt_sigma_m_s: f64,
+    /// Prior 1-sigma of the states.
+    pub prior_velocity_m_s: f64,
+    pub prior_level_arcsec: f64,
+    pub prior_heading_deg: f64,
+    pub prior_accel_bias_m_s2: f64,
+    pub prior_gyro_bias_deg_h: f64,
+    pub prior_scale_factor_ppm: f64,
+    pub prior_misalignment_arcsec: f64,
+    /// Random-walk process noise on the parameter states (slow drift over a
+    /// run), per sqrt(hour).
+    pub walk_gyro_bias_deg_h_rth: f64,
+    pub walk_accel_bias_m_s2_rth: f64,
+    pub walk_scale_factor_ppm_rth: f64,
+    pub walk_misalignment_arcsec_rth: f64,
+    /// A state whose final sigma is above this fraction of its prior is
+    /// reported as unobservable (no value).
+    pub unobservable_sigma_ratio: f64,
+    /// A path step with more lost samples than this is degraded.
+    pub degraded_lost_samples: u64,
+    /// A change of the body up-axis by more than this between still dwells
+    /// starts a new step.
+    pub step_up_change_deg: f64,
+    /// An `Estimate` event this often (IMU time).
+    pub estimate_interval_s: f64,
+    /// Passes over a recorded capture (replay): pass n+1 applies pass n's estimates.
+    pub passes: u32,
 }
 
 impl Default for FilterConfig {
     fn default() -> Self {
-        Self { nav_rate_hz: 200.0 }
+        Self {
+            nav_rate_hz: 200.0,
+            kf_rate_hz: 20.0,
+            coarse_align_s: 60.0,
+            min_align_s: 10.0,
+            zupt_sigma_m_s: 3e-4,
+            prior_velocity_m_s: 0.01,
+            prior_level_arcsec: 120.0,
+            prior_heading_deg: 2.0,
+            prior_accel_bias_m_s2: 1e-3,
+            prior_gyro_bias_deg_h: 0.5,
+            prior_scale_factor_ppm: 500.0,
+            prior_misalignment_arcsec: 300.0,
+            walk_gyro_bias_deg_h_rth: 1e-4,
+            walk_accel_bias_m_s2_rth: 1e-7,
+            walk_scale_factor_ppm_rth: 0.01,
+            walk_misalignment_arcsec_rth: 0.01,
+            unobservable_sigma_ratio: 0.2,
+            degraded_lost_samples: 5,
+            step_up_change_deg: 30.0,
+            estimate_interval_s: 1.0,
+            passes: 2,
+        }
     }
 }
 
 impl FilterConfig {
     pub fn check(&self, c: &mut Checker) {
         c.range("nav_rate_hz", self.nav_rate_hz, 10.0, 1000.0, "Hz");
+        c.range("kf_rate_hz", self.kf_rate_hz, 0.1, self.nav_rate_hz.max(0.1), "Hz (at most filter.nav_rate_hz)");
+        c.range("coarse_align_s", self.coarse_align_s, 1.0, 3600.0, "s");
+        c.range(
+            "min_align_s",
+            self.min_align_s,
+            0.5,
+            self.coarse_align_s.max(0.5),
+            "s (at most filter.coarse_align_s)",
+        );
+        c.range("zupt_sigma_m_s", self.zupt_sigma_m_s, 1e-7, 1.0, "m/s");
+        c.range("prior_velocity_m_s", self.prior_velocity_m_s, 1e-6, 10.0, "m/s");
+        c.range("prior_level_arcsec", self.prior_level_arcsec, 0.1, 36000.0, "arcsec");
+        c.range("prior_heading_deg", self.prior_heading_deg, 0.001, 30.0, "deg");
+        c.range("prior_accel_bias_m_s2", self.prior_accel_bias_m_s2, 1e-7, 1.0, "m/s^2");
+        c.range("prior_gyro_bias_deg_h", self.prior_gyro_bias_deg_h, 1e-5, 100.0, "deg/h");
+        c.range("prior_scale_factor_ppm", self.prior_scale_factor_ppm, 0.01, 1e5, "ppm");
+        c.range("prior_misalignment_arcsec", self.prior_misalignment_arcsec, 0.01, 1e5, "arcsec");
+        c.range("walk_gyro_bias_deg_h_rth", self.walk_gyro_bias_deg_h_rth, 0.0, 10.0, "deg/h/sqrt(h)");
+        c.range("walk_accel_bias_m_s2_rth", self.walk_accel_bias_m_s2_rth, 0.0, 0.1, "m/s^2/sqrt(h)");
+        c.range("walk_scale_factor_ppm_rth", self.walk_scale_factor_ppm_rth, 0.0, 1000.0, "ppm/sqrt(h)");
+        c.range("walk_misalignment_arcsec_rth", self.walk_misalignment_arcsec_rth, 0.0, 1000.0, "arcsec/sqrt(h)");
+        c.range("unobservable_sigma_ratio", self.unobservable_sigma_ratio, 1e-6, 1.0, "(fraction of the prior sigma)");
+        c.range("degraded_lost_samples", self.degraded_lost_samples as f64, 0.0, 1e9, "samples");
+        c.range("step_up_change_deg", self.step_up_change_deg, 1.0, 180.0, "deg");
+        c.range("estimate_interval_s", self.estimate_interval_s, 0.01, 3600.0, "s");
+        c.range("passes", self.passes as f64, 1.0, 10.0, "passes");
     }
 }

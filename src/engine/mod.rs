@@ -1,6 +1,237 @@
 //! The calibration engine: pure, synchronous, deterministic.
 //! Samples in, events out. No tokio, no I/O, no wall clock.
+//!
+//! Pipeline: front-end (pulses -> dither-stripped, decimated increments with
+//! a stillness verdict) -> [`nav::NavCore`] (coarse alignment, strapdown,
+//! 21-state Kalman filter with zero-velocity updates while still, closed-loop
+//! feedback) -> events and the result (ICD section 5).
 
+pub mod align;
 mod config;
+pub mod earth;
+pub mod filter;
+pub mod nav;
+mod result_build;
+pub mod strapdown;
+mod stub_frontend;
+pub mod units;
 
 pub use config::FilterConfig;
+pub use filter::model::Params;
+pub use result_build::{observability, ObservabilityRow};
+
+use station_drivers::imu::Sample;
+
+use crate::config::Config;
+use crate::result::{AccelStage1Result, CalibrationResult};
+use nav::{Inc, NavCore};
+
+#[derive(Debug, thiserror::Error)]
+pub enum EngineError {
+    #[error("engine config: {0}")]
+    Config(String),
+    #[error("the data never held still long enough to align ({0:.1} s of increments seen): a calibration needs a still dwell of at least filter.min_align_s at the start")]
+    NeverAligned(f64),
+    #[error("no samples: the capture is empty or holds no valid IMU frames")]
+    NoData,
+    #[error("reading samples for pass {pass}: {message}")]
+    Source { pass: u32, message: String },
+}
+
+/// What the engine tells its user (daemon, replay, tests), in IMU time.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event {
+    /// The stillness verdict changed.
+    Stillness {
+        t_s: f64,
+        still: bool,
+    },
+    /// Coarse alignment finished; the attitude it found.
+    Aligned {
+        t_s: f64,
+        duration_s: f64,
+        up_body: [f64; 3],
+        roll_deg: f64,
+        pitch_deg: f64,
+        yaw_deg: f64,
+    },
+    /// A new path step was found in the data (back-dated to the start of the
+    /// motion that led to it); `index` is 0-based.
+    StepBoundary {
+        t_s: f64,
+        index: usize,
+    },
+    Progress {
+        t_s: f64,
+        samples: u64,
+        lost_samples: u64,
+    },
+    /// The current estimate with 1-sigma, about once per second of IMU time.
+    Estimate {
+        t_s: f64,
+        estimate: Box<CalibrationResult>,
+    },
+    Warning {
+        t_s: f64,
+        message: String,
+    },
+}
+
+/// One pass of the engine over a stream of samples.
+pub struct Engine {
+    cfg: Config,
+    front: stub_frontend::FrontEnd,
+    incs: Vec<Inc>,
+    nav: NavCore,
+    samples: u64,
+    pass: u32,
+    passes: u32,
+    stage1_applied: bool,
+    still: bool,
+    next_progress_t_s: f64,
+}
+
+impl Engine {
+    pub fn new(cfg: &Config, stage1: Option<&AccelStage1Result>) -> Result<Engine, EngineError> {
+        Self::with_compensation(cfg, stage1, Params::default(), 1, 1)
+    }
+
+    /// A pass that starts from a known compensation (the previous pass's
+    /// estimate): pass `pass` of `passes`.
+    pub fn with_compensation(
+        cfg: &Config,
+        stage1: Option<&AccelStage1Result>,
+        comp: Params,
+        pass: u32,
+        passes: u32,
+    ) -> Result<Engine, EngineError> {
+        let issues = cfg.check();
+        if !issues.is_empty() {
+            return Err(EngineError::Config(issues.iter().map(|i| i.to_string()).collect::<Vec<_>>().join("; ")));
+        }
+        Ok(Engine {
+            cfg: cfg.clone(),
+            front: stub_frontend::FrontEnd::new(cfg, stage1)?,
+            incs: Vec::with_capacity(64),
+            nav: NavCore::new(cfg, comp),
+            samples: 0,
+            pass,
+            passes,
+            stage1_applied: stage1.is_some(),
+            still: false,
+            next_progress_t_s: f64::NAN,
+        })
+    }
+
+    pub fn push(&mut self, sample: &Sample, events: &mut Vec<Event>) {
+        self.samples += 1;
+        self.incs.clear();
+        self.front.push(sample, &mut self.incs);
+        let incs = std::mem::take(&mut self.incs);
+        self.consume(&incs, events);
+        self.incs = incs;
+    }
+
+    fn consume(&mut self, incs: &[Inc], events: &mut Vec<Event>) {
+        for inc in incs {
+            self.still = inc.still;
+            self.nav.push(inc, events);
+            if let Some((t_s, index)) = self.nav.take_boundary() {
+                events.push(Event::StepBoundary { t_s, index });
+            }
+            if self.next_progress_t_s.is_nan() {
+                self.next_progress_t_s = inc.t_s;
+            }
+            if inc.t_s >= self.next_progress_t_s {
+                self.next_progress_t_s = inc.t_s + 1.0;
+                events.push(Event::Progress {
+                    t_s: inc.t_s,
+                    samples: self.samples,
+                    lost_samples: self.nav.lost_samples,
+                });
+            }
+            if self.nav.estimate_due {
+                self.nav.estimate_due = false;
+                if self.nav.is_aligned() {
+                    let estimate = Box::new(result_build::estimate(&self.cfg, &self.nav));
+                    events.push(Event::Estimate { t_s: inc.t_s, estimate });
+                }
+            }
+        }
+    }
+
+    /// The latest stillness verdict (the path executor waits for it).
+    pub fn is_still(&self) -> bool {
+        self.still
+    }
+
+    /// The compensation (= estimate) in use now.
+    pub fn params(&self) -> Params {
+        self.nav.comp
+    }
+
+    /// End of data: flush the front-end and build this pass's result.
+    pub fn finish(mut self, events: &mut Vec<Event>) -> Result<CalibrationResult, EngineError> {
+        let (result, _) = self.finish_with_params(events)?;
+        Ok(result)
+    }
+
+    fn finish_with_params(&mut self, events: &mut Vec<Event>) -> Result<(CalibrationResult, Params), EngineError> {
+        let mut incs = Vec::new();
+        self.front.flush(&mut incs);
+        self.consume(&incs, events);
+        if self.samples == 0 {
+            return Err(EngineError::NoData);
+        }
+        if !self.nav.is_aligned() && self.nav.alignments == 0 {
+            return Err(EngineError::NeverAligned(self.nav.increments as f64 / self.cfg.filter.nav_rate_hz));
+        }
+        self.nav.finish();
+        let info = result_build::RunInfo {
+            samples: self.samples,
+            pass: self.pass,
+            passes: self.passes,
+            stage1_applied: self.stage1_applied,
+        };
+        Ok((result_build::final_result(&self.cfg, &self.nav, &info), self.nav.comp))
+    }
+}
+
+/// The multi-pass calibration over a recorded capture: pass n+1 re-reads the
+/// samples with pass n's estimates applied as compensation (the filter is
+/// linear about its estimates; iterating removes the linearisation error).
+/// `open(pass)` returns a fresh iterator over the samples each time.
+pub fn calibrate<I, E, F>(
+    cfg: &Config,
+    stage1: Option<&AccelStage1Result>,
+    passes: u32,
+    mut open: F,
+    events: &mut dyn FnMut(u32, &Event),
+) -> Result<CalibrationResult, EngineError>
+where
+    F: FnMut(u32) -> Result<I, E>,
+    I: Iterator<Item = Sample>,
+    E: std::fmt::Display,
+{
+    let passes = passes.max(1);
+    let mut comp = Params::default();
+    let mut result = None;
+    let mut buf = Vec::new();
+    for pass in 1..=passes {
+        let mut engine = Engine::with_compensation(cfg, stage1, comp, pass, passes)?;
+        let samples = open(pass).map_err(|e| EngineError::Source { pass, message: e.to_string() })?;
+        for s in samples {
+            engine.push(&s, &mut buf);
+            for e in buf.drain(..) {
+                events(pass, &e);
+            }
+        }
+        let (r, p) = engine.finish_with_params(&mut buf)?;
+        for e in buf.drain(..) {
+            events(pass, &e);
+        }
+        comp = p;
+        result = Some(r);
+    }
+    result.ok_or(EngineError::NoData)
+}

@@ -1,0 +1,460 @@
+//! The navigation core: increments in; coarse alignment, strapdown, the
+//! Kalman filter with zero-velocity updates while still, closed-loop
+//! feedback, and the step bookkeeping for observability. Pure and
+//! synchronous; the [`super::Engine`] feeds it from the front-end.
+
+use nalgebra::{Matrix3, Vector3};
+
+use super::align::CoarseAlign;
+use super::earth::Earth;
+use super::filter::kalman::Kalman;
+use super::filter::model::{Params, StateVec, TransitionAccum, DK, DV, EPS, MIS, N, NABLA, NN, PHI};
+use super::strapdown::Strapdown;
+use super::units::*;
+use super::Event;
+use crate::config::Config;
+
+/// One navigation increment, as the front-end delivers it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Inc {
+    pub t_s: f64,
+    pub dt_s: f64,
+    pub dtheta_rad: Vector3<f64>,
+    pub dv_m_s: Vector3<f64>,
+    pub still: bool,
+    pub lost_samples: u32,
+    pub gap: bool,
+    pub gyro_valid: bool,
+}
+
+/// Bookkeeping of one path step, as found in the data.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepStats {
+    pub index: usize,
+    pub t_start_s: f64,
+    pub t_end_s: f64,
+    /// The body axis that pointed up in this step's dwells.
+    pub up_body: Option<Vector3<f64>>,
+    pub var_start: StateVec,
+    pub var_end: StateVec,
+    pub lost_samples: u64,
+    pub still_s: f64,
+    pub moving_s: f64,
+}
+
+#[derive(Debug, Clone)]
+struct MotionStart {
+    t_s: f64,
+    var: StateVec,
+    lost_samples: u64,
+    still_s: f64,
+    moving_s: f64,
+}
+
+#[derive(Debug, Clone)]
+enum Mode {
+    Aligning,
+    Navigating,
+}
+
+/// Derived, SI tuning.
+#[derive(Debug, Clone)]
+struct Tuning {
+    kf_every: u32,
+    coarse_align_s: f64,
+    min_align_s: f64,
+    r_var: f64,
+    /// Process noise spectral densities per state (variance per second).
+    q_rate: StateVec,
+    p0: StateVec,
+    step_cos: f64,
+    estimate_interval_s: f64,
+}
+
+impl Tuning {
+    fn new(cfg: &Config) -> Self {
+        let f = &cfg.filter;
+        let kf_every = ((f.nav_rate_hz / f.kf_rate_hz).round() as u32).max(1);
+        let vrw = cfg.imu.vrw_ug_rthz * UG_M_S2; // m/s^2/sqrt(Hz) = m/s/sqrt(s)
+        let arw = cfg.imu.arw_deg_rth * DEG / 60.0; // rad/sqrt(s)
+        let per_h = 1.0 / 3600.0;
+        let mut q = StateVec::zeros();
+        let mut p0 = StateVec::zeros();
+        for i in 0..3 {
+            q[DV.start + i] = vrw * vrw;
+            q[PHI.start + i] = arw * arw;
+            q[NABLA.start + i] = (f.walk_accel_bias_m_s2_rth).powi(2) * per_h;
+            q[EPS.start + i] = (f.walk_gyro_bias_deg_h_rth * DEG_H).powi(2) * per_h;
+            q[DK.start + i] = (f.walk_scale_factor_ppm_rth * PPM).powi(2) * per_h;
+            p0[DV.start + i] = f.prior_velocity_m_s.powi(2);
+            p0[PHI.start + i] = (f.prior_level_arcsec * ARCSEC).powi(2);
+            p0[NABLA.start + i] = f.prior_accel_bias_m_s2.powi(2);
+            p0[EPS.start + i] = (f.prior_gyro_bias_deg_h * DEG_H).powi(2);
+            p0[DK.start + i] = (f.prior_scale_factor_ppm * PPM).powi(2);
+        }
+        p0[PHI.start + 2] = (f.prior_heading_deg * DEG).powi(2);
+        for k in 0..6 {
+            q[MIS.start + k] = (f.walk_misalignment_arcsec_rth * ARCSEC).powi(2) * per_h;
+            p0[MIS.start + k] = (f.prior_misalignment_arcsec * ARCSEC).powi(2);
+        }
+        Self {
+            kf_every,
+            coarse_align_s: f.coarse_align_s,
+            min_align_s: f.min_align_s,
+            r_var: f.zupt_sigma_m_s.powi(2),
+            q_rate: q,
+            p0,
+            step_cos: f.step_up_change_deg.to_radians().cos(),
+            estimate_interval_s: f.estimate_interval_s,
+        }
+    }
+}
+
+/// Seconds of stillness before a dwell's up-axis is trusted.
+const SETTLED_STILL_S: f64 = 1.0;
+
+#[derive(Debug, Clone)]
+pub struct NavCore {
+    earth: Earth,
+    tune: Tuning,
+    /// The sensor compensation in use (= the estimate: the error state is
+    /// fed back after every update).
+    pub comp: Params,
+    comp_inv: Matrix3<f64>,
+    mode: Mode,
+    align: CoarseAlign,
+    align_buf: Vec<Inc>,
+    pub alignments: u32,
+    sd: Option<Strapdown>,
+    pub kf: Kalman,
+    acc: TransitionAccum,
+    acc_all_still: bool,
+    pub steps: Vec<StepStats>,
+    motion_start: Option<MotionStart>,
+    was_still: bool,
+    still_run_s: f64,
+    pub last_t_s: f64,
+    pub increments: u64,
+    pub zupts: u64,
+    pub lost_samples: u64,
+    next_estimate_t_s: f64,
+    /// Emit an `Estimate` at the next opportunity.
+    pub estimate_due: bool,
+    pending_boundary: Option<(f64, usize)>,
+}
+
+impl NavCore {
+    /// `comp` is the compensation to start from (zero on a first pass, the
+    /// previous pass's estimate on the next).
+    pub fn new(cfg: &Config, comp: Params) -> Self {
+        let tune = Tuning::new(cfg);
+        let cap = (cfg.filter.coarse_align_s * cfg.filter.nav_rate_hz * 1.1) as usize + 16;
+        let kf = Kalman::new(&tune.p0);
+        let mut s = Self {
+            earth: Earth::new(&cfg.site),
+            comp,
+            comp_inv: Matrix3::identity(),
+            mode: Mode::Aligning,
+            align: CoarseAlign::default(),
+            align_buf: Vec::with_capacity(cap),
+            alignments: 0,
+            sd: None,
+            kf,
+            acc: TransitionAccum::default(),
+            acc_all_still: true,
+            steps: vec![StepStats {
+                index: 0,
+                t_start_s: f64::NAN,
+                t_end_s: f64::NAN,
+                up_body: None,
+                var_start: tune.p0,
+                var_end: tune.p0,
+                lost_samples: 0,
+                still_s: 0.0,
+                moving_s: 0.0,
+            }],
+            tune,
+            motion_start: None,
+            was_still: false,
+            still_run_s: 0.0,
+            last_t_s: f64::NAN,
+            increments: 0,
+            zupts: 0,
+            lost_samples: 0,
+            next_estimate_t_s: f64::NAN,
+            estimate_due: false,
+            pending_boundary: None,
+        };
+        s.update_comp_inv();
+        s
+    }
+
+    pub fn prior_var(&self) -> &StateVec {
+        &self.tune.p0
+    }
+
+    pub fn is_aligned(&self) -> bool {
+        matches!(self.mode, Mode::Navigating)
+    }
+
+    pub fn earth(&self) -> &Earth {
+        &self.earth
+    }
+
+    fn update_comp_inv(&mut self) {
+        let k = Matrix3::identity() + self.comp.gyro_matrix();
+        self.comp_inv = k.try_inverse().unwrap_or_else(Matrix3::identity);
+    }
+
+    fn compensate(&self, inc: &Inc) -> Inc {
+        let mut c = *inc;
+        c.dtheta_rad = self.comp_inv * (inc.dtheta_rad - self.comp.eps_rad_s * inc.dt_s);
+        c.dv_m_s = inc.dv_m_s - self.comp.nabla_m_s2 * inc.dt_s;
+        c
+    }
+
+    pub fn push(&mut self, inc: &Inc, events: &mut Vec<Event>) {
+        if !(inc.dt_s > 0.0 && inc.dt_s.is_finite()) {
+            return;
+        }
+        self.increments += 1;
+        self.last_t_s = inc.t_s;
+        if self.steps[0].t_start_s.is_nan() {
+            self.steps[0].t_start_s = inc.t_s - inc.dt_s;
+            self.next_estimate_t_s = inc.t_s + self.tune.estimate_interval_s;
+        }
+        self.lost_samples += inc.lost_samples as u64;
+        let cur = self.steps.last_mut().expect("one step");
+        cur.lost_samples += inc.lost_samples as u64;
+        if let Some(m) = self.motion_start.as_mut() {
+            m.lost_samples += inc.lost_samples as u64;
+        }
+        if inc.still != self.was_still {
+            events.push(Event::Stillness { t_s: inc.t_s, still: inc.still });
+        }
+        if inc.gap || !inc.gyro_valid {
+            if self.is_aligned() {
+                let why = if inc.gap { "a gap too long to bridge" } else { "gyro data marked invalid" };
+                events.push(Event::Warning {
+                    t_s: inc.t_s,
+                    message: format!(
+                        "{why}: navigation re-aligns at the next still dwell; parameter estimates are kept"
+                    ),
+                });
+            }
+            self.mode = Mode::Aligning;
+            self.align = CoarseAlign::default();
+            self.align_buf.clear();
+            self.acc.clear();
+            self.acc_all_still = true;
+            if !inc.gyro_valid {
+                self.track_stillness(inc, false);
+                return;
+            }
+        }
+        let c = self.compensate(inc);
+        match self.mode {
+            Mode::Aligning => {
+                if inc.still {
+                    self.align.add(&c.dtheta_rad, &c.dv_m_s, c.dt_s);
+                    self.align_buf.push(c);
+                    if self.align.duration_s >= self.tune.coarse_align_s {
+                        self.finish_alignment(events);
+                    }
+                } else if self.align.duration_s >= self.tune.min_align_s {
+                    self.finish_alignment(events);
+                    if self.is_aligned() {
+                        self.nav_step(&c, events);
+                    }
+                } else {
+                    self.align = CoarseAlign::default();
+                    self.align_buf.clear();
+                }
+            }
+            Mode::Navigating => self.nav_step(&c, events),
+        }
+        if !self.is_aligned() {
+            self.track_stillness(inc, false);
+        }
+        if inc.t_s >= self.next_estimate_t_s {
+            self.next_estimate_t_s += self.tune.estimate_interval_s
+                * ((inc.t_s - self.next_estimate_t_s) / self.tune.estimate_interval_s).floor().max(0.0)
+                + self.tune.estimate_interval_s;
+            self.estimate_due = true;
+        }
+    }
+
+    fn finish_alignment(&mut self, events: &mut Vec<Event>) {
+        let q = match self.align.solve() {
+            Ok(q) => q,
+            Err(e) => {
+                events.push(Event::Warning { t_s: self.last_t_s, message: e.to_string() });
+                self.align = CoarseAlign::default();
+                self.align_buf.clear();
+                return;
+            }
+        };
+        let t_start = self.align_buf.first().map(|i| i.t_s - i.dt_s).unwrap_or(self.last_t_s);
+        self.sd = Some(Strapdown::new(&self.earth, q));
+        if self.alignments > 0 {
+            let mut nav = [0.0; NN];
+            nav.copy_from_slice(&self.tune.p0.as_slice()[..NN]);
+            self.kf.reset_navigation(&nav);
+        }
+        self.alignments += 1;
+        self.mode = Mode::Navigating;
+        let c = q.to_rotation_matrix();
+        let up = c.matrix().row(2).transpose();
+        let (roll, pitch, yaw) = q.euler_angles();
+        events.push(Event::Aligned {
+            t_s: self.last_t_s,
+            duration_s: self.align.duration_s,
+            up_body: [up[0], up[1], up[2]],
+            roll_deg: roll.to_degrees(),
+            pitch_deg: pitch.to_degrees(),
+            yaw_deg: yaw.to_degrees(),
+        });
+        tracing::debug!(t_s = self.last_t_s, from_s = t_start, "coarse alignment done");
+        // The dwell's increments are navigated and filtered too: no data is
+        // spent on alignment alone.
+        let buf = std::mem::take(&mut self.align_buf);
+        for inc in &buf {
+            self.nav_step(inc, events);
+        }
+        self.align_buf = buf;
+        self.align_buf.clear();
+        self.align = CoarseAlign::default();
+    }
+
+    fn nav_step(&mut self, c: &Inc, events: &mut Vec<Event>) {
+        let sd = self.sd.as_mut().expect("navigating has a strapdown");
+        if c.gap {
+            sd.break_history();
+        }
+        let info = sd.update(&c.dtheta_rad, &c.dv_m_s, c.dt_s);
+        self.acc.add(&info.c_bn_mid, &c.dtheta_rad, &c.dv_m_s, c.dt_s);
+        self.acc_all_still &= c.still;
+        if self.acc.count >= self.tune.kf_every {
+            self.filter_step();
+        }
+        self.track_stillness(c, true);
+        let _ = events;
+    }
+
+    fn filter_step(&mut self) {
+        let (phi11, phi12) = self.acc.transition(&self.earth.wie_n);
+        let q = self.tune.q_rate * self.acc.dt_s;
+        self.kf.predict(&phi11, &phi12, &q);
+        if self.acc_all_still {
+            let sd = self.sd.as_mut().expect("navigating");
+            if let Some(dx) = self.kf.zupt(&sd.v_n_m_s, self.tune.r_var) {
+                self.zupts += 1;
+                let dv = Vector3::new(dx[DV.start], dx[DV.start + 1], dx[DV.start + 2]);
+                let phi = Vector3::new(dx[PHI.start], dx[PHI.start + 1], dx[PHI.start + 2]);
+                sd.correct_velocity(&dv);
+                sd.correct_attitude(&phi);
+                self.comp.add(&Params::from_state(&dx));
+                self.update_comp_inv();
+            }
+        }
+        self.acc.clear();
+        self.acc_all_still = true;
+    }
+
+    /// Step bookkeeping: a dwell whose up-axis differs from the current
+    /// step's starts a new step, back-dated to the start of the motion that
+    /// led to it.
+    fn track_stillness(&mut self, inc: &Inc, aligned: bool) {
+        let dt = inc.dt_s;
+        {
+            let cur = self.steps.last_mut().expect("one step");
+            if inc.still {
+                cur.still_s += dt;
+            } else {
+                cur.moving_s += dt;
+            }
+        }
+        if let Some(m) = self.motion_start.as_mut() {
+            if inc.still {
+                m.still_s += dt;
+            } else {
+                m.moving_s += dt;
+            }
+        }
+        if inc.still {
+            self.still_run_s += dt;
+        } else {
+            if self.was_still {
+                // still -> moving: remember where this motion began.
+                self.motion_start = Some(MotionStart {
+                    t_s: inc.t_s - dt,
+                    var: self.kf.diag(),
+                    lost_samples: inc.lost_samples as u64,
+                    still_s: 0.0,
+                    moving_s: dt,
+                });
+            }
+            self.still_run_s = 0.0;
+        }
+        self.was_still = inc.still;
+        if !(aligned && inc.still && self.still_run_s >= SETTLED_STILL_S) {
+            return;
+        }
+        let Some(sd) = self.sd.as_ref() else { return };
+        let up_now: Vector3<f64> = sd.c_bn().row(2).transpose();
+        let cur = self.steps.last_mut().expect("one step");
+        match cur.up_body {
+            None => cur.up_body = Some(up_now),
+            Some(up) if up.dot(&up_now) < self.tune.step_cos => {
+                if let Some(m) = self.motion_start.take() {
+                    cur.t_end_s = m.t_s;
+                    cur.var_end = m.var;
+                    cur.lost_samples = cur.lost_samples.saturating_sub(m.lost_samples);
+                    cur.still_s -= m.still_s;
+                    cur.moving_s -= m.moving_s;
+                    let index = cur.index + 1;
+                    self.steps.push(StepStats {
+                        index,
+                        t_start_s: m.t_s,
+                        t_end_s: f64::NAN,
+                        up_body: Some(up_now),
+                        var_start: m.var,
+                        var_end: m.var,
+                        lost_samples: m.lost_samples,
+                        still_s: m.still_s,
+                        moving_s: m.moving_s,
+                    });
+                    self.pending_boundary = Some((m.t_s, index));
+                }
+            }
+            Some(_) => {
+                // Same orientation: the motion (if any) belonged to this step.
+                self.motion_start = None;
+            }
+        }
+    }
+
+    /// Close the bookkeeping at the end of the data.
+    pub fn finish(&mut self) {
+        if self.acc.count > 0 && self.is_aligned() {
+            self.filter_step();
+        }
+        let var = self.kf.diag();
+        let t = self.last_t_s;
+        let cur = self.steps.last_mut().expect("one step");
+        cur.t_end_s = t;
+        cur.var_end = var;
+    }
+
+    pub fn take_boundary(&mut self) -> Option<(f64, usize)> {
+        self.pending_boundary.take()
+    }
+
+    pub fn sigma(&self, i: usize) -> f64 {
+        self.kf.sigma(i)
+    }
+
+    pub fn is_param(i: usize) -> bool {
+        (NN..N).contains(&i)
+    }
+}

@@ -1,0 +1,188 @@
+//! The result file (ICD section 5) from the filter: estimates, 1-sigma from
+//! `P`, and the `run` block (observability per step, lost samples, degraded
+//! steps, passes).
+
+use serde_json::{json, Map, Value};
+
+use super::filter::model::{StateVec, DK, EPS, MIS, N, NABLA, NN, STATE_NAMES};
+use super::nav::NavCore;
+use super::units::*;
+use crate::config::Config;
+use crate::result::{AccelResult, CalibrationResult, GyroResult, Misalignment, UnitIdent};
+
+pub struct RunInfo {
+    pub samples: u64,
+    pub pass: u32,
+    pub passes: u32,
+    pub stage1_applied: bool,
+}
+
+/// Result-unit factor of a state (value in SI divided by this = result unit).
+fn unit_of(i: usize) -> (f64, &'static str) {
+    if (NABLA.start..NABLA.end()).contains(&i) {
+        (1.0, "m/s^2")
+    } else if (EPS.start..EPS.end()).contains(&i) {
+        (DEG_H, "deg/h")
+    } else if (DK.start..DK.end()).contains(&i) {
+        (PPM, "ppm")
+    } else if (MIS.start..MIS.end()).contains(&i) {
+        (ARCSEC, "arcsec")
+    } else if i < 3 {
+        (1.0, "m/s")
+    } else {
+        (ARCSEC, "arcsec")
+    }
+}
+
+/// One line of the observability table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObservabilityRow {
+    pub state: &'static str,
+    pub unit: &'static str,
+    pub prior_sigma: f64,
+    pub sigma: f64,
+    pub observable: bool,
+    /// Variance reduction achieved by each step, percent of the variance at the step's start.
+    pub reduction_pct: Vec<f64>,
+}
+
+/// Per parameter state: prior and final sigma, the verdict, and what each step did.
+pub fn observability(cfg: &Config, nav: &NavCore) -> Vec<ObservabilityRow> {
+    let prior = nav.prior_var();
+    let var = nav.kf.diag();
+    (NN..N)
+        .map(|i| {
+            let (u, unit) = unit_of(i);
+            let prior_sigma = prior[i].sqrt() / u;
+            let sigma = var[i].max(0.0).sqrt() / u;
+            let reduction_pct = nav
+                .steps
+                .iter()
+                .map(|s| 100.0 * (1.0 - s.var_end[i] / s.var_start[i].max(f64::MIN_POSITIVE)))
+                .collect();
+            ObservabilityRow {
+                state: STATE_NAMES[i],
+                unit,
+                prior_sigma,
+                sigma,
+                observable: sigma <= cfg.filter.unobservable_sigma_ratio * prior_sigma,
+                reduction_pct,
+            }
+        })
+        .collect()
+}
+
+/// Estimates and sigmas; a state that `observable` says no to gets NaN
+/// (written as `null` in JSON): it is not a number the path measured.
+fn blocks(nav: &NavCore, observable: Option<&[bool]>) -> (GyroResult, AccelResult) {
+    let p = nav.comp;
+    let var: StateVec = nav.kf.diag();
+    let sig = |i: usize| var[i].max(0.0).sqrt();
+    let ok = |i: usize| observable.map_or(true, |o| o[i - NN]);
+    let val = |i: usize, v: f64| if ok(i) { v } else { f64::NAN };
+    let mut g = GyroResult::default();
+    let mut a = AccelResult::default();
+    for k in 0..3 {
+        g.bias_deg_h[k] = val(EPS.start + k, p.eps_rad_s[k] / DEG_H);
+        g.bias_sigma_deg_h[k] = sig(EPS.start + k) / DEG_H;
+        g.scale_factor_ppm[k] = val(DK.start + k, p.dk[k] / PPM);
+        g.scale_factor_sigma_ppm[k] = sig(DK.start + k) / PPM;
+        a.bias_m_s2[k] = val(NABLA.start + k, p.nabla_m_s2[k]);
+        a.bias_sigma_m_s2[k] = sig(NABLA.start + k);
+    }
+    let mut m = [0.0; 6];
+    let mut ms = [0.0; 6];
+    for k in 0..6 {
+        m[k] = val(MIS.start + k, p.mis[k] / ARCSEC);
+        ms[k] = sig(MIS.start + k) / ARCSEC;
+    }
+    g.misalignment_arcsec = Misalignment::from_array(m);
+    g.misalignment_sigma_arcsec = Misalignment::from_array(ms);
+    (g, a)
+}
+
+fn ident(cfg: &Config) -> UnitIdent {
+    UnitIdent { model: cfg.imu.model.clone(), serial_number: cfg.imu.serial_number.clone() }
+}
+
+/// The running estimate (for `Estimate` events): values and sigmas only.
+pub fn estimate(cfg: &Config, nav: &NavCore) -> CalibrationResult {
+    let mut r = CalibrationResult::new(ident(cfg));
+    let (g, a) = blocks(nav, None);
+    r.gyro = Some(g);
+    r.accel = Some(a);
+    r.run.insert("t_s".into(), json!(nav.last_t_s));
+    r.run.insert("steps_found".into(), json!(nav.steps.len()));
+    r
+}
+
+pub fn final_result(cfg: &Config, nav: &NavCore, info: &RunInfo) -> CalibrationResult {
+    let obs = observability(cfg, nav);
+    let observable: Vec<bool> = obs.iter().map(|o| o.observable).collect();
+    let mut r = CalibrationResult::new(ident(cfg));
+    let (g, a) = blocks(nav, Some(&observable));
+    r.gyro = Some(g);
+    r.accel = Some(a);
+    let mut run = Map::new();
+    run.insert("stage".into(), json!(2));
+    run.insert("pass".into(), json!(info.pass));
+    run.insert("passes".into(), json!(info.passes));
+    run.insert("stage1_applied".into(), json!(info.stage1_applied));
+    run.insert("samples".into(), json!(info.samples));
+    run.insert("lost_samples".into(), json!(nav.lost_samples));
+    run.insert("increments".into(), json!(nav.increments));
+    run.insert("zero_velocity_updates".into(), json!(nav.zupts));
+    run.insert("alignments".into(), json!(nav.alignments));
+    let limit = cfg.filter.degraded_lost_samples;
+    let mut steps = Vec::new();
+    let mut degraded = Vec::new();
+    for s in &nav.steps {
+        let is_degraded = s.lost_samples > limit;
+        if is_degraded {
+            degraded.push(json!(s.index + 1));
+        }
+        let mut red = Map::new();
+        for o in &obs {
+            red.insert(o.state.into(), json!(round6(o.reduction_pct[s.index])));
+        }
+        steps.push(json!({
+            "step": s.index + 1,
+            "t_start_s": s.t_start_s,
+            "t_end_s": s.t_end_s,
+            "up_body": s.up_body.map(|u| vec![u[0], u[1], u[2]]),
+            "still_s": s.still_s,
+            "moving_s": s.moving_s,
+            "lost_samples": s.lost_samples,
+            "degraded": is_degraded,
+            "variance_reduction_pct": Value::Object(red),
+        }));
+    }
+    run.insert("steps".into(), Value::Array(steps));
+    run.insert("degraded_steps".into(), Value::Array(degraded));
+    let mut table = Map::new();
+    let mut unobservable = Vec::new();
+    for o in &obs {
+        if !o.observable {
+            unobservable.push(json!(o.state));
+        }
+        table.insert(
+            o.state.into(),
+            json!({
+                "unit": o.unit,
+                "prior_sigma": o.prior_sigma,
+                "sigma": o.sigma,
+                "sigma_ratio": o.sigma / o.prior_sigma,
+                "observable": o.observable,
+            }),
+        );
+    }
+    run.insert("observability".into(), Value::Object(table));
+    run.insert("unobservable".into(), Value::Array(unobservable));
+    run.insert("unobservable_sigma_ratio".into(), json!(cfg.filter.unobservable_sigma_ratio));
+    r.run = run;
+    r
+}
+
+fn round6(x: f64) -> f64 {
+    (x * 1e6).round() / 1e6
+}
