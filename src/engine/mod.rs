@@ -2,5 +2,6 @@
 //! Samples in, events out. No tokio, no I/O, no wall clock.
 
 mod config;
+pub mod frontend;
 
 pub use config::FilterConfig;
