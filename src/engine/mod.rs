@@ -10,10 +10,10 @@ pub mod align;
 mod config;
 pub mod earth;
 pub mod filter;
+pub mod frontend;
 pub mod nav;
 mod result_build;
 pub mod strapdown;
-mod stub_frontend;
 pub mod units;
 
 pub use config::FilterConfig;
@@ -80,7 +80,7 @@ pub enum Event {
 /// One pass of the engine over a stream of samples.
 pub struct Engine {
     cfg: Config,
-    front: stub_frontend::FrontEnd,
+    front: frontend::FrontEnd,
     incs: Vec<Inc>,
     nav: NavCore,
     samples: u64,
@@ -111,7 +111,7 @@ impl Engine {
         }
         Ok(Engine {
             cfg: cfg.clone(),
-            front: stub_frontend::FrontEnd::new(cfg, stage1)?,
+            front: frontend::FrontEnd::new(cfg, stage1).map_err(|e| EngineError::Config(e.to_string()))?,
             incs: Vec::with_capacity(64),
             nav: NavCore::new(cfg, comp),
             samples: 0,
@@ -162,7 +162,7 @@ impl Engine {
 
     /// The latest stillness verdict (the path executor waits for it).
     pub fn is_still(&self) -> bool {
-        self.still
+        self.front.is_still()
     }
 
     /// The compensation (= estimate) in use now.

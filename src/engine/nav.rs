@@ -15,17 +15,7 @@ use super::Event;
 use crate::config::Config;
 
 /// One navigation increment, as the front-end delivers it.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Inc {
-    pub t_s: f64,
-    pub dt_s: f64,
-    pub dtheta_rad: Vector3<f64>,
-    pub dv_m_s: Vector3<f64>,
-    pub still: bool,
-    pub lost_samples: u32,
-    pub gap: bool,
-    pub gyro_valid: bool,
-}
+pub type Inc = super::frontend::NavIncrement;
 
 /// Bookkeeping of one path step, as found in the data.
 #[derive(Debug, Clone, PartialEq)]
