@@ -19,7 +19,7 @@ use crate::report::SpecConfig;
 use crate::stage1::Stage1Config;
 
 /// The whole file.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
     pub site: SiteConfig,
@@ -34,25 +34,6 @@ pub struct Config {
     pub sim: SimConfig,
     pub stage1: Stage1Config,
     pub spec: SpecConfig,
-}
-
-impl Default for Config {
-    fn default() -> Self {
-        Self {
-            site: SiteConfig::default(),
-            imu: ImuConfig::default(),
-            interface: InterfaceConfig::default(),
-            table: TableConfig::default(),
-            capture: CaptureConfig::default(),
-            store: StoreConfig::default(),
-            control: ControlConfig::default(),
-            filter: FilterConfig::default(),
-            path: PathConfig::default(),
-            sim: SimConfig::default(),
-            stage1: Stage1Config::default(),
-            spec: SpecConfig::default(),
-        }
-    }
 }
 
 /// One thing wrong with a config: the key at fault and why.
@@ -470,11 +451,15 @@ impl StoreConfig {
 pub struct ControlConfig {
     /// The control socket (newline-delimited JSON), created mode 0660.
     pub socket: PathBuf,
+    /// A run whose IMU stays disconnected (or silent) this long fails.
+    pub imu_lost_timeout_s: f64,
+    /// IMU seconds to wait for the unit to come to rest before a dwell fails.
+    pub stillness_timeout_s: f64,
 }
 
 impl Default for ControlConfig {
     fn default() -> Self {
-        Self { socket: PathBuf::from("var/station.sock") }
+        Self { socket: PathBuf::from("var/station.sock"), imu_lost_timeout_s: 30.0, stillness_timeout_s: 120.0 }
     }
 }
 
@@ -485,6 +470,8 @@ impl ControlConfig {
         if self.socket.as_os_str().len() > 107 {
             c.fail("socket", "path is longer than a Unix socket allows (107 bytes)");
         }
+        c.range("imu_lost_timeout_s", self.imu_lost_timeout_s, 1.0, 3600.0, "s");
+        c.range("stillness_timeout_s", self.stillness_timeout_s, 5.0, 3600.0, "s");
     }
 }
 
