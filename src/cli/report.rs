@@ -6,12 +6,13 @@ use std::process::ExitCode;
 use anyhow::Context;
 
 use crate::config::Config;
-use crate::report::{render, RunMeta};
+use crate::report::{render, RunMeta, SpecConfig};
 use crate::result::CalibrationResult;
+use crate::store::Store;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// A run id from the store, or a result file (RESULT.json).
+    /// A run id from the store (`station results list`), or a result file (RESULT.json).
     pub run: String,
     /// Write report.html, report.md and the plots (SVG) here
     /// (default: var/reports/<run id or file name>).
@@ -24,11 +25,7 @@ pub struct Args {
 
 /// The config named on the command line, or ./station.toml, or the defaults.
 pub fn load_config(path: Option<&Path>) -> anyhow::Result<Config> {
-    match path {
-        Some(p) => Ok(Config::load(p)?),
-        None if Path::new("station.toml").exists() => Ok(Config::load(Path::new("station.toml"))?),
-        None => Ok(Config::default()),
-    }
+    super::run::load_config(path)
 }
 
 /// Read a result file (ICD section 5).
@@ -39,31 +36,68 @@ pub fn read_result(path: &Path) -> anyhow::Result<CalibrationResult> {
     })
 }
 
-/// A result to report on: a file when `run` names one, else a run in the store.
+/// A result to report on or export: a file, or a run in the store.
 pub struct Source {
     pub result: CalibrationResult,
     pub meta: RunMeta,
+    /// The spec limits: from `--config` when given, else the run's config
+    /// snapshot in the store, else ./station.toml or the defaults.
+    pub spec: SpecConfig,
     /// For the default output directory.
     pub name: String,
 }
 
-pub fn resolve(run: &str, _cfg: &Config) -> anyhow::Result<Source> {
+/// `run` is a result file path or a run id from the store (`cfg.store.database`).
+pub fn resolve(run: &str, cfg: &Config, explicit_config: bool) -> anyhow::Result<Source> {
     let p = Path::new(run);
     if p.is_file() {
         let result = read_result(p)?;
         let mut meta = RunMeta::default();
         meta.push("Result file", p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
         let name = p.file_stem().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "result".into());
-        return Ok(Source { result, meta, name });
+        return Ok(Source { result, meta, spec: cfg.spec.clone(), name });
     }
-    anyhow::bail!(
-        "'{run}' is not a result file, and the run store is not available in this build: pass a RESULT.json path"
-    )
+    let Ok(id) = run.parse::<i64>() else {
+        anyhow::bail!("'{run}' is neither a result file nor a run id (see `station results list`)");
+    };
+    let store = Store::open_existing(&cfg.store.database).with_context(|| {
+        format!("no run history at {} (store.database): pass a result file instead", cfg.store.database.display())
+    })?;
+    let rec = store.get(id)?;
+    let Some(value) = rec.result.clone() else {
+        anyhow::bail!("run {id} has no result ({}): nothing to report; replay its capture to make one", rec.status());
+    };
+    let result: CalibrationResult =
+        serde_json::from_value(value).with_context(|| format!("run {id}'s stored result is not a station result"))?;
+    let spec = if explicit_config {
+        cfg.spec.clone()
+    } else {
+        match Config::from_toml_str(&rec.config_toml, Path::new("(the run's config snapshot)")) {
+            Ok(c) => c.spec,
+            Err(e) => {
+                tracing::warn!("run {id}: config snapshot unreadable ({e}); using the current [spec]");
+                cfg.spec.clone()
+            }
+        }
+    };
+    let s = &rec.summary;
+    let mut meta = RunMeta::default();
+    meta.push("Run id", s.id.to_string());
+    meta.push("Status", rec.status().to_string());
+    meta.push("Started", s.started.clone());
+    meta.push("Ended", s.ended.clone().unwrap_or_else(|| "-".into()));
+    meta.push("Stage", s.stage.clone());
+    meta.push("Mode", s.mode.clone());
+    meta.push("Config digest (SHA-256)", rec.config_digest.clone());
+    if let Some(c) = &rec.capture_path {
+        meta.push("Capture", c.display().to_string());
+    }
+    Ok(Source { result, meta, spec, name: format!("run-{id}") })
 }
 
 /// Write the report of `src` under `dir`; returns the HTML path and whether it passed.
-pub fn write_report(src: &Source, cfg: &Config, dir: &Path) -> anyhow::Result<(PathBuf, bool)> {
-    let report = render(&src.result, &cfg.spec, &src.meta)?;
+pub fn write_report(src: &Source, dir: &Path) -> anyhow::Result<(PathBuf, bool)> {
+    let report = render(&src.result, &src.spec, &src.meta)?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let html = dir.join("report.html");
     std::fs::write(&html, &report.html).with_context(|| format!("cannot write {}", html.display()))?;
@@ -78,9 +112,9 @@ pub fn write_report(src: &Source, cfg: &Config, dir: &Path) -> anyhow::Result<(P
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let cfg = load_config(args.config.as_deref())?;
-    let src = resolve(&args.run, &cfg)?;
+    let src = resolve(&args.run, &cfg, args.config.is_some())?;
     let dir = args.out.clone().unwrap_or_else(|| PathBuf::from("var/reports").join(&src.name));
-    let (html, passed) = write_report(&src, &cfg, &dir)?;
+    let (html, passed) = write_report(&src, &dir)?;
     println!("{}", html.display());
     println!("{}", dir.join("report.md").display());
     println!(

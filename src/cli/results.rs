@@ -33,16 +33,46 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Export a run's result: the ICD result file, a CSV (one row per
+    /// parameter) or the compensation file for the navigation computer.
+    Export {
+        /// A run id, or a result file.
+        run: String,
+        #[arg(long, value_parser = ["json", "csv", "comp"])]
+        format: String,
+        /// Write here instead of standard output.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Every calibration of a unit: a table, a trend plot per parameter
+    /// (SVG), and the parameters that moved by more than their combined
+    /// uncertainty between calibrations.
+    History {
+        /// The unit's serial number.
+        serial: String,
+        /// The history as JSON on standard output.
+        #[arg(long)]
+        json: bool,
+        /// The trend plot's file (default: var/reports/history-SERIAL.svg).
+        #[arg(long)]
+        plot: Option<PathBuf>,
+    },
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let cfg = super::run::load_config(args.config.as_deref())?;
+    if let Command::Export { run, format, out } = &args.command {
+        // A result file needs no store.
+        return export(&cfg, args.config.is_some(), run, format, out.as_deref());
+    }
     let store = Store::open_existing(&cfg.store.database).with_context(|| {
         format!("no run history at {} (store.database) yet: run `station run` first", cfg.store.database.display())
     })?;
     match args.command {
         Command::List { json } => list(&store, json),
         Command::Show { run, json } => show(&store, run, json),
+        Command::History { serial, json, plot } => history(&store, &serial, json, plot),
+        Command::Export { .. } => unreachable!("handled above"),
     }
 }
 
@@ -91,4 +121,56 @@ fn print_record(rec: &RunRecord) {
         println!();
         print!("{}", super::run::result_table(&result));
     }
+}
+
+fn export(
+    cfg: &crate::config::Config,
+    explicit_config: bool,
+    run: &str,
+    format: &str,
+    out: Option<&std::path::Path>,
+) -> anyhow::Result<ExitCode> {
+    let src = super::report::resolve(run, cfg, explicit_config)?;
+    let format: crate::export::Format = format.parse()?;
+    let text = crate::export::export(&src.result, format)?;
+    match out {
+        Some(p) => {
+            std::fs::write(p, &text).with_context(|| format!("cannot write {}", p.display()))?;
+            println!("{}", p.display());
+        }
+        None => print!("{text}"),
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn history(store: &Store, serial: &str, json: bool, plot: Option<PathBuf>) -> anyhow::Result<ExitCode> {
+    use crate::report::history::{analyse, HistoryEntry};
+    let mut entries = Vec::new();
+    for s in store.list()?.into_iter().filter(|s| s.serial_number == serial) {
+        let rec = store.get(s.id)?;
+        let Some(v) = rec.result else { continue };
+        match serde_json::from_value(v) {
+            Ok(result) => entries.push(HistoryEntry { run_id: s.id.to_string(), started: s.started.clone(), result }),
+            Err(e) => tracing::warn!(run = s.id, "stored result unreadable, left out of the history: {e}"),
+        }
+    }
+    if entries.is_empty() {
+        anyhow::bail!("no calibration of '{serial}' with a result in {}", store.path().display());
+    }
+    let h = analyse(serial, &entries);
+    let plot = plot.unwrap_or_else(|| PathBuf::from("var/reports").join(format!("history-{serial}.svg")));
+    let svg = h.trend_svg().map_err(|e| anyhow::anyhow!("drawing the trend plot: {e}"))?;
+    if let Some(dir) = plot.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    std::fs::write(&plot, svg).with_context(|| format!("cannot write {}", plot.display()))?;
+    if json {
+        let mut v = serde_json::to_value(&h)?;
+        v["plot"] = serde_json::Value::String(plot.display().to_string());
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        print!("{}", h.table());
+        println!("Trend plot: {}", plot.display());
+    }
+    Ok(ExitCode::SUCCESS)
 }

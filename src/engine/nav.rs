@@ -126,6 +126,9 @@ pub struct NavCore {
     pub last_t_s: f64,
     pub increments: u64,
     pub zupts: u64,
+    /// The velocity (ENU, m/s) the latest zero-velocity update saw: its
+    /// residual. `None` after a filter step without one (moving).
+    pub last_zupt_residual_m_s: Option<[f64; 3]>,
     pub lost_samples: u64,
     next_estimate_t_s: f64,
     /// Emit an `Estimate` at the next opportunity.
@@ -170,6 +173,7 @@ impl NavCore {
             last_t_s: f64::NAN,
             increments: 0,
             zupts: 0,
+            last_zupt_residual_m_s: None,
             lost_samples: 0,
             next_estimate_t_s: f64::NAN,
             estimate_due: false,
@@ -335,8 +339,10 @@ impl NavCore {
         let (phi11, phi12) = self.acc.transition(&self.earth.wie_n);
         let q = self.tune.q_rate * self.acc.dt_s;
         self.kf.predict(&phi11, &phi12, &q);
+        self.last_zupt_residual_m_s = None;
         if self.acc_all_still {
             let sd = self.sd.as_mut().expect("navigating");
+            self.last_zupt_residual_m_s = Some(sd.v_n_m_s.into());
             if let Some(dx) = self.kf.zupt(&sd.v_n_m_s, self.tune.r_var) {
                 self.zupts += 1;
                 let dv = Vector3::new(dx[DV.start], dx[DV.start + 1], dx[DV.start + 2]);

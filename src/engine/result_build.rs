@@ -113,6 +113,9 @@ pub fn estimate(cfg: &Config, nav: &NavCore) -> CalibrationResult {
     r.accel = Some(a);
     r.run.insert("t_s".into(), json!(nav.last_t_s));
     r.run.insert("steps_found".into(), json!(nav.steps.len()));
+    if let Some(v) = nav.last_zupt_residual_m_s {
+        r.run.insert(crate::report::convergence::RESIDUAL_KEY.into(), json!(v));
+    }
     r
 }
 

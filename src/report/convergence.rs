@@ -11,6 +11,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::engine::Event;
 use crate::result::CalibrationResult;
 
 use super::params::parameters;
@@ -18,6 +19,9 @@ use super::params::parameters;
 pub const CONVERGENCE_SCHEMA: &str = "station.convergence/1";
 /// The key under the result's `run` map.
 pub const RUN_KEY: &str = "convergence";
+/// Key of an estimate's `run` map holding the latest zero-velocity update's
+/// velocity residual (ENU, m/s), when the filter made one since the last estimate.
+pub const RESIDUAL_KEY: &str = "velocity_residual_m_s";
 /// Default number of points kept per series (at most this plus one).
 pub const DEFAULT_MAX_POINTS: usize = 600;
 
@@ -91,6 +95,29 @@ impl ConvergenceRecorder {
     fn seen_time(&mut self, t_s: f64) {
         if self.t0_s.is_none() && t_s.is_finite() {
             self.t0_s = Some(t_s);
+        }
+    }
+
+    /// Feed every engine event of the pass being recorded (the last pass of
+    /// a multi-pass replay), then [`Self::write_into`] the final result.
+    pub fn observe(&mut self, event: &Event) {
+        match event {
+            Event::Estimate { t_s, estimate } => {
+                self.observe_estimate(*t_s, estimate);
+                if let Some(v) = estimate.run.get(RESIDUAL_KEY).and_then(|v| v.as_array()) {
+                    let v: Vec<f64> = v.iter().filter_map(|x| x.as_f64()).collect();
+                    if let [e, n, u] = v[..] {
+                        self.observe_residual(*t_s, [e, n, u]);
+                    }
+                }
+            }
+            Event::StepBoundary { t_s, index } => self.observe_step(*t_s, *index),
+            Event::Stillness { t_s, .. }
+            | Event::Aligned { t_s, .. }
+            | Event::Progress { t_s, .. }
+            | Event::Warning { t_s, .. } => self.observe_time(*t_s),
+            #[allow(unreachable_patterns)]
+            _ => {}
         }
     }
 

@@ -1,0 +1,140 @@
+//! The user's commands on a run store: `station report RUN`, `station results
+//! export RUN --format ...`, `station results history SERIAL`.
+
+mod report_support;
+
+use std::path::Path;
+use std::process::Command;
+
+use station::export::{parse_csv, Compensation};
+use station::result::CalibrationResult;
+use station::store::{NewRun, RunStatus, Store};
+
+fn station(dir: &Path, args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_station")).current_dir(dir).args(args).output().expect("run station");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// A store with three calibrations of SN0001 (the third with a moved x gyro
+/// bias) and one of SN0002.
+fn setup(dir: &Path) {
+    std::fs::write(dir.join("station.toml"), "[store]\ndatabase = \"runs.db\"\n").unwrap();
+    let store = Store::open(&dir.join("runs.db")).unwrap();
+    let add = |serial: &str, r: &CalibrationResult| {
+        let id = store
+            .begin(&NewRun {
+                model: "RLG-IMU".into(),
+                serial_number: serial.into(),
+                stage: "gyro".into(),
+                mode: "table".into(),
+                config_toml: "[spec.gyro_bias_deg_h]\nmax_abs = 0.5\nmax_sigma = 0.001\n".into(),
+                config_digest: "feedbeef".into(),
+                capture_path: None,
+            })
+            .unwrap();
+        store.finish(id, &RunStatus::Completed, Some(&r.to_json_pretty()), None).unwrap();
+        // started is RFC 3339 to the millisecond: keep the runs apart.
+        std::thread::sleep(std::time::Duration::from_millis(5));
+        id
+    };
+    let a = report_support::synthetic_run(1);
+    let mut b = report_support::synthetic_run(2);
+    let mut c = report_support::synthetic_run(3);
+    // Same unit, calibration noise only: within the combined uncertainty.
+    let gb = b.gyro.as_mut().unwrap();
+    gb.bias_deg_h = a.gyro.as_ref().unwrap().bias_deg_h;
+    gb.bias_deg_h[0] += 0.004; // 0.94 combined sigma (0.003 each)
+    let gc = c.gyro.as_mut().unwrap();
+    gc.bias_deg_h = gb.bias_deg_h;
+    gc.bias_deg_h[0] += 0.02; // 4.7 combined sigma
+    for (serial, r) in [("SN0001", &a), ("SN0001", &b), ("SN0002", &a), ("SN0001", &c)] {
+        let mut r = r.clone();
+        r.imu.serial_number = serial.into();
+        add(serial, &r);
+    }
+}
+
+#[test]
+fn history_flags_the_parameter_that_moved() {
+    let dir = tempfile::tempdir().unwrap();
+    setup(dir.path());
+    let (ok, out, err) = station(dir.path(), &["results", "history", "SN0001", "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["calibrations"].as_array().unwrap().len(), 3);
+    let moves = v["moves"].as_array().unwrap();
+    let ids: Vec<&str> = moves.iter().map(|m| m["parameter"].as_str().unwrap()).collect();
+    assert!(ids.contains(&"gyro.bias.x"), "{ids:?}");
+    let m = moves.iter().find(|m| m["parameter"] == "gyro.bias.x").unwrap();
+    assert_eq!(m["from_run"], "2");
+    assert_eq!(m["to_run"], "4");
+    assert!(m["ratio"].as_f64().unwrap() > 3.0);
+    // The 0.94-sigma step between runs 1 and 2 is not flagged.
+    assert!(!moves.iter().any(|m| m["parameter"] == "gyro.bias.x" && m["to_run"] == "2"));
+    let plot = dir.path().join(v["plot"].as_str().unwrap());
+    let svg = std::fs::read_to_string(&plot).unwrap();
+    assert!(svg.contains("<svg") && svg.contains("eps_x"));
+
+    let (ok, out, err) = station(dir.path(), &["results", "history", "SN0001"]);
+    assert!(ok, "{err}");
+    assert!(out.contains("* moved") && out.contains("Trend plot:"), "{out}");
+    assert!(out.contains("3 * sqrt(sigma_a^2 + sigma_b^2)"), "the rule is stated: {out}");
+
+    let (ok, _, err) = station(dir.path(), &["results", "history", "NOPE"]);
+    assert!(!ok && err.contains("no calibration of 'NOPE'"), "{err}");
+}
+
+#[test]
+fn export_every_format_from_the_store_and_from_a_file() {
+    let dir = tempfile::tempdir().unwrap();
+    setup(dir.path());
+    let (ok, json, err) = station(dir.path(), &["results", "export", "1", "--format", "json"]);
+    assert!(ok, "{err}");
+    let r: CalibrationResult = serde_json::from_str(&json).unwrap();
+    assert_eq!(r.imu.serial_number, "SN0001");
+    std::fs::write(dir.path().join("r.json"), &json).unwrap();
+
+    let (ok, csv, err) = station(dir.path(), &["results", "export", "1", "--format", "csv"]);
+    assert!(ok, "{err}");
+    assert_eq!(parse_csv(&csv).unwrap().len(), 15);
+
+    let (ok, out, err) = station(dir.path(), &["results", "export", "r.json", "--format", "comp", "--out", "u.comp"]);
+    assert!(ok, "{err}");
+    assert!(out.contains("u.comp"));
+    let comp = Compensation::parse(&std::fs::read_to_string(dir.path().join("u.comp")).unwrap()).unwrap();
+    assert_eq!(comp, Compensation::from_result(&r).unwrap());
+
+    let (ok, _, err) = station(dir.path(), &["results", "export", "99", "--format", "csv"]);
+    assert!(!ok && err.contains("99"), "{err}");
+    let (ok, _, _) = station(dir.path(), &["results", "export", "1", "--format", "xml"]);
+    assert!(!ok);
+}
+
+#[test]
+fn report_of_a_stored_run_uses_its_config_snapshot() {
+    let dir = tempfile::tempdir().unwrap();
+    setup(dir.path());
+    let (ok, out, err) = station(dir.path(), &["report", "2", "--out", "rep"]);
+    assert!(ok, "{err}");
+    assert!(out.contains("rep/report.html"), "{out}");
+    let html = std::fs::read_to_string(dir.path().join("rep/report.html")).unwrap();
+    // The snapshot's spec asks for 0.001 deg/h: the 0.003 deg/h biases fail.
+    assert_eq!(html.matches("<td>FAIL (sigma)</td>").count(), 3);
+    assert!(html.contains("feedbeef") && html.contains("<td>Run id</td><td>2</td>"));
+    assert!(out.contains("FAIL"));
+    let md = std::fs::read_to_string(dir.path().join("rep/report.md")).unwrap();
+    assert!(md.contains("![Figure 1"));
+    assert!(dir.path().join("rep/gyro_bias.svg").exists());
+
+    // A result file with the current config's (default) spec passes.
+    let (ok, json, _) = station(dir.path(), &["results", "export", "2", "--format", "json"]);
+    assert!(ok);
+    std::fs::write(dir.path().join("two.json"), json).unwrap();
+    let (ok, out, err) = station(dir.path(), &["report", "two.json"]);
+    assert!(ok, "{err}");
+    assert!(out.contains("var/reports/two/report.html") && out.contains("PASS"), "{out}");
+}
