@@ -10,6 +10,7 @@ pub mod engine;
 pub mod path;
 pub mod report;
 pub mod result;
+pub mod simrun;
 pub mod stage1;
 
 pub use station_drivers as drivers;

@@ -1,0 +1,378 @@
+//! The simulated IMU: true increments from the motion, then the unit's
+//! errors, noise, dither, absorbers, temperature and pulse quantisation.
+//!
+//! Truth per sample `[t0, t1]`:
+//! - angle: the body's rotation relative to inertial space over the sample,
+//!   from the attitudes at its ends: `dtheta = log(C_b^n(t0)^T exp([w_ie^n] dt) C_b^n(t1))`
+//!   (the navigation frame turns with the Earth at `w_ie^n`). Within one
+//!   0.5 ms sample the rate's direction barely turns, so this equals the
+//!   integral of `w_ib^b` to far below the resolution of calibration.
+//! - velocity: `integral of f^b dt`, `f^b = C_n^b (a^n + 2 w_ie^n x v^n - g^n)`, by
+//!   Simpson's rule on the sample's ends and middle.
+
+use nalgebra::{Matrix3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+
+use super::config::SimConfig;
+use super::world::{exp_so3, log_so3, Site, ARCSEC_RAD, DEG_RAD, G0_M_S2};
+use crate::imu::{status, Sample};
+
+/// Where the mount (the table top the absorbers sit on) is at time `t_s`:
+/// its attitude `C_m^n` (equal to the body attitude with the absorbers at
+/// rest), and the velocity and acceleration of its rotation centre relative
+/// to the Earth (zero on a table; an operator lifts the unit).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    pub c_m_n: Matrix3<f64>,
+    pub vel_n_m_s: Vector3<f64>,
+    pub accel_n_m_s2: Vector3<f64>,
+}
+
+impl Pose {
+    pub fn still(c_m_n: Matrix3<f64>) -> Self {
+        Self { c_m_n, vel_n_m_s: Vector3::zeros(), accel_n_m_s2: Vector3::zeros() }
+    }
+}
+
+/// A motion the IMU can follow. `pose` is called with non-decreasing times
+/// (and, with a lever arm, up to 0.2 ms either side of them).
+pub trait Motion {
+    fn pose(&self, t_s: f64) -> Pose;
+}
+
+impl<F: Fn(f64) -> Pose> Motion for F {
+    fn pose(&self, t_s: f64) -> Pose {
+        self(t_s)
+    }
+}
+
+/// The unit's nominal data (from `[imu]`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImuNominal {
+    pub sample_rate_hz: f64,
+    pub gyro_pulse_arcsec: [f64; 3],
+    pub accel_pulse_m_s: [f64; 3],
+}
+
+impl Default for ImuNominal {
+    fn default() -> Self {
+        Self { sample_rate_hz: 2000.0, gyro_pulse_arcsec: [0.9; 3], accel_pulse_m_s: [1.0e-5; 3] }
+    }
+}
+
+/// The error-free increments of the last sample and the true attitude.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TruthIncrement {
+    /// Rotation of the body relative to inertial space over the sample, body axes.
+    pub dtheta_rad: Vector3<f64>,
+    /// Integral of specific force over the sample, body axes.
+    pub dv_m_s: Vector3<f64>,
+    /// True body attitude at the end of the sample.
+    pub c_b_n: Matrix3<f64>,
+}
+
+/// Angular vibration on the absorbers: per axis a resonator driven by white
+/// noise, as an AR(2) process on a half-sample grid.
+#[derive(Debug, Clone)]
+struct Vibration {
+    a1: f64,
+    a2: f64,
+    b: f64,
+    x: [Vector3<f64>; 2],
+}
+
+impl Vibration {
+    fn new(resonance_hz: f64, damping: f64, rms_rad: f64, h_s: f64) -> Self {
+        let wn = std::f64::consts::TAU * resonance_hz;
+        let z = damping.min(0.999);
+        let r = (-z * wn * h_s).exp();
+        let wd = wn * (1.0 - z * z).sqrt();
+        let a1 = 2.0 * r * (wd * h_s).cos();
+        let a2 = -r * r;
+        // Stationary variance of x = a1 x' + a2 x'' + b w is
+        // b^2 (1 - a2) / ((1 + a2)((1 - a2)^2 - a1^2)).
+        let gain = (1.0 - a2) / ((1.0 + a2) * ((1.0 - a2).powi(2) - a1 * a1));
+        let b = rms_rad / gain.sqrt();
+        Self { a1, a2, b, x: [Vector3::zeros(); 2] }
+    }
+
+    fn next(&mut self, rng: &mut ChaCha8Rng) -> Vector3<f64> {
+        let w = Vector3::new(rng.sample(StandardNormal), rng.sample(StandardNormal), rng.sample(StandardNormal));
+        let x = self.x[1] * self.a1 + self.x[0] * self.a2 + w * self.b;
+        self.x = [self.x[1], x];
+        x
+    }
+}
+
+/// Finite-difference step for the lever-arm kinematics.
+const LEVER_H_S: f64 = 2.0e-4;
+
+pub struct SimImu {
+    site: Site,
+    nominal: ImuNominal,
+    dt_s: f64,
+    k: u64,
+    gyros_on: bool,
+    rigid: bool,
+    lever_m: Vector3<f64>,
+    g_n: Vector3<f64>,
+    w_ie_n: Vector3<f64>,
+    /// `exp([w_ie^n] dt)`: the navigation frame's turn over one sample.
+    earth_turn: Matrix3<f64>,
+    gyro_m: Matrix3<f64>,
+    gyro_bias_rad_s: Vector3<f64>,
+    arw_rad: f64,
+    gm_sigma_rad_s: f64,
+    gm_phi: f64,
+    gm_rad_s: Vector3<f64>,
+    bias_temp_rad_s_per_c: f64,
+    accel_m: Matrix3<f64>,
+    accel_bias_m_s2: Vector3<f64>,
+    vrw_m_s: f64,
+    dither_amp_rad: [f64; 3],
+    dither_hz: [f64; 3],
+    dither_phase: [f64; 3],
+    dither_prev_rad: [f64; 3],
+    deflection_rad_per_m_s2: f64,
+    vibration: Option<Vibration>,
+    temp: (f64, f64, f64),
+    gyro_rem: [f64; 3],
+    accel_rem: [f64; 3],
+    rng: ChaCha8Rng,
+    /// Body attitude and specific force at the start of the next sample.
+    prev: Option<(Matrix3<f64>, Vector3<f64>)>,
+    last: TruthIncrement,
+}
+
+impl SimImu {
+    pub fn new(cfg: &SimConfig, site: Site, nominal: ImuNominal) -> Self {
+        let dt_s = 1.0 / nominal.sample_rate_hz;
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        let g = &cfg.gyro;
+        let dk = Matrix3::from_diagonal(&Vector3::from(g.scale_factor_ppm).map(|p| p * 1e-6));
+        let gyro_m = Matrix3::identity() + dk + g.misalignment_arcsec.to_matrix() * ARCSEC_RAD;
+        let deg_h = DEG_RAD / 3600.0;
+        let a = &cfg.accel;
+        let (accel_m, mut accel_bias) = if a.stage1_errors {
+            let dka = Matrix3::from_diagonal(&Vector3::from(a.scale_factor_ppm).map(|p| p * 1e-6));
+            (Matrix3::identity() + dka + a.misalignment_arcsec.to_matrix() * ARCSEC_RAD, Vector3::from(a.bias_m_s2))
+        } else {
+            (Matrix3::identity(), Vector3::zeros())
+        };
+        if cfg.gyros_on {
+            accel_bias += Vector3::from(a.turn_on_bias_m_s2);
+        }
+        let w_ie_n = site.earth_rate_n();
+        let gm_sigma = g.bias_instability_deg_h * deg_h;
+        let gm_rad_s = if gm_sigma > 0.0 {
+            Vector3::new(rng.sample(StandardNormal), rng.sample(StandardNormal), rng.sample(StandardNormal)) * gm_sigma
+        } else {
+            Vector3::zeros()
+        };
+        let dither_phase = [0; 3].map(|_| rng.gen_range(0.0..std::f64::consts::TAU));
+        let dither_amp_rad = cfg.dither.amplitude_arcsec.map(|a| a * ARCSEC_RAD);
+        let b = &cfg.absorber;
+        let mut vibration = (!cfg.rigid_mount && b.vibration_rms_arcsec > 0.0)
+            .then(|| Vibration::new(b.resonance_hz, b.damping, b.vibration_rms_arcsec * ARCSEC_RAD, dt_s / 2.0));
+        if let Some(v) = vibration.as_mut() {
+            // Start in the stationary state: many resonance decay times.
+            let n = (20.0 / (b.damping * b.resonance_hz) / dt_s) as usize + 100;
+            for _ in 0..n {
+                v.next(&mut rng);
+            }
+        }
+        let t = &cfg.temperature;
+        let mut imu = Self {
+            site,
+            nominal,
+            dt_s,
+            k: 0,
+            gyros_on: cfg.gyros_on,
+            rigid: cfg.rigid_mount,
+            lever_m: Vector3::from(cfg.lever_arm_m),
+            g_n: site.gravity_n(),
+            w_ie_n,
+            earth_turn: exp_so3(&(w_ie_n * dt_s)),
+            gyro_m,
+            gyro_bias_rad_s: Vector3::from(g.bias_deg_h) * deg_h,
+            arw_rad: g.arw_deg_rth * DEG_RAD / 60.0 * dt_s.sqrt(),
+            gm_sigma_rad_s: gm_sigma,
+            gm_phi: (-dt_s / g.bias_instability_tau_s).exp(),
+            gm_rad_s,
+            bias_temp_rad_s_per_c: g.bias_temp_coeff_deg_h_per_c * deg_h,
+            accel_m,
+            accel_bias_m_s2: accel_bias,
+            vrw_m_s: a.vrw_ug_rthz * 1e-6 * G0_M_S2 * dt_s.sqrt(),
+            dither_amp_rad,
+            dither_hz: cfg.dither.frequency_hz,
+            dither_phase,
+            dither_prev_rad: [0.0; 3],
+            deflection_rad_per_m_s2: if cfg.rigid_mount {
+                0.0
+            } else {
+                b.deflection_arcsec_per_g * ARCSEC_RAD / site.gravity_m_s2
+            },
+            vibration,
+            temp: (t.start_c, t.rise_c, t.time_constant_s),
+            gyro_rem: [0.0; 3],
+            accel_rem: [0.0; 3],
+            rng,
+            prev: None,
+            last: TruthIncrement { dtheta_rad: Vector3::zeros(), dv_m_s: Vector3::zeros(), c_b_n: Matrix3::identity() },
+        };
+        imu.dither_prev_rad = [0, 1, 2].map(|i| imu.dither_angle(i, 0.0));
+        imu
+    }
+
+    pub fn sample_interval_s(&self) -> f64 {
+        self.dt_s
+    }
+
+    /// IMU time at the end of the last sample produced.
+    pub fn time_s(&self) -> f64 {
+        self.k as f64 * self.dt_s
+    }
+
+    /// Samples produced so far.
+    pub fn samples(&self) -> u64 {
+        self.k
+    }
+
+    pub fn site(&self) -> &Site {
+        &self.site
+    }
+
+    /// The error-free truth of the last sample.
+    pub fn last_truth(&self) -> &TruthIncrement {
+        &self.last
+    }
+
+    /// Remaining fraction of a pulse not yet output, per channel (|r| <= 0.5).
+    pub fn quantisation_residue(&self) -> ([f64; 3], [f64; 3]) {
+        (self.gyro_rem, self.accel_rem)
+    }
+
+    /// The dither angle of gyro `i` at time `t_s`, rad.
+    pub fn dither_angle(&self, i: usize, t_s: f64) -> f64 {
+        // Phase from the fractional cycle count keeps precision over hours.
+        let cycles = (self.dither_hz[i] * t_s).rem_euclid(1.0);
+        self.dither_amp_rad[i] * (std::f64::consts::TAU * cycles + self.dither_phase[i]).sin()
+    }
+
+    pub fn temperature_c(&self, t_s: f64) -> f64 {
+        let (start, rise, tau) = self.temp;
+        start + rise * (1.0 - (-t_s / tau).exp())
+    }
+
+    /// Body attitude and specific force (body axes) at `t_s`, with the
+    /// absorber rotation `delta` (rad, body axes) from vibration.
+    fn body_state<M: Motion>(&self, m: &M, t_s: f64, vib: Vector3<f64>) -> (Matrix3<f64>, Vector3<f64>) {
+        let p = m.pose(t_s);
+        let mut accel_n = p.accel_n_m_s2;
+        let mut vel_n = p.vel_n_m_s;
+        if self.lever_m != Vector3::zeros() {
+            // The IMU centre is offset from the rotation centre by the lever
+            // arm fixed in the mount: differentiate its position numerically.
+            let h = LEVER_H_S;
+            let r0 = m.pose(t_s - h).c_m_n * self.lever_m;
+            let r1 = p.c_m_n * self.lever_m;
+            let r2 = m.pose(t_s + h).c_m_n * self.lever_m;
+            accel_n += (r2 - 2.0 * r1 + r0) / (h * h);
+            vel_n += (r2 - r0) / (2.0 * h);
+        }
+        let c_b_n = if self.rigid {
+            p.c_m_n
+        } else {
+            // Static sag toward the lateral gravity load (mass centre above
+            // the mounts along +z), plus the vibration.
+            let g_m = p.c_m_n.transpose() * self.g_n;
+            let sag = Vector3::z().cross(&g_m) * self.deflection_rad_per_m_s2;
+            p.c_m_n * exp_so3(&(sag + vib))
+        };
+        let f_n = accel_n + 2.0 * self.w_ie_n.cross(&vel_n) - self.g_n;
+        (c_b_n, c_b_n.transpose() * f_n)
+    }
+
+    fn next_vibration(&mut self) -> Vector3<f64> {
+        match self.vibration.as_mut() {
+            Some(v) => v.next(&mut self.rng),
+            None => Vector3::zeros(),
+        }
+    }
+
+    fn normal3(&mut self) -> Vector3<f64> {
+        Vector3::new(self.rng.sample(StandardNormal), self.rng.sample(StandardNormal), self.rng.sample(StandardNormal))
+    }
+
+    /// Produce the next sample, following `motion`.
+    pub fn step<M: Motion>(&mut self, motion: &M) -> Sample {
+        let dt = self.dt_s;
+        let t0 = self.k as f64 * dt;
+        let t1 = (self.k + 1) as f64 * dt;
+        let tm = 0.5 * (t0 + t1);
+        let (c0, f0) = match self.prev {
+            Some(p) => p,
+            None => {
+                let v = self.vibration.as_ref().map_or(Vector3::zeros(), |v| v.x[1]);
+                self.body_state(motion, t0, v)
+            }
+        };
+        let vm = self.next_vibration();
+        let (_, fm) = self.body_state(motion, tm, vm);
+        let v1 = self.next_vibration();
+        let (c1, f1) = self.body_state(motion, t1, v1);
+        self.prev = Some((c1, f1));
+
+        let dtheta = log_so3(&(c0.transpose() * self.earth_turn * c1));
+        let dv = (f0 + fm * 4.0 + f1) * (dt / 6.0);
+        self.last = TruthIncrement { dtheta_rad: dtheta, dv_m_s: dv, c_b_n: c1 };
+
+        let temp_c = self.temperature_c(t1);
+        let mut gyro_counts = [0i32; 3];
+        let mut st = status::ACCELS_VALID;
+        if self.gyros_on {
+            st = status::NOMINAL;
+            if self.gm_sigma_rad_s > 0.0 {
+                let q = self.gm_sigma_rad_s * (1.0 - self.gm_phi * self.gm_phi).sqrt();
+                self.gm_rad_s = self.gm_rad_s * self.gm_phi + self.normal3() * q;
+            }
+            let bias =
+                self.gyro_bias_rad_s + self.gm_rad_s + Vector3::repeat(self.bias_temp_rad_s_per_c * (temp_c - self.temp.0));
+            let noise = self.normal3() * self.arw_rad;
+            let meas = self.gyro_m * dtheta + bias * dt + noise;
+            for i in 0..3 {
+                let d = self.dither_angle(i, t1);
+                let inc = meas[i] + (d - self.dither_prev_rad[i]);
+                self.dither_prev_rad[i] = d;
+                gyro_counts[i] = quantise(&mut self.gyro_rem[i], inc / (self.nominal.gyro_pulse_arcsec[i] * ARCSEC_RAD));
+            }
+        }
+        let noise = self.normal3() * self.vrw_m_s;
+        let meas = self.accel_m * dv + self.accel_bias_m_s2 * dt + noise;
+        let mut accel_counts = [0i32; 3];
+        for i in 0..3 {
+            accel_counts[i] = quantise(&mut self.accel_rem[i], meas[i] / self.nominal.accel_pulse_m_s[i]);
+        }
+        self.k += 1;
+        let t_us = ((self.k as f64 * 1e6 / self.nominal.sample_rate_hz).round() as u64 & 0xFFFF_FFFF) as u32;
+        Sample {
+            seq: ((self.k - 1) & 0xFFFF) as u16,
+            t_us,
+            gyro_counts,
+            accel_counts,
+            temp_centi_c: (temp_c * 100.0).round().clamp(i16::MIN as f64, i16::MAX as f64) as i16,
+            status: st,
+        }
+    }
+}
+
+/// Whole pulses out, the fraction carried: the sum of the output never
+/// differs from the sum of the input by more than half a pulse.
+fn quantise(rem: &mut f64, pulses: f64) -> i32 {
+    let v = *rem + pulses;
+    let n = v.round().clamp(i32::MIN as f64, i32::MAX as f64);
+    *rem = v - n;
+    n as i32
+}
