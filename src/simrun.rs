@@ -101,7 +101,7 @@ pub fn truth(cfg: &Config) -> CalibrationResult {
 
 /// The motion of a whole path, laid out in time.
 pub enum PathMotion {
-    Table(station_drivers::sim::timeline::TableTimeline),
+    Table(Box<station_drivers::sim::timeline::TableTimeline>),
     Operator(station_drivers::sim::timeline::OperatorTimeline),
 }
 
@@ -147,7 +147,7 @@ pub fn lay_out(cfg: &Config) -> Result<(PathMotion, Vec<StillDwell>, Vec<StepMar
         }
         let (tl, dwells, steps) = b.finish();
         let d = tl.duration_s;
-        Ok((PathMotion::Table(tl), dwells, steps, d))
+        Ok((PathMotion::Table(Box::new(tl)), dwells, steps, d))
     }
 }
 
@@ -162,7 +162,7 @@ pub fn simulate(cfg: &Config, sink: &mut dyn FnMut(&Sample)) -> Result<SimRun, S
     let mut imu = SimImu::new(&cfg.sim, site(&cfg.site), imu_nominal(&cfg.imu));
     let n = (duration_s * cfg.imu.sample_rate_hz).ceil() as u64;
     let dropped = match &motion {
-        PathMotion::Table(m) => run_samples(&mut imu, m, n, &cfg.sim, sink),
+        PathMotion::Table(m) => run_samples(&mut imu, m.as_ref(), n, &cfg.sim, sink),
         PathMotion::Operator(m) => run_samples(&mut imu, m, n, &cfg.sim, sink),
     };
     Ok(SimRun { truth: truth(cfg), dwells, steps, samples: n, dropped_samples: dropped, duration_s })

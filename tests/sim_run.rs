@@ -1,3 +1,4 @@
+#![allow(clippy::field_reassign_with_default, clippy::needless_range_loop)]
 //! `station::simrun::simulate` on the configured paths.
 
 use station::config::{Config, TableKind};

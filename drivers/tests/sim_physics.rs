@@ -1,3 +1,4 @@
+#![allow(clippy::field_reassign_with_default, clippy::needless_range_loop)]
 //! The simulator's physics against closed forms (issue 3, "Done when").
 
 use nalgebra::{Matrix3, Vector3};
@@ -130,7 +131,11 @@ fn static_unit_sees_gravity_and_earth_rate() {
     }
 }
 
-fn quiet_table(cfg: &SimConfig, geometry: TableGeometry, build: impl FnOnce(&mut TableTimelineBuilder)) -> TableTimeline {
+fn quiet_table(
+    cfg: &SimConfig,
+    geometry: TableGeometry,
+    build: impl FnOnce(&mut TableTimelineBuilder),
+) -> TableTimeline {
     let mut b = TableTimelineBuilder::new(geometry, cfg);
     build(&mut b);
     b.finish().0
@@ -175,11 +180,7 @@ fn constant_rate_turn_integrates_to_360_times_scale_factor_plus_bias() {
     }
     let want = m * theta + eps * dur;
     for i in 0..3 {
-        assert!(
-            (th[i] - want[i]).abs() < 0.01 * ARCSEC_RAD,
-            "gyro {i}: {} arcsec off",
-            (th[i] - want[i]) / ARCSEC_RAD
-        );
+        assert!((th[i] - want[i]).abs() < 0.01 * ARCSEC_RAD, "gyro {i}: {} arcsec off", (th[i] - want[i]) / ARCSEC_RAD);
     }
 }
 
@@ -208,10 +209,9 @@ fn dither_sums_to_zero_over_whole_periods() {
     let (ra, rb) = (a.quantisation_residue().0, b.quantisation_residue().0);
     for i in 0..3 {
         // The counts carry the dither: per-sample increments up to 2 A sin(pi f dt).
-        let want_peak = 2.0
-            * with.dither.amplitude_arcsec[i]
-            * (std::f64::consts::PI * with.dither.frequency_hz[i] / 2000.0).sin()
-            / 0.9;
+        let want_peak =
+            2.0 * with.dither.amplitude_arcsec[i] * (std::f64::consts::PI * with.dither.frequency_hz[i] / 2000.0).sin()
+                / 0.9;
         assert!((peak[i] as f64) > 0.9 * want_peak, "gyro {i}: peak {} vs {want_peak}", peak[i]);
         let diff = (sa[i] as f64 + ra[i]) - (sb[i] as f64 + rb[i]);
         assert!(diff.abs() < 1e-6, "gyro {i}: dither left {diff} pulses");

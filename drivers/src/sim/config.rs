@@ -326,7 +326,10 @@ impl SimConfig {
             c.range("faults.vanish_at_s", v, 0.0, 1.0e6, "s");
         }
         c.range("faults.vanish_for_s", f.vanish_for_s, 0.0, 3600.0, "s");
-        for (key, n) in [("faults.table_fault_on_move", f.table_fault_on_move), ("faults.table_stall_on_move", f.table_stall_on_move)] {
+        for (key, n) in [
+            ("faults.table_fault_on_move", f.table_fault_on_move),
+            ("faults.table_stall_on_move", f.table_stall_on_move),
+        ] {
             if n == Some(0) {
                 c.fail(key, "moves are counted from 1".into());
             }

@@ -338,15 +338,17 @@ impl SimImu {
                 let q = self.gm_sigma_rad_s * (1.0 - self.gm_phi * self.gm_phi).sqrt();
                 self.gm_rad_s = self.gm_rad_s * self.gm_phi + self.normal3() * q;
             }
-            let bias =
-                self.gyro_bias_rad_s + self.gm_rad_s + Vector3::repeat(self.bias_temp_rad_s_per_c * (temp_c - self.temp.0));
+            let bias = self.gyro_bias_rad_s
+                + self.gm_rad_s
+                + Vector3::repeat(self.bias_temp_rad_s_per_c * (temp_c - self.temp.0));
             let noise = self.normal3() * self.arw_rad;
             let meas = self.gyro_m * dtheta + bias * dt + noise;
             for i in 0..3 {
                 let d = self.dither_angle(i, t1);
                 let inc = meas[i] + (d - self.dither_prev_rad[i]);
                 self.dither_prev_rad[i] = d;
-                gyro_counts[i] = quantise(&mut self.gyro_rem[i], inc / (self.nominal.gyro_pulse_arcsec[i] * ARCSEC_RAD));
+                gyro_counts[i] =
+                    quantise(&mut self.gyro_rem[i], inc / (self.nominal.gyro_pulse_arcsec[i] * ARCSEC_RAD));
             }
         }
         let noise = self.normal3() * self.vrw_m_s;

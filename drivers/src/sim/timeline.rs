@@ -103,8 +103,8 @@ pub struct TableKinematics {
 
 impl TableKinematics {
     pub fn new(geometry: TableGeometry, cfg: &SimConfig) -> Self {
-        let error = (cfg.table.attitude_error_arcsec > 0.0)
-            .then(|| TableError::new(cfg.table.attitude_error_arcsec, cfg.seed));
+        let error =
+            (cfg.table.attitude_error_arcsec > 0.0).then(|| TableError::new(cfg.table.attitude_error_arcsec, cfg.seed));
         Self { geometry, error }
     }
 
@@ -239,7 +239,8 @@ impl TableTimelineBuilder {
         let u = Vector3::from(up_b).normalize();
         let a = Vector3::from(self.tl.kin.geometry.inner_axis_body).normalize();
         let inner_b = if a.dot(&u).abs() < 0.5 { a } else { face_up_attitude(up_b).row(1).transpose() };
-        let g = TableGeometry { inner_axis_body: inner_b.into(), up_body_at_zero: up_b, ..self.tl.kin.geometry.clone() };
+        let g =
+            TableGeometry { inner_axis_body: inner_b.into(), up_body_at_zero: up_b, ..self.tl.kin.geometry.clone() };
         let c0 = g.c0();
         let t1 = t0 + self.reorient_s * self.rng.gen_range(0.8..1.2);
         let c_after = self.tl.kin.attitude(&c0, self.inner_deg, self.outer_deg);
