@@ -12,6 +12,7 @@ pub mod export;
 pub mod path;
 pub mod report;
 pub mod result;
+pub mod simrun;
 pub mod stage1;
 pub mod store;
 
