@@ -42,6 +42,12 @@ fn json_unobservable_null_reads_back_as_nan() {
     assert!(text.contains("null"), "{text}");
     let back: CalibrationResult = serde_json::from_str(&text).unwrap();
     assert!(back.gyro.unwrap().scale_factor_ppm[0].is_nan());
+    // No compensation file from a result with a hole in it; the CSV leaves the field empty.
+    let err = export(&r, Format::Comp).unwrap_err().to_string();
+    assert!(err.contains("dk_x") && err.contains("unobservable"), "{err}");
+    let rows = parse_csv(&export(&r, Format::Csv).unwrap()).unwrap();
+    assert_eq!(rows[3].value, None);
+    assert_eq!(rows[3].key, "x");
 }
 
 #[test]

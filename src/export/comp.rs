@@ -64,6 +64,12 @@ fn invert(k: Matrix3<f64>, triad: &'static str) -> Result<Matrix3<f64>, ExportEr
 
 impl Compensation {
     pub fn from_result(r: &CalibrationResult) -> Result<Self, ExportError> {
+        // A navigation computer must not load a guess: refuse, naming them.
+        let missing: Vec<String> =
+            crate::report::params::parameters(r).iter().filter(|p| !p.value.is_finite()).map(|p| p.symbol()).collect();
+        if !missing.is_empty() {
+            return Err(ExportError::Unobservable(missing.join(", ")));
+        }
         let gyro = match &r.gyro {
             Some(g) => Some(Triad {
                 matrix: invert(k_matrix(&g.scale_factor_ppm, &g.misalignment_arcsec), "gyro")?,

@@ -76,7 +76,7 @@ fn draw_panel<DB: DrawingBackend>(
         .axis_desc_style((FONT, 11))
         .x_labels(6)
         .y_labels(5)
-        .y_label_formatter(&|y| fmt_tick(*y))
+        .y_label_formatter(&|y| fmt_tick(snap_zero(*y, hi - lo)))
         .draw()
         .map_err(draw_err)?;
     let clamp = |y: f64| y.clamp(lo, hi);
@@ -104,6 +104,15 @@ fn draw_panel<DB: DrawingBackend>(
         chart.draw_series(std::iter::once(PathElement::new(vec![(x, lo), (x, hi)], STEP))).map_err(draw_err)?;
     }
     Ok(())
+}
+
+/// A tick a rounding error away from zero is zero (not `-2.78e-17`).
+fn snap_zero(y: f64, span: f64) -> f64 {
+    if y.abs() < 1e-9 * span.abs() {
+        0.0
+    } else {
+        y
+    }
 }
 
 /// Short tick labels: at most 4 significant digits.
@@ -268,7 +277,7 @@ pub fn trend_figure(panels: &[TrendPanel], cols: usize) -> Result<String, String
                 .axis_desc_style((FONT, 11))
                 .x_labels(n.min(10))
                 .x_label_formatter(&|x| format!("{x:.0}"))
-                .y_label_formatter(&|y| fmt_tick(*y))
+                .y_label_formatter(&|y| fmt_tick(snap_zero(*y, hi - lo)))
                 .draw()
                 .map_err(draw_err)?;
             for (i, (v, s, moved)) in p.points.iter().enumerate() {
