@@ -12,12 +12,14 @@ pub mod earth;
 pub mod filter;
 pub mod frontend;
 pub mod nav;
+mod plan;
 mod result_build;
 pub mod strapdown;
 pub mod units;
 
 pub use config::FilterConfig;
 pub use filter::model::Params;
+pub use plan::{predict_sigmas, Prediction};
 pub use result_build::{observability, ObservabilityRow};
 
 use station_drivers::imu::Sample;

@@ -1,0 +1,178 @@
+//! Covariance-only analysis of a path (`station path check`, the accuracy
+//! tests' reference): the filter's propagate/update driven by the ideal
+//! motion of the path with the configured noise, no data. The same
+//! [`NavCore`] runs as on real data, fed with perfect increments.
+
+use nalgebra::{Matrix3, Rotation3, Unit, UnitQuaternion, Vector3};
+
+use super::nav::{Inc, NavCore};
+use super::result_build::{self, ObservabilityRow, RunInfo};
+use super::{EngineError, Event, Params};
+use crate::config::{Config, TableKind};
+use crate::path::{compile, BodyAxis, Op, TurnAxis};
+use crate::result::CalibrationResult;
+
+/// What a path is predicted to give.
+#[derive(Debug, Clone)]
+pub struct Prediction {
+    /// Zero estimates with the predicted 1-sigma, and the `run` block
+    /// (observability per step).
+    pub result: CalibrationResult,
+    pub observability: Vec<ObservabilityRow>,
+    /// Nominal duration of the path's motion, s.
+    pub duration_s: f64,
+    pub steps_found: usize,
+}
+
+/// The attitude generator for a path, table or operator.
+struct Motion {
+    up_n: Vector3<f64>,
+    north_n: Vector3<f64>,
+    c0: Matrix3<f64>,
+    outer: f64,
+    inner: f64,
+    /// Operator mode: the attitude itself.
+    c_op: Matrix3<f64>,
+    table: bool,
+}
+
+impl Motion {
+    fn c_bn(&self) -> Matrix3<f64> {
+        if self.table {
+            let r_out = Rotation3::from_axis_angle(&Unit::new_normalize(self.up_n), self.outer);
+            let r_in = Rotation3::from_axis_angle(&Unit::new_normalize(self.north_n), self.inner);
+            r_out.matrix() * r_in.matrix() * self.c0
+        } else {
+            self.c_op
+        }
+    }
+}
+
+fn operator_attitude(up: BodyAxis) -> Matrix3<f64> {
+    // The named face up, heading such that another body axis points north.
+    let u = Vector3::from(up.vector());
+    let n = if u.x.abs() > 0.5 { Vector3::y() } else { Vector3::x() };
+    let e = n.cross(&u);
+    Matrix3::from_rows(&[e.transpose(), n.transpose(), u.transpose()])
+}
+
+/// Run the filter's covariance over the ideal motion of `cfg.path`.
+pub fn predict_sigmas(cfg: &Config) -> Result<Prediction, EngineError> {
+    let issues = cfg.check();
+    if !issues.is_empty() {
+        return Err(EngineError::Config(issues.iter().map(|i| i.to_string()).collect::<Vec<_>>().join("; ")));
+    }
+    let ops = compile(&cfg.path, &cfg.table);
+    let mut nav = NavCore::new(cfg, Params::default());
+    let earth = *nav.earth();
+    let dt = 1.0 / cfg.filter.nav_rate_hz;
+    // The data's stillness verdict needs quiet on both sides of an increment.
+    let margin_s = cfg.filter.still_margin_s + 2.0 * cfg.filter.still_subwindow_s;
+    let t = &cfg.table;
+    let north_b = Vector3::from(t.inner_axis_body).normalize();
+    let up_b = Vector3::from(t.up_body_at_zero).normalize();
+    let east_b = north_b.cross(&up_b);
+    let mut m = Motion {
+        up_n: Vector3::z(),
+        north_n: Vector3::y(),
+        c0: Matrix3::from_rows(&[east_b.transpose(), north_b.transpose(), up_b.transpose()]),
+        outer: 0.0,
+        inner: 0.0,
+        c_op: operator_attitude(BodyAxis::PlusZ),
+        table: cfg.table.kind != TableKind::None,
+    };
+    let mut events: Vec<Event> = Vec::new();
+    let mut time_s = 0.0;
+    let mut emit = |nav: &mut NavCore, c_prev: &Matrix3<f64>, c_next: &Matrix3<f64>, still: bool, time_s: &mut f64| {
+        // Body rate relative to n from the attitude change, plus Earth rate.
+        let rel = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(c_prev.transpose() * c_next))
+            .scaled_axis();
+        let c_mid = c_prev * Rotation3::from_scaled_axis(rel * 0.5).matrix();
+        let dtheta = rel + c_mid.transpose() * earth.wie_n * dt;
+        let dv = c_mid.transpose() * (-earth.g_n) * dt;
+        *time_s += dt;
+        let inc = Inc {
+            t_s: *time_s,
+            dt_s: dt,
+            dtheta_rad: dtheta,
+            dv_m_s: dv,
+            still,
+            lost_samples: 0,
+            gap: false,
+            gyro_valid: true,
+        };
+        nav.push(&inc, &mut events);
+        events.clear();
+    };
+    let mut motion_s = 0.0;
+    for op in &ops {
+        match op {
+            Op::Dwell { seconds } => {
+                let n = (seconds / dt).round() as usize;
+                let c = m.c_bn();
+                for k in 0..n {
+                    let tk = k as f64 * dt;
+                    let still = tk >= margin_s && tk + margin_s <= *seconds;
+                    emit(&mut nav, &c, &c, still, &mut time_s);
+                }
+                motion_s += seconds;
+            }
+            Op::MoveTo { axis, deg, rate_deg_s } | Op::Turn { axis, deg, rate_deg_s } => {
+                let delta_deg = match op {
+                    Op::MoveTo { .. } => {
+                        let cur = if *axis == TurnAxis::Inner { m.inner } else { m.outer }.to_degrees();
+                        let mut d = (deg - cur) % 360.0;
+                        if d > 180.0 {
+                            d -= 360.0;
+                        }
+                        if d < -180.0 {
+                            d += 360.0;
+                        }
+                        d
+                    }
+                    _ => *deg,
+                };
+                let dur = delta_deg.abs() / rate_deg_s.abs().max(1e-9);
+                let n = (dur / dt).ceil().max(1.0) as usize;
+                let step = delta_deg.to_radians() / n as f64;
+                for _ in 0..n {
+                    let c_prev = m.c_bn();
+                    match axis {
+                        TurnAxis::Inner => m.inner += step,
+                        TurnAxis::Outer => m.outer += step,
+                        TurnAxis::Vertical => {
+                            m.c_op = Rotation3::from_axis_angle(&Vector3::z_axis(), step).matrix() * m.c_op;
+                        }
+                    }
+                    emit(&mut nav, &c_prev, &m.c_bn(), false, &mut time_s);
+                }
+                motion_s += n as f64 * dt;
+            }
+            Op::Reorient { up } => {
+                // A hand re-mount: a smooth turn taking the current attitude
+                // to the new one over the nominal 30 s.
+                let target = operator_attitude(*up);
+                let rel = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(target * m.c_op.transpose()))
+                    .scaled_axis();
+                let n = (30.0 / dt) as usize;
+                for _ in 0..n {
+                    let c_prev = m.c_bn();
+                    m.c_op = Rotation3::from_scaled_axis(rel / n as f64).matrix() * m.c_op;
+                    emit(&mut nav, &c_prev, &m.c_bn(), false, &mut time_s);
+                }
+                m.c_op = target;
+                motion_s += 30.0;
+            }
+            Op::StepStart { .. } => {}
+        }
+    }
+    if nav.alignments == 0 {
+        return Err(EngineError::NeverAligned(time_s));
+    }
+    nav.finish();
+    let info = RunInfo { samples: 0, pass: 1, passes: 1, stage1_applied: false };
+    let mut result = result_build::final_result(cfg, &nav, &info);
+    result.run.insert("prediction".into(), serde_json::json!(true));
+    let observability = result_build::observability(cfg, &nav);
+    Ok(Prediction { result, observability, duration_s: motion_s, steps_found: nav.steps.len() })
+}
