@@ -22,6 +22,8 @@ pub struct Prediction {
     /// Nominal duration of the path's motion, s.
     pub duration_s: f64,
     pub steps_found: usize,
+    /// The final covariance (SI, state order of `filter::model`).
+    pub covariance: super::filter::model::Cov,
 }
 
 /// The attitude generator for a path, table or operator.
@@ -48,10 +50,20 @@ impl Motion {
     }
 }
 
+/// The table mount `C_0` (rows: body directions of East, North, Up at zero angles).
+fn mount(inner_b: Vector3<f64>, up_b: Vector3<f64>) -> Matrix3<f64> {
+    let a = inner_b.normalize();
+    let u = (up_b - a * a.dot(&up_b)).normalize();
+    let e = a.cross(&u);
+    Matrix3::from_rows(&[e.transpose(), a.transpose(), u.transpose()])
+}
+
 fn operator_attitude(up: BodyAxis) -> Matrix3<f64> {
-    // The named face up, heading such that another body axis points north.
+    // The named face up, the next body axis (x -> y -> z -> x) north.
     let u = Vector3::from(up.vector());
-    let n = if u.x.abs() > 0.5 { Vector3::y() } else { Vector3::x() };
+    let k = (0..3).max_by(|&a, &b| u[a].abs().total_cmp(&u[b].abs())).unwrap_or(2);
+    let mut n = Vector3::zeros();
+    n[(k + 1) % 3] = 1.0;
     let e = n.cross(&u);
     Matrix3::from_rows(&[e.transpose(), n.transpose(), u.transpose()])
 }
@@ -69,13 +81,11 @@ pub fn predict_sigmas(cfg: &Config) -> Result<Prediction, EngineError> {
     // The data's stillness verdict needs quiet on both sides of an increment.
     let margin_s = cfg.filter.still_margin_s + 2.0 * cfg.filter.still_subwindow_s;
     let t = &cfg.table;
-    let north_b = Vector3::from(t.inner_axis_body).normalize();
-    let up_b = Vector3::from(t.up_body_at_zero).normalize();
-    let east_b = north_b.cross(&up_b);
+    let inner_b0 = Vector3::from(t.inner_axis_body).normalize();
     let mut m = Motion {
         up_n: Vector3::z(),
         north_n: Vector3::y(),
-        c0: Matrix3::from_rows(&[east_b.transpose(), north_b.transpose(), up_b.transpose()]),
+        c0: mount(inner_b0, Vector3::from(t.up_body_at_zero)),
         outer: 0.0,
         inner: 0.0,
         c_op: operator_attitude(BodyAxis::PlusZ),
@@ -150,15 +160,31 @@ pub fn predict_sigmas(cfg: &Config) -> Result<Prediction, EngineError> {
             }
             Op::Reorient { up } => {
                 // A hand re-mount: a smooth turn taking the current attitude
-                // to the new one over the nominal 30 s.
-                let target = operator_attitude(*up);
-                let rel = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(target * m.c_op.transpose()))
+                // to the new one over the nominal 30 s. On a table the unit
+                // is re-mounted with `up` along the table's up at zero and,
+                // when the old inner axis is too close to `up`, another body
+                // axis along the inner axis (as the simulator does).
+                let start = m.c_bn();
+                let target = if m.table {
+                    let u = Vector3::from(up.vector());
+                    let inner_b = if inner_b0.dot(&u).abs() < 0.5 {
+                        inner_b0
+                    } else {
+                        operator_attitude(*up).row(1).transpose()
+                    };
+                    m.c0 = mount(inner_b, u);
+                    m.c_bn()
+                } else {
+                    operator_attitude(*up)
+                };
+                let rel = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(target * start.transpose()))
                     .scaled_axis();
                 let n = (30.0 / dt) as usize;
+                let mut c = start;
                 for _ in 0..n {
-                    let c_prev = m.c_bn();
-                    m.c_op = Rotation3::from_scaled_axis(rel / n as f64).matrix() * m.c_op;
-                    emit(&mut nav, &c_prev, &m.c_bn(), false, &mut time_s);
+                    let c_next = Rotation3::from_scaled_axis(rel / n as f64).matrix() * c;
+                    emit(&mut nav, &c, &c_next, false, &mut time_s);
+                    c = c_next;
                 }
                 m.c_op = target;
                 motion_s += 30.0;
@@ -174,5 +200,5 @@ pub fn predict_sigmas(cfg: &Config) -> Result<Prediction, EngineError> {
     let mut result = result_build::final_result(cfg, &nav, &info);
     result.run.insert("prediction".into(), serde_json::json!(true));
     let observability = result_build::observability(cfg, &nav);
-    Ok(Prediction { result, observability, duration_s: motion_s, steps_found: nav.steps.len() })
+    Ok(Prediction { result, observability, duration_s: motion_s, steps_found: nav.steps.len(), covariance: nav.kf.p })
 }
