@@ -26,10 +26,3 @@ fn default_table_path_observes_every_state() {
     assert!(p.observability.iter().all(|o| o.observable));
     assert!(p.duration_s < 1800.0);
 }
-
-#[test]
-fn debug_dump() {
-    let cfg = Config::default();
-    let p = predict_sigmas(&cfg).unwrap();
-    eprintln!("{}", serde_json::to_string_pretty(&p.result.run).unwrap().lines().take(60).collect::<Vec<_>>().join("\n"));
-}

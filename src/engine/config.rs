@@ -61,8 +61,8 @@ pub struct FilterConfig {
     pub unobservable_sigma_ratio: f64,
     /// A path step with more lost samples than this is degraded.
     pub degraded_lost_samples: u64,
-    /// A change of the body up-axis by more than this between still dwells
-    /// starts a new step.
+    /// A change of the body up-axis line by more than this between still
+    /// dwells starts a new step (up -> -up, a half turn, does not).
     pub step_up_change_deg: f64,
     /// An `Estimate` event this often (IMU time).
     pub estimate_interval_s: f64,

@@ -395,7 +395,8 @@ impl NavCore {
         let cur = self.steps.last_mut().expect("one step");
         match cur.up_body {
             None => cur.up_body = Some(up_now),
-            Some(up) if up.dot(&up_now) < self.tune.step_cos => {
+            // A half turn about a horizontal axis (up -> -up) stays in the step.
+            Some(up) if up.dot(&up_now).abs() < self.tune.step_cos => {
                 if let Some(m) = self.motion_start.take() {
                     cur.t_end_s = m.t_s;
                     cur.var_end = m.var;

@@ -167,18 +167,16 @@ pub fn predict_sigmas(cfg: &Config) -> Result<Prediction, EngineError> {
                 let start = m.c_bn();
                 let target = if m.table {
                     let u = Vector3::from(up.vector());
-                    let inner_b = if inner_b0.dot(&u).abs() < 0.5 {
-                        inner_b0
-                    } else {
-                        operator_attitude(*up).row(1).transpose()
-                    };
+                    let inner_b =
+                        if inner_b0.dot(&u).abs() < 0.5 { inner_b0 } else { operator_attitude(*up).row(1).transpose() };
                     m.c0 = mount(inner_b, u);
                     m.c_bn()
                 } else {
                     operator_attitude(*up)
                 };
-                let rel = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(target * start.transpose()))
-                    .scaled_axis();
+                let rel =
+                    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(target * start.transpose()))
+                        .scaled_axis();
                 let n = (30.0 / dt) as usize;
                 let mut c = start;
                 for _ in 0..n {

@@ -236,55 +236,76 @@ fn table_step(name: &str, inner_deg: f64, outer_deg: f64, settle_s: f64, turns: 
     Step { name: name.into(), inner_deg: Some(inner_deg), outer_deg: Some(outer_deg), up: None, settle_s, turns }
 }
 
-/// The default six-step path for the default two-axis table (inner axis at
-/// 45 deg between body x and y, z up at zero). Steps follow METHOD.md.
+fn remount_step(name: &str, up: BodyAxis, settle_s: f64, turns: Vec<Turn>) -> Step {
+    Step { name: name.into(), inner_deg: Some(0.0), outer_deg: Some(0.0), up: Some(up), settle_s, turns }
+}
+
+/// Half turns there and back, each followed by a dwell: a half turn keeps
+/// the error of the axes perpendicular to the turn (a full turn cancels it),
+/// and the dwell between lets the filter see the tilt it left.
+fn half_turns(axis: TurnAxis, n: usize, rate_deg_s: f64, dwell_s: f64) -> Vec<Turn> {
+    let mut v: Vec<Turn> = (0..n).map(|_| turn(axis, 180.0, rate_deg_s, dwell_s)).collect();
+    v.extend((0..n).map(|_| turn(axis, -180.0, rate_deg_s, dwell_s)));
+    v
+}
+
+/// Half turns plus a long multi-revolution turn each way about a horizontal
+/// axis: the revolutions multiply that axis's scale-factor error into a tilt.
+fn horizontal_turns(revolutions_deg: f64, dwell_s: f64) -> Vec<Turn> {
+    let mut v = half_turns(TurnAxis::Inner, 2, 30.0, dwell_s);
+    v.push(turn(TurnAxis::Inner, revolutions_deg, 50.0, dwell_s));
+    v.push(turn(TurnAxis::Inner, -revolutions_deg, 50.0, dwell_s));
+    v
+}
+
+/// The default path for the default two-axis table (inner axis at 45 deg
+/// between body x and y, z up at zero), after METHOD.md, tuned with the
+/// covariance analysis (`station path check`).
+///
+/// Why two re-mounts: with the outer axis vertical and the inner axis fixed
+/// in the body (direction `a`), the gyro error `c (I - a a^T)` (equal scale
+/// factors on the two axes across `a`, `M_xy = M_yx = -c a_x a_y`, ...) only
+/// ever shows as heading error: turns about `a` do not see it, and turns
+/// about the vertical see it along the vertical. No path of table moves
+/// alone observes it; a re-mount with another face up (another body axis
+/// along the inner axis) does. Turns are half turns (see `half_turns`), and
+/// each mount ends with multi-revolution turns about its horizontal axis.
 pub fn default_table_path() -> PathConfig {
-    use TurnAxis::{Inner, Outer};
+    use BodyAxis::{PlusX, PlusY};
+    use TurnAxis::Outer;
+    let dwell = 15.0;
+    let revs = 3780.0; // 10.5 revolutions: ends upside down, like a half turn
     PathConfig {
-        name: "six-step lab path (two-axis table)".into(),
-        align_s: 120.0,
+        name: "six-step lab path (two-axis table, two re-mounts)".into(),
+        align_s: 60.0,
         steps: vec![
             table_step(
-                "1: Z up, turns about the vertical Z (two-position alignment)",
+                "1: Z up, half turns about the vertical Z (two-position alignment)",
                 0.0,
                 0.0,
-                30.0,
-                vec![turn(Outer, 180.0, 20.0, 40.0), turn(Outer, 180.0, 20.0, 40.0), turn(Outer, -360.0, 20.0, 40.0)],
+                dwell,
+                half_turns(Outer, 2, 30.0, dwell),
             ),
             table_step(
-                "2: inner at 90 deg, turns about the vertical",
+                "2: inner at 90 deg (the x-y diagonal up), half turns about the vertical",
                 90.0,
                 0.0,
-                30.0,
-                vec![turn(Outer, 180.0, 20.0, 40.0), turn(Outer, -360.0, 20.0, 40.0)],
+                dwell,
+                half_turns(Outer, 2, 30.0, dwell),
             ),
-            table_step(
-                "3: inner at -90 deg, turns about the vertical",
-                -90.0,
-                0.0,
-                30.0,
-                vec![turn(Outer, 180.0, 20.0, 40.0), turn(Outer, -360.0, 20.0, 40.0)],
+            table_step("3: Z up, turns about the horizontal inner axis", 0.0, 0.0, dwell, horizontal_turns(revs, dwell)),
+            remount_step(
+                "4: re-mount X up (body y on the inner axis), half turns about the vertical X",
+                PlusX,
+                dwell,
+                half_turns(Outer, 2, 30.0, dwell),
             ),
-            table_step(
-                "4: turns about the horizontal inner axis",
-                0.0,
-                0.0,
-                30.0,
-                vec![turn(Inner, 360.0, 20.0, 30.0), turn(Inner, -360.0, 20.0, 30.0)],
-            ),
-            table_step(
-                "5: inner at 45 deg, turns about the vertical",
-                45.0,
-                90.0,
-                30.0,
-                vec![turn(Outer, 360.0, 20.0, 30.0), turn(Outer, -360.0, 20.0, 30.0)],
-            ),
-            table_step(
-                "6: heading 90 deg, turns about the horizontal inner axis",
-                0.0,
-                90.0,
-                30.0,
-                vec![turn(Inner, 360.0, 20.0, 30.0), turn(Inner, -360.0, 20.0, 30.0)],
+            table_step("5: X up, turns about the horizontal inner axis (body y)", 0.0, 0.0, dwell, horizontal_turns(revs, dwell)),
+            remount_step(
+                "6: re-mount Y up (body z on the inner axis), half turns about the vertical Y, then about the inner axis",
+                PlusY,
+                dwell,
+                [half_turns(Outer, 2, 30.0, dwell), horizontal_turns(revs, dwell)].concat(),
             ),
         ],
     }
