@@ -6,10 +6,13 @@
 
 pub mod cli;
 pub mod config;
+pub mod control;
 pub mod engine;
 pub mod path;
 pub mod report;
 pub mod result;
+pub mod simrun;
 pub mod stage1;
+pub mod store;
 
 pub use station_drivers as drivers;
