@@ -22,6 +22,7 @@ pub mod estimator;
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 use station_drivers::imu::{status, Sample};
+use station_drivers::sim::StillDwell;
 
 pub use config::{default_positions, position_label, Stage1Config, Stage1PositionSpec};
 pub use estimator::{FitError, Measurement, PositionReport};
@@ -80,19 +81,7 @@ pub enum Stage1Error {
 
 /// WGS-84 normal gravity (ICD section 4) unless the site gives a measured one.
 pub fn site_gravity_m_s2(site: &SiteConfig) -> f64 {
-    if let Some(g) = site.gravity_m_s2 {
-        return g;
-    }
-    const GE: f64 = 9.780_325_335_9;
-    const K: f64 = 0.001_931_852_652_41;
-    const E2: f64 = 0.006_694_379_990_13;
-    const A: f64 = 6_378_137.0;
-    const F: f64 = 1.0 / 298.257_223_563;
-    const M: f64 = 0.003_449_786_506_84;
-    let s2 = site.latitude_deg.to_radians().sin().powi(2);
-    let g0 = GE * (1.0 + K * s2) / (1.0 - E2 * s2).sqrt();
-    let h = site.height_m;
-    g0 * (1.0 - 2.0 * h / A * (1.0 + F + M - 2.0 * F * s2) + 3.0 * h * h / (A * A))
+    crate::engine::earth::Earth::new(site).gravity_m_s2
 }
 
 /// `C_0` of a mount: body to navigation at both table angles zero.
@@ -404,4 +393,34 @@ pub fn run_config(cfg: &Config) -> Config {
     let mut c = cfg.clone();
     c.path = cfg.stage1.path();
     c
+}
+
+/// [`run_config`] with the simulated station set up for stage 1: bolted
+/// rigidly to the table, gyros off.
+pub fn sim_config(cfg: &Config) -> Config {
+    let mut c = run_config(cfg);
+    c.sim.rigid_mount = true;
+    c.sim.gyros_on = false;
+    c
+}
+
+/// The positions of a simulated (or executed) stage-1 run from its still
+/// dwells: one per path step (the initial settling dwell is not a position),
+/// with the table-reported attitude.
+pub fn positions_from_dwells(dwells: &[StillDwell]) -> Vec<Stage1Position> {
+    dwells
+        .iter()
+        .filter_map(|d| {
+            let step = d.step?;
+            let c = d.c_b_n_reported?;
+            Some(Stage1Position {
+                label: format!("P{:02}", step + 1),
+                t_start_s: d.t_start_s,
+                t_end_s: d.t_end_s,
+                c_b_n: c,
+                inner_deg: d.inner_deg,
+                outer_deg: d.outer_deg,
+            })
+        })
+        .collect()
 }
