@@ -1,10 +1,132 @@
 //! `station sim`: the simulated station: offline captures and mock devices.
+//!
+//! - `station sim --config FILE --out CAPTURE.bin [--truth TRUTH.json]` runs
+//!   the configured path offline at full speed and writes a serial capture
+//!   (ICD section 1 frames, plus its sidecar) and the true parameters.
+//! - `station sim serve [--config FILE]` serves the mock IMU on a pty and the
+//!   simulated rate table on loopback TCP and a pty, until Ctrl-C.
 
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-#[derive(Debug, clap::Args)]
-pub struct Args {}
+use anyhow::Context;
+use station_drivers::imu::capture::{CaptureInterface, CaptureMeta, CaptureWriter, UnitInfo};
+use station_drivers::imu::frame::encode_sample;
+use station_drivers::sim::faults::FaultInjector;
 
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`station sim` is not built yet")
+use crate::cli::run::load_config;
+use crate::simrun::simulate;
+
+#[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct Args {
+    #[command(subcommand)]
+    pub command: Option<SimCommand>,
+    /// The config file (default: ./station.toml, or the built-in defaults when there is none).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Write the serial capture here (and its sidecar CAPTURE.bin.json).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Write the true parameters here, in the ICD result schema.
+    #[arg(long)]
+    pub truth: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum SimCommand {
+    /// Serve the mock IMU (pty) and the simulated rate table (TCP and pty).
+    Serve(ServeArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ServeArgs {
+    /// The config file (default: ./station.toml, or the built-in defaults when there is none).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Serve the table on this address instead of `table.address`.
+    #[arg(long)]
+    pub table_address: Option<String>,
+    /// Also make a stable symlink to the IMU pty here (it survives a
+    /// simulated disconnect, like a udev name).
+    #[arg(long)]
+    pub imu_link: Option<PathBuf>,
+    /// Stop after this much IMU time, seconds (default: run until Ctrl-C).
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    match args.command {
+        Some(SimCommand::Serve(a)) => serve(a),
+        None => {
+            let out = args.out.context("`station sim` needs --out CAPTURE.bin (or `station sim serve`)")?;
+            offline(args.config, out, args.truth)
+        }
+    }
+}
+
+fn offline(config: Option<PathBuf>, out: PathBuf, truth_path: Option<PathBuf>) -> anyhow::Result<ExitCode> {
+    let cfg = load_config(config.as_deref())?;
+    let meta = CaptureMeta::new(
+        UnitInfo { model: cfg.imu.model.clone(), serial_number: cfg.imu.serial_number.clone() },
+        cfg.digest(),
+        CaptureInterface::Sim { description: format!("station sim, seed {}, path '{}'", cfg.sim.seed, cfg.path.name) },
+    );
+    let mut writer = CaptureWriter::create(&out, meta)?;
+    let mut faults = FaultInjector::new(&cfg.sim.faults, cfg.imu.sample_rate_hz, cfg.sim.seed);
+    let mut buf = Vec::with_capacity(64 * 1024);
+    let mut err = None;
+    let started = std::time::Instant::now();
+    let run = simulate(&cfg, &mut |s| {
+        faults.emit_frame(&encode_sample(s), &mut buf);
+        if buf.len() >= 60 * 1024 {
+            if err.is_none() {
+                err = writer.write(&buf).err();
+            }
+            buf.clear();
+        }
+    })?;
+    if let Some(e) = err {
+        return Err(e.into());
+    }
+    writer.write(&buf)?;
+    let mut injected = faults.counts;
+    injected.dropped_samples = run.dropped_samples;
+    writer.set_extra("sim_seed", serde_json::json!(cfg.sim.seed));
+    writer.set_extra("path_name", serde_json::json!(cfg.path.name));
+    writer.set_extra("samples_generated", serde_json::json!(run.samples));
+    writer.set_extra("duration_s", serde_json::json!(run.duration_s));
+    writer.set_extra("injected_faults", serde_json::to_value(injected)?);
+    // Stage 1 replays need the table-reported attitude of each still dwell.
+    writer.set_extra("dwells", serde_json::to_value(&run.dwells)?);
+    writer.set_extra("steps", serde_json::to_value(&run.steps)?);
+    let meta = writer.finish()?;
+    if let Some(p) = &truth_path {
+        std::fs::write(p, run.truth.to_json_pretty()).with_context(|| format!("cannot write truth {}", p.display()))?;
+    }
+    let wall = started.elapsed().as_secs_f64();
+    println!(
+        "wrote {} ({} bytes, {} samples, {:.1} s of IMU time in {:.1} s: {:.0}x real time)",
+        out.display(),
+        meta.bytes.unwrap_or(0),
+        run.samples - run.dropped_samples,
+        run.duration_s,
+        wall,
+        run.duration_s / wall.max(1e-9)
+    );
+    if injected != Default::default() {
+        println!(
+            "injected: {} dropped samples, {} corrupted frames, {} garbage bursts ({} bytes)",
+            injected.dropped_samples, injected.corrupted_frames, injected.garbage_bursts, injected.garbage_bytes
+        );
+    }
+    if let Some(p) = &truth_path {
+        println!("truth: {}", p.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn serve(_args: ServeArgs) -> anyhow::Result<ExitCode> {
+    anyhow::bail!("`station sim serve` is not built yet")
 }
