@@ -186,3 +186,20 @@ pub fn simulate_to_vec(cfg: &Config) -> Result<(Vec<Sample>, SimRun), SimError> 
     let run = simulate(cfg, &mut |s| v.push(*s))?;
     Ok((v, run))
 }
+
+/// The live mock devices for this config (`station sim serve`, or in-process
+/// from `station run`): the IMU on a pty, the table on `table.address`
+/// (unless `table_address` overrides it) and on a pty.
+pub fn serve_config(cfg: &Config, table_address: Option<String>) -> station_drivers::sim::ServeConfig {
+    station_drivers::sim::ServeConfig {
+        sim: cfg.sim.clone(),
+        site: site(&cfg.site),
+        nominal: imu_nominal(&cfg.imu),
+        geometry: table_geometry(&cfg.table),
+        operator: cfg.table.kind == TableKind::None,
+        table_address: Some(table_address.unwrap_or_else(|| cfg.table.address.clone())),
+        table_pty: true,
+        imu_link: None,
+        duration_s: None,
+    }
+}

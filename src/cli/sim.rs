@@ -15,7 +15,8 @@ use station_drivers::imu::frame::encode_sample;
 use station_drivers::sim::faults::FaultInjector;
 
 use crate::cli::run::load_config;
-use crate::simrun::simulate;
+use crate::simrun::{serve_config, simulate};
+use station_drivers::sim::SimServer;
 
 #[derive(Debug, clap::Args)]
 #[command(args_conflicts_with_subcommands = true)]
@@ -127,6 +128,69 @@ fn offline(config: Option<PathBuf>, out: PathBuf, truth_path: Option<PathBuf>) -
     Ok(ExitCode::SUCCESS)
 }
 
-fn serve(_args: ServeArgs) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`station sim serve` is not built yet")
+fn serve(args: ServeArgs) -> anyhow::Result<ExitCode> {
+    let cfg = load_config(args.config.as_deref())?;
+    let mut sc = serve_config(&cfg, args.table_address);
+    sc.imu_link = args.imu_link;
+    sc.duration_s = args.duration_s;
+    let server = SimServer::start(sc)?;
+    println!("imu: {}", server.imu_path().display());
+    if server.imu_path() != server.imu_pty_path() {
+        println!("imu pty: {}", server.imu_pty_path().display());
+    }
+    if let Some(a) = server.table_addr() {
+        println!("table tcp: {a}");
+    }
+    if let Some(p) = server.table_pty_path() {
+        println!("table pty: {}", p.display());
+    }
+    println!(
+        "serving at {}x real time, {} Hz; Ctrl-C to stop",
+        cfg.sim.speedup, cfg.imu.sample_rate_hz
+    );
+    use std::io::Write as _;
+    let _ = std::io::stdout().flush();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc_flag(flag)?;
+    let mut last_print = std::time::Instant::now();
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        std::thread::sleep(std::time::Duration::from_millis(100));
+        if let Some(d) = args.duration_s {
+            if server.stats().imu_time_us as f64 >= d * 1e6 {
+                break;
+            }
+        }
+        if last_print.elapsed().as_secs() >= 10 {
+            last_print = std::time::Instant::now();
+            let s = server.stats();
+            tracing::info!(
+                imu_time_s = s.imu_time_us as f64 * 1e-6,
+                sent = s.sent_samples,
+                "mock IMU serving"
+            );
+        }
+    }
+    let s = server.stats();
+    server.shutdown();
+    println!("{}", serde_json::to_string(&s)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// SIGINT / SIGTERM set `flag` (no handler crate: a self-pipe is not needed
+/// for a flag polled every 100 ms).
+fn ctrlc_flag(flag: std::sync::Arc<std::sync::atomic::AtomicBool>) -> anyhow::Result<()> {
+    static FLAG: std::sync::OnceLock<std::sync::Arc<std::sync::atomic::AtomicBool>> = std::sync::OnceLock::new();
+    let _ = FLAG.set(flag);
+    extern "C" fn on_signal(_: libc::c_int) {
+        if let Some(f) = FLAG.get() {
+            f.store(true, std::sync::atomic::Ordering::Relaxed);
+        }
+    }
+    // SAFETY: installing an async-signal-safe handler (it only stores an atomic).
+    unsafe {
+        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+    }
+    Ok(())
 }

@@ -50,8 +50,8 @@ impl FaultInjector {
     /// Byte-level faults on one encoded frame, appended to `out`: maybe a
     /// garbage burst before it, maybe one corrupted byte inside it.
     ///
-    /// A corrupted byte is never in the sync word, so exactly one CRC error
-    /// (or length error) results; garbage never contains the sync byte
+    /// A corrupted byte is past sync, type and len and never becomes a sync
+    /// byte, so exactly one CRC error results; garbage never contains the sync byte
     /// 0xAA, so it cannot fake or hide a frame.
     pub fn emit_frame(&mut self, frame: &[u8], out: &mut Vec<u8>) {
         let per_sample = self.cfg.garbage_bursts_per_min / 60.0 / self.sample_rate_hz;
@@ -70,8 +70,12 @@ impl FaultInjector {
         if p > 0.0 && frame.len() > 4 && self.rng.gen::<f64>() < p {
             // Past sync, type and len: a payload or CRC byte.
             let i = self.rng.gen_range(4..frame.len());
-            let flip = self.rng.gen_range(1..=255u8);
-            out[start + i] ^= flip;
+            // Never write a sync byte: a fake sync could add a second CRC error.
+            let mut v = out[start + i] ^ self.rng.gen_range(1..=255u8);
+            while v == 0xAA || v == 0x55 || v == out[start + i] {
+                v = v.wrapping_add(1);
+            }
+            out[start + i] = v;
             self.counts.corrupted_frames += 1;
         }
     }

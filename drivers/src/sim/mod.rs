@@ -11,6 +11,7 @@ mod config;
 pub mod faults;
 pub mod geometry;
 pub mod imu;
+pub mod server;
 pub mod table;
 pub mod timeline;
 pub mod world;
@@ -20,6 +21,7 @@ pub use config::{
     SimOperatorConfig, SimTableConfig, SimTemperatureConfig,
 };
 pub use geometry::{AxisMotion, TableGeometry};
+pub use server::{ServeConfig, ServeStats, SimServer};
 pub use table::SimTable;
 pub use imu::{ImuNominal, Motion, Pose, SimImu, TruthIncrement};
 pub use timeline::{OperatorTimelineBuilder, StepMark, StillDwell, TableAxis, TableTimelineBuilder};

@@ -294,20 +294,31 @@ pub struct OperatorTimeline {
     pub duration_s: f64,
 }
 
+fn operator_pose(base: &Matrix3<f64>, segs: &[(f64, f64, OpSeg)], t_s: f64) -> Pose {
+    let i = segs.partition_point(|(t0, _, _)| *t0 <= t_s).saturating_sub(1);
+    let (t0, t1, seg) = &segs[i];
+    let s = if t1 > t0 { ((t_s - t0) / (t1 - t0)).clamp(0.0, 1.0) } else { 1.0 };
+    match seg {
+        OpSeg::Still { c } => Pose::still(*c),
+        OpSeg::Turn { psi0, dpsi, face, wobble } => {
+            let w = (std::f64::consts::PI * s).sin().powi(2);
+            let c = base * exp_so3(&(wobble * w)) * rot_up(psi0 + dpsi * min_jerk(s)) * face;
+            Pose::still(c)
+        }
+        OpSeg::Remount(r) => r.pose(t_s),
+    }
+}
+
 impl Motion for OperatorTimeline {
     fn pose(&self, t_s: f64) -> Pose {
-        let i = self.segs.partition_point(|(t0, _, _)| *t0 <= t_s).saturating_sub(1);
-        let (t0, t1, seg) = &self.segs[i];
-        let s = if t1 > t0 { ((t_s - t0) / (t1 - t0)).clamp(0.0, 1.0) } else { 1.0 };
-        match seg {
-            OpSeg::Still { c } => Pose::still(*c),
-            OpSeg::Turn { psi0, dpsi, face, wobble } => {
-                let w = (std::f64::consts::PI * s).sin().powi(2);
-                let c = self.base * exp_so3(&(wobble * w)) * rot_up(psi0 + dpsi * min_jerk(s)) * face;
-                Pose::still(c)
-            }
-            OpSeg::Remount(r) => r.pose(t_s),
-        }
+        operator_pose(&self.base, &self.segs, t_s)
+    }
+}
+
+/// Live use (`sim serve` without a table): the operator acts when told.
+impl Motion for OperatorTimelineBuilder {
+    fn pose(&self, t_s: f64) -> Pose {
+        operator_pose(&self.base, &self.segs, t_s)
     }
 }
 
@@ -357,6 +368,11 @@ impl OperatorTimelineBuilder {
 
     pub fn now_s(&self) -> f64 {
         self.t_s
+    }
+
+    /// Live use: the unit rests until `t_s`; the next action starts there.
+    pub fn idle_until(&mut self, t_s: f64) {
+        self.t_s = self.t_s.max(t_s);
     }
 
     pub fn step_start(&mut self, index: usize, name: &str) {

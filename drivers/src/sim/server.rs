@@ -1,0 +1,528 @@
+//! Live serving: the simulated IMU as a mock serial device on a pty (ICD
+//! frames, paced at `sim.speedup` times real time, the IMU clock in the
+//! frames), and the simulated rate table on loopback TCP and on a pty.
+//!
+//! The IMU follows whatever the table is commanded to do: one world, one
+//! clock (the IMU's), shared under a mutex by the IMU thread and the
+//! table's connections. When the reader of the IMU pty falls behind, the
+//! IMU waits for it (back-pressure) instead of losing samples, and the
+//! table's clock waits with it; pacing never bursts to catch up.
+//!
+//! Plain threads, no tokio: the server is a device, not part of the station.
+
+use std::ffi::CStr;
+use std::io::{BufRead, BufReader, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use super::config::SimConfig;
+use super::faults::{FaultInjector, InjectedFaults};
+use super::geometry::TableGeometry;
+use super::imu::{ImuNominal, SimImu};
+use super::table::SimTable;
+use super::timeline::OperatorTimelineBuilder;
+use super::world::Site;
+use crate::imu::frame::encode_sample;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error("cannot create a pty for the {what}: {source}")]
+    Pty { what: &'static str, source: std::io::Error },
+    #[error("cannot listen for the simulated table on {address}: {source} (is another station sim serving there? choose another table.address or --table-address)")]
+    Listen { address: String, source: std::io::Error },
+    #[error("cannot make the link {path}: {source}")]
+    Link { path: PathBuf, source: std::io::Error },
+    #[error("the simulated table has no {0} here (table.kind = \"none\" serves an operator)")]
+    NoTable(&'static str),
+}
+
+/// What to serve.
+#[derive(Debug, Clone)]
+pub struct ServeConfig {
+    pub sim: SimConfig,
+    pub site: Site,
+    pub nominal: ImuNominal,
+    pub geometry: TableGeometry,
+    /// No table: the IMU rests on a leveled base and an operator turns it
+    /// on request ([`SimServer::operator_turn`]).
+    pub operator: bool,
+    /// Serve the table here (`127.0.0.1:0` picks a free port); `None`: no TCP.
+    pub table_address: Option<String>,
+    /// Also serve the table on a pty.
+    pub table_pty: bool,
+    /// A stable symlink to the IMU pty; it is re-pointed when the device
+    /// comes back after a simulated disconnect.
+    pub imu_link: Option<PathBuf>,
+    /// Stop producing samples after this much IMU time.
+    pub duration_s: Option<f64>,
+}
+
+enum Mover {
+    Table(Box<SimTable>),
+    Operator(Box<OperatorTimelineBuilder>),
+}
+
+struct World {
+    imu: SimImu,
+    mover: Mover,
+    faults: FaultInjector,
+    sent_samples: u64,
+    lost_while_gone: u64,
+}
+
+impl World {
+    fn table(&mut self) -> Option<&mut SimTable> {
+        match &mut self.mover {
+            Mover::Table(t) => Some(t.as_mut()),
+            Mover::Operator(_) => None,
+        }
+    }
+}
+
+/// Counters of a running server.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct ServeStats {
+    /// Samples written to the IMU pty.
+    pub sent_samples: u64,
+    pub injected: InjectedFaults,
+    /// Samples produced while the device was gone (a `seq` gap for the reader).
+    pub lost_while_gone: u64,
+    pub imu_time_us: u64,
+}
+
+/// A running mock IMU and table. Dropping it (or [`SimServer::shutdown`]) stops everything.
+pub struct SimServer {
+    world: Arc<Mutex<World>>,
+    stop: Arc<AtomicBool>,
+    threads: Vec<JoinHandle<()>>,
+    imu_path: Arc<Mutex<PathBuf>>,
+    imu_link: Option<PathBuf>,
+    table_addr: Option<SocketAddr>,
+    table_pty: Option<PathBuf>,
+}
+
+fn lock(w: &Mutex<World>) -> MutexGuard<'_, World> {
+    w.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// A pty pair in raw mode: (master, slave, slave path).
+fn open_pty(what: &'static str) -> Result<(OwnedFd, OwnedFd, PathBuf), ServeError> {
+    let err = |source| ServeError::Pty { what, source };
+    let (mut m, mut s) = (-1, -1);
+    // SAFETY: openpty writes two fds into the out-parameters; null name,
+    // termios and winsize pointers are allowed.
+    let r = unsafe { libc::openpty(&mut m, &mut s, std::ptr::null_mut(), std::ptr::null(), std::ptr::null()) };
+    if r != 0 {
+        return Err(err(std::io::Error::last_os_error()));
+    }
+    // SAFETY: both fds were just returned by openpty and are owned here.
+    let (master, slave) = unsafe { (OwnedFd::from_raw_fd(m), OwnedFd::from_raw_fd(s)) };
+    // SAFETY: plain termios calls on a valid fd with a zeroed struct.
+    unsafe {
+        let mut t: libc::termios = std::mem::zeroed();
+        if libc::tcgetattr(slave.as_raw_fd(), &mut t) != 0 {
+            return Err(err(std::io::Error::last_os_error()));
+        }
+        libc::cfmakeraw(&mut t);
+        if libc::tcsetattr(slave.as_raw_fd(), libc::TCSANOW, &t) != 0 {
+            return Err(err(std::io::Error::last_os_error()));
+        }
+        let flags = libc::fcntl(master.as_raw_fd(), libc::F_GETFL);
+        libc::fcntl(master.as_raw_fd(), libc::F_SETFL, flags | libc::O_NONBLOCK);
+    }
+    let mut buf = [0 as libc::c_char; 256];
+    // SAFETY: ttyname_r writes a NUL-terminated name into buf of the given length.
+    let r = unsafe { libc::ttyname_r(slave.as_raw_fd(), buf.as_mut_ptr(), buf.len()) };
+    if r != 0 {
+        return Err(err(std::io::Error::from_raw_os_error(r)));
+    }
+    // SAFETY: ttyname_r succeeded, so buf holds a NUL-terminated string.
+    let name = unsafe { CStr::from_ptr(buf.as_ptr()) }.to_string_lossy().into_owned();
+    Ok((master, slave, PathBuf::from(name)))
+}
+
+/// Wait until `fd` is ready for `events` or `ms` pass.
+fn poll_fd(fd: i32, events: i16, ms: i32) -> bool {
+    let mut p = libc::pollfd { fd, events, revents: 0 };
+    // SAFETY: one valid pollfd.
+    let r = unsafe { libc::poll(&mut p, 1, ms) };
+    r > 0 && p.revents & events != 0
+}
+
+/// Write all of `buf` to the non-blocking master, waiting for the reader;
+/// false when stopped first or the pty failed.
+fn write_all_fd(fd: i32, mut buf: &[u8], stop: &AtomicBool) -> bool {
+    while !buf.is_empty() {
+        if stop.load(Ordering::Relaxed) {
+            return false;
+        }
+        if !poll_fd(fd, libc::POLLOUT, 50) {
+            continue;
+        }
+        // SAFETY: writing from a valid slice to a valid fd.
+        let n = unsafe { libc::write(fd, buf.as_ptr().cast(), buf.len()) };
+        if n < 0 {
+            let e = std::io::Error::last_os_error();
+            if e.kind() == std::io::ErrorKind::WouldBlock || e.kind() == std::io::ErrorKind::Interrupted {
+                continue;
+            }
+            tracing::warn!("mock IMU pty write failed: {e}");
+            return false;
+        }
+        buf = &buf[n as usize..];
+    }
+    true
+}
+
+fn relink(link: &Path, target: &Path) -> Result<(), ServeError> {
+    let mut tmp = link.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    let _ = std::fs::remove_file(&tmp);
+    std::os::unix::fs::symlink(target, &tmp)
+        .and_then(|()| std::fs::rename(&tmp, link))
+        .map_err(|source| ServeError::Link { path: link.to_path_buf(), source })
+}
+
+impl SimServer {
+    pub fn start(cfg: ServeConfig) -> Result<Self, ServeError> {
+        let imu = SimImu::new(&cfg.sim, cfg.site, cfg.nominal);
+        let mover = if cfg.operator {
+            Mover::Operator(Box::new(OperatorTimelineBuilder::new(&cfg.sim)))
+        } else {
+            Mover::Table(Box::new(SimTable::new(cfg.geometry.clone(), &cfg.sim)))
+        };
+        let faults = FaultInjector::new(&cfg.sim.faults, cfg.nominal.sample_rate_hz, cfg.sim.seed);
+        let world = Arc::new(Mutex::new(World { imu, mover, faults, sent_samples: 0, lost_while_gone: 0 }));
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut threads = Vec::new();
+
+        let (master, slave, path) = open_pty("mock IMU")?;
+        if let Some(link) = &cfg.imu_link {
+            relink(link, &path)?;
+        }
+        let imu_path = Arc::new(Mutex::new(path));
+
+        let mut table_addr = None;
+        let mut table_pty = None;
+        if !cfg.operator {
+            if let Some(addr) = &cfg.table_address {
+                let listener = TcpListener::bind(addr.as_str())
+                    .map_err(|source| ServeError::Listen { address: addr.clone(), source })?;
+                table_addr = listener.local_addr().ok();
+                let _ = listener.set_nonblocking(true);
+                let (w, st) = (world.clone(), stop.clone());
+                threads.push(std::thread::spawn(move || serve_tcp(listener, w, st)));
+            }
+            if cfg.table_pty {
+                let (m, s, p) = open_pty("simulated table")?;
+                table_pty = Some(p);
+                let (w, st) = (world.clone(), stop.clone());
+                threads.push(std::thread::spawn(move || serve_table_pty(m, s, w, st)));
+            }
+        }
+
+        let (w, st, ip) = (world.clone(), stop.clone(), imu_path.clone());
+        let pace = Pace {
+            speedup: cfg.sim.speedup,
+            duration_s: cfg.duration_s,
+            vanish_at_s: cfg.sim.faults.vanish_at_s,
+            vanish_for_s: cfg.sim.faults.vanish_for_s,
+            link: cfg.imu_link.clone(),
+        };
+        threads.push(std::thread::spawn(move || imu_loop(master, slave, w, st, ip, pace)));
+        Ok(Self { world, stop, threads, imu_path, imu_link: cfg.imu_link, table_addr, table_pty })
+    }
+
+    /// The IMU's serial device: the stable link if one was asked for, else the pty.
+    pub fn imu_path(&self) -> PathBuf {
+        match &self.imu_link {
+            Some(l) => l.clone(),
+            None => self.imu_pty_path(),
+        }
+    }
+
+    /// The current pty of the IMU (changes after a simulated disconnect).
+    pub fn imu_pty_path(&self) -> PathBuf {
+        self.imu_path.lock().map(|p| p.clone()).unwrap_or_default()
+    }
+
+    pub fn table_addr(&self) -> Option<SocketAddr> {
+        self.table_addr
+    }
+
+    pub fn table_pty_path(&self) -> Option<PathBuf> {
+        self.table_pty.clone()
+    }
+
+    pub fn stats(&self) -> ServeStats {
+        let w = lock(&self.world);
+        ServeStats {
+            sent_samples: w.sent_samples,
+            injected: w.faults.counts,
+            lost_while_gone: w.lost_while_gone,
+            imu_time_us: (w.imu.time_s() * 1e6).round() as u64,
+        }
+    }
+
+    /// The table in-process: one command line, one reply line.
+    pub fn table_command(&self, line: &str) -> Result<String, ServeError> {
+        let mut w = lock(&self.world);
+        w.table().map(|t| t.handle_line(line)).ok_or(ServeError::NoTable("commands"))
+    }
+
+    /// Operator mode: turn the unit by hand about the vertical, starting
+    /// now (IMU time); returns the IMU time when the turn will be done.
+    pub fn operator_turn(&self, deg: f64, rate_deg_s: f64) -> Result<f64, ServeError> {
+        let mut w = lock(&self.world);
+        let now = w.imu.time_s();
+        match &mut w.mover {
+            Mover::Operator(o) => {
+                o.idle_until(now);
+                o.turn_vertical(deg, rate_deg_s);
+                Ok(o.now_s())
+            }
+            Mover::Table(_) => Err(ServeError::NoTable("operator")),
+        }
+    }
+
+    /// Operator mode: put the unit down with body face `up_b` up.
+    pub fn operator_reorient(&self, up_b: [f64; 3]) -> Result<f64, ServeError> {
+        let mut w = lock(&self.world);
+        let now = w.imu.time_s();
+        match &mut w.mover {
+            Mover::Operator(o) => {
+                o.idle_until(now);
+                o.reorient(up_b);
+                Ok(o.now_s())
+            }
+            Mover::Table(_) => Err(ServeError::NoTable("operator")),
+        }
+    }
+
+    /// Stop all threads and close the devices.
+    pub fn shutdown(mut self) {
+        self.stop_all();
+    }
+
+    fn stop_all(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+        if let Some(l) = &self.imu_link {
+            let _ = std::fs::remove_file(l);
+        }
+    }
+}
+
+impl Drop for SimServer {
+    fn drop(&mut self) {
+        self.stop_all();
+    }
+}
+
+struct Pace {
+    speedup: f64,
+    duration_s: Option<f64>,
+    vanish_at_s: Option<f64>,
+    vanish_for_s: f64,
+    link: Option<PathBuf>,
+}
+
+fn imu_loop(
+    master: OwnedFd,
+    slave: OwnedFd,
+    world: Arc<Mutex<World>>,
+    stop: Arc<AtomicBool>,
+    imu_path: Arc<Mutex<PathBuf>>,
+    pace: Pace,
+) {
+    let mut dev = Some((master, slave));
+    let mut vanish_at = pace.vanish_at_s;
+    let mut back_at: Option<Instant> = None;
+    let (mut origin_wall, mut origin_imu) = (Instant::now(), 0.0);
+    let mut buf = Vec::with_capacity(64 * 1024);
+    let dt = lock(&world).imu.sample_interval_s();
+    while !stop.load(Ordering::Relaxed) {
+        // The device comes back.
+        if back_at.is_some_and(|t| Instant::now() >= t) {
+            match open_pty("mock IMU") {
+                Ok((m, s, p)) => {
+                    tracing::info!("mock IMU back on {}", p.display());
+                    if let Some(l) = &pace.link {
+                        if let Err(e) = relink(l, &p) {
+                            tracing::warn!("{e}");
+                        }
+                    }
+                    if let Ok(mut ip) = imu_path.lock() {
+                        *ip = p;
+                    }
+                    dev = Some((m, s));
+                    back_at = None;
+                }
+                Err(e) => {
+                    tracing::warn!("{e}");
+                    std::thread::sleep(Duration::from_millis(100));
+                }
+            }
+        }
+        let target = origin_imu + origin_wall.elapsed().as_secs_f64() * pace.speedup;
+        let (now, done) = {
+            let w = lock(&world);
+            let now = w.imu.time_s();
+            (now, pace.duration_s.is_some_and(|d| now >= d))
+        };
+        if done {
+            std::thread::sleep(Duration::from_millis(20));
+            continue;
+        }
+        if now + dt > target {
+            std::thread::sleep(Duration::from_secs_f64(((now + dt - target) / pace.speedup).clamp(1e-4, 0.01)));
+            continue;
+        }
+        // Produce up to 10 ms of wall time worth of samples per lock.
+        let n = (((target - now) / dt) as usize).clamp(1, ((0.01 * pace.speedup / dt) as usize).max(1));
+        buf.clear();
+        {
+            let mut guard = lock(&world);
+            let World { imu, mover, faults, sent_samples, lost_while_gone } = &mut *guard;
+            for _ in 0..n {
+                let s = match mover {
+                    Mover::Table(t) => imu.step(t.as_ref()),
+                    Mover::Operator(o) => imu.step(o.as_ref()),
+                };
+                if faults.drop_sample() {
+                    continue;
+                }
+                if dev.is_none() {
+                    *lost_while_gone += 1;
+                    continue;
+                }
+                faults.emit_frame(&encode_sample(&s), &mut buf);
+                *sent_samples += 1;
+            }
+            let t = imu.time_s();
+            if let Mover::Table(table) = mover {
+                table.set_time(t);
+            }
+        }
+        if let Some((m, _)) = &dev {
+            if !buf.is_empty() && !write_all_fd(m.as_raw_fd(), &buf, &stop) {
+                if stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
+        // The device disappears (IMU time), for vanish_for_s of wall time.
+        let t_imu = lock(&world).imu.time_s();
+        if vanish_at.is_some_and(|v| t_imu >= v) {
+            vanish_at = None;
+            tracing::info!("mock IMU device vanishes for {} s", pace.vanish_for_s);
+            dev = None;
+            if let Some(l) = &pace.link {
+                let _ = std::fs::remove_file(l);
+            }
+            back_at = Some(Instant::now() + Duration::from_secs_f64(pace.vanish_for_s));
+        }
+        // Back-pressure or a slow machine: re-anchor rather than burst.
+        let t_now = origin_imu + origin_wall.elapsed().as_secs_f64() * pace.speedup;
+        if t_now - t_imu > 0.2 * pace.speedup.max(1.0) {
+            origin_wall = Instant::now();
+            origin_imu = t_imu;
+        }
+    }
+}
+
+fn serve_tcp(listener: TcpListener, world: Arc<Mutex<World>>, stop: Arc<AtomicBool>) {
+    let mut conns = Vec::new();
+    while !stop.load(Ordering::Relaxed) {
+        match listener.accept() {
+            Ok((stream, peer)) => {
+                tracing::debug!(%peer, "table client connected");
+                let (w, st) = (world.clone(), stop.clone());
+                conns.push(std::thread::spawn(move || serve_conn(stream, w, st)));
+            }
+            Err(_) => std::thread::sleep(Duration::from_millis(20)),
+        }
+    }
+    for c in conns {
+        let _ = c.join();
+    }
+}
+
+/// Longest command line accepted; a longer one is refused and skipped.
+const MAX_LINE: usize = 1024;
+
+fn reply_to(world: &Mutex<World>, raw: &[u8]) -> String {
+    if raw.len() > MAX_LINE {
+        return "ERR 11 line too long".into();
+    }
+    let line = String::from_utf8_lossy(raw);
+    let mut w = lock(world);
+    match w.table() {
+        Some(t) => t.handle_line(&line),
+        None => "ERR 16 no table".into(),
+    }
+}
+
+fn serve_conn(stream: TcpStream, world: Arc<Mutex<World>>, stop: Arc<AtomicBool>) {
+    let _ = stream.set_read_timeout(Some(Duration::from_millis(100)));
+    let _ = stream.set_nodelay(true);
+    let Ok(mut out) = stream.try_clone() else { return };
+    let mut rd = BufReader::new(stream);
+    let mut line = Vec::new();
+    while !stop.load(Ordering::Relaxed) {
+        match rd.read_until(b'\n', &mut line) {
+            Ok(0) => return,
+            Ok(_) if line.ends_with(b"\n") => {
+                let reply = reply_to(&world, &line);
+                line.clear();
+                if out.write_all(format!("{reply}\r\n").as_bytes()).is_err() {
+                    return;
+                }
+            }
+            Ok(_) => {}
+            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
+            Err(_) => return,
+        }
+        if line.len() > 64 * MAX_LINE {
+            line.clear();
+        }
+    }
+}
+
+fn serve_table_pty(master: OwnedFd, _slave: OwnedFd, world: Arc<Mutex<World>>, stop: Arc<AtomicBool>) {
+    let fd = master.as_raw_fd();
+    let mut line = Vec::new();
+    let mut chunk = [0u8; 512];
+    while !stop.load(Ordering::Relaxed) {
+        if !poll_fd(fd, libc::POLLIN, 100) {
+            continue;
+        }
+        // SAFETY: reading into a valid buffer from a valid fd.
+        let n = unsafe { libc::read(fd, chunk.as_mut_ptr().cast(), chunk.len()) };
+        if n <= 0 {
+            std::thread::sleep(Duration::from_millis(20));
+            continue;
+        }
+        for &b in &chunk[..n as usize] {
+            if b == b'\n' {
+                let reply = reply_to(&world, &line);
+                line.clear();
+                let msg = format!("{reply}\r\n");
+                if !write_all_fd(fd, msg.as_bytes(), &stop) {
+                    return;
+                }
+            } else if line.len() <= MAX_LINE {
+                line.push(b);
+            }
+        }
+    }
+}
