@@ -387,7 +387,10 @@ fn imu_loop(
             continue;
         }
         // Produce up to 10 ms of wall time worth of samples per lock.
-        let n = (((target - now) / dt) as usize).clamp(1, ((0.01 * pace.speedup / dt) as usize).max(1));
+        let mut n = (((target - now) / dt) as usize).clamp(1, ((0.01 * pace.speedup / dt) as usize).max(1));
+        if let Some(d) = pace.duration_s {
+            n = n.min(((d - now) / dt).round().max(1.0) as usize);
+        }
         buf.clear();
         {
             let mut guard = lock(&world);
