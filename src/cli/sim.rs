@@ -144,10 +144,7 @@ fn serve(args: ServeArgs) -> anyhow::Result<ExitCode> {
     if let Some(p) = server.table_pty_path() {
         println!("table pty: {}", p.display());
     }
-    println!(
-        "serving at {}x real time, {} Hz; Ctrl-C to stop",
-        cfg.sim.speedup, cfg.imu.sample_rate_hz
-    );
+    println!("serving at {}x real time, {} Hz; Ctrl-C to stop", cfg.sim.speedup, cfg.imu.sample_rate_hz);
     use std::io::Write as _;
     let _ = std::io::stdout().flush();
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -164,11 +161,7 @@ fn serve(args: ServeArgs) -> anyhow::Result<ExitCode> {
         if last_print.elapsed().as_secs() >= 10 {
             last_print = std::time::Instant::now();
             let s = server.stats();
-            tracing::info!(
-                imu_time_s = s.imu_time_us as f64 * 1e-6,
-                sent = s.sent_samples,
-                "mock IMU serving"
-            );
+            tracing::info!(imu_time_s = s.imu_time_us as f64 * 1e-6, sent = s.sent_samples, "mock IMU serving");
         }
     }
     let s = server.stats();

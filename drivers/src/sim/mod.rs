@@ -21,8 +21,8 @@ pub use config::{
     SimOperatorConfig, SimTableConfig, SimTemperatureConfig,
 };
 pub use geometry::{AxisMotion, TableGeometry};
+pub use imu::{ImuNominal, Motion, Pose, SimImu, TruthIncrement};
 pub use server::{ServeConfig, ServeStats, SimServer};
 pub use table::SimTable;
-pub use imu::{ImuNominal, Motion, Pose, SimImu, TruthIncrement};
 pub use timeline::{OperatorTimelineBuilder, StepMark, StillDwell, TableAxis, TableTimelineBuilder};
 pub use world::Site;

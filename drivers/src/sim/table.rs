@@ -107,7 +107,8 @@ impl AxisState {
             self.plan.push((t_s, AxisMotion::Hold { deg }));
             return (t_s, deg);
         }
-        let m = AxisMotion::Rate { t0_s: t_s, deg0: deg, rate0_deg_s: rate, rate1_deg_s: 0.0, accel_deg_s2: decel_deg_s2 };
+        let m =
+            AxisMotion::Rate { t0_s: t_s, deg0: deg, rate0_deg_s: rate, rate1_deg_s: 0.0, accel_deg_s2: decel_deg_s2 };
         let t_rest = m.end_s();
         let (deg_rest, _) = m.eval(t_rest);
         self.plan.push((t_s, m));
@@ -143,11 +144,7 @@ impl SimTable {
             moves: 0,
             fault_on_move: cfg.faults.table_fault_on_move,
             stall_on_move: cfg.faults.table_stall_on_move,
-            ident: format!(
-                "Station-Sim,SIM-{axes_n}AX,{},{}",
-                cfg.table.serial,
-                env!("CARGO_PKG_VERSION")
-            ),
+            ident: format!("Station-Sim,SIM-{axes_n}AX,{},{}", cfg.table.serial, env!("CARGO_PKG_VERSION")),
         }
     }
 
@@ -231,7 +228,11 @@ impl SimTable {
         let word = word.to_ascii_uppercase();
         let now = self.now_s;
         let num = |s: &str| -> Result<f64, String> {
-            s.trim().parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| format!("11 '{}' is not a number", s.trim()))
+            s.trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| format!("11 '{}' is not a number", s.trim()))
         };
         match word.as_str() {
             "*IDN?" => Ok(Some(self.ident.clone())),
@@ -307,7 +308,8 @@ impl SimTable {
                 }
                 let i = self.axis_index(parts[1])?;
                 let v = num(parts[2])?;
-                let (max, unit) = if word == ":LIM:RATE" { (MAX_RATE_DEG_S, "deg/s") } else { (MAX_ACCEL_DEG_S2, "deg/s^2") };
+                let (max, unit) =
+                    if word == ":LIM:RATE" { (MAX_RATE_DEG_S, "deg/s") } else { (MAX_ACCEL_DEG_S2, "deg/s^2") };
                 if v <= 0.0 || v > max {
                     return Err(format!("15 {v} is outside 0 < limit <= {max} {unit}"));
                 }
