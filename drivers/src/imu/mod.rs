@@ -4,6 +4,7 @@
 pub mod can;
 pub mod capture;
 pub mod frame;
+pub mod serial;
 
 pub use frame::{encode_sample, DecodeCounters, FrameDecoder};
 

@@ -1,0 +1,353 @@
+//! The IMU on a serial port (RS-422 adapter, ICD section 1).
+//!
+//! [`SerialSource`] opens the device, frames the bytes with [`FrameCodec`]
+//! (a `tokio_util` codec on [`FrameDecoder`]), sends every sample on a
+//! channel, tees the raw bytes to an optional [`RawSink`] (the capture),
+//! reports [`SourceEvent`]s, and reconnects with backoff when the device
+//! vanishes or errors, until cancelled.
+//!
+//! A pty master that closes looks like an unplugged adapter: the slave
+//! reads end-of-file, unread input is discarded, and the `/dev/pts/N` node
+//! disappears at once (measured; see the pty tests).
+
+use std::io;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use bytes::{Bytes, BytesMut};
+use futures::StreamExt;
+use serde::Serialize;
+use tokio::sync::mpsc;
+use tokio::time::Instant;
+use tokio_serial::SerialPortBuilderExt;
+use tokio_util::codec::{Decoder, FramedRead};
+use tokio_util::sync::CancellationToken;
+
+use super::capture::RawSink;
+use super::frame::{DecodeCounters, FrameDecoder};
+use super::Sample;
+
+/// Why the port could not be used, worded to say what to do.
+#[derive(Debug, thiserror::Error)]
+pub enum SerialError {
+    #[error("serial device {device}: no such device; check the cable and adapter, and interface.serial.device in station.toml")]
+    NotFound { device: PathBuf },
+    #[error("serial device {device}: permission denied; add the user to group dialout (sudo usermod -aG dialout $USER, then log in again)")]
+    PermissionDenied { device: PathBuf },
+    #[error("serial device {device}: busy, another program has it open (close minicom/screen or the other station)")]
+    Busy { device: PathBuf },
+    #[error("serial device {device}: {message}; is interface.serial.device a serial port, and interface.serial.baud ({baud}) supported?")]
+    Open { device: PathBuf, baud: u32, message: String },
+    #[error("serial device {device}: {message}; check the cable and adapter")]
+    Read { device: PathBuf, message: String },
+}
+
+impl SerialError {
+    fn from_open(device: &Path, baud: u32, e: tokio_serial::Error) -> Self {
+        use tokio_serial::ErrorKind as K;
+        let device = device.to_path_buf();
+        match e.kind {
+            K::Io(io::ErrorKind::NotFound) => Self::NotFound { device },
+            K::Io(io::ErrorKind::PermissionDenied) => Self::PermissionDenied { device },
+            // serialport maps EBUSY (TIOCEXCL held by another opener) to NoDevice.
+            K::NoDevice => Self::Busy { device },
+            _ => Self::Open { device, baud, message: e.description },
+        }
+    }
+
+    fn from_read(device: &Path, e: &io::Error) -> Self {
+        let message = match e.raw_os_error() {
+            Some(5) => "I/O error, the device was unplugged or the adapter failed".to_string(),
+            _ => e.to_string(),
+        };
+        Self::Read { device: device.to_path_buf(), message }
+    }
+}
+
+/// What the source tells the daemon.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum SourceEvent {
+    /// First connection.
+    Connected { device: String },
+    /// The device went away or errored; the source retries with backoff.
+    Lost { device: String, reason: String },
+    /// Connected again after a loss (or after failed opens).
+    Reconnected { device: String, attempts: u32, outage_s: f64 },
+    /// An open attempt failed; the next one is in `retry_in_s`.
+    OpenFailed { device: String, reason: String, retry_in_s: f64 },
+    /// Writing the raw capture failed; the source keeps reading but stops teeing.
+    CaptureFailed { reason: String },
+    /// Periodic and final counters.
+    Stats(SourceStats),
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct SourceStats {
+    pub decode: DecodeCounters,
+    pub bytes: u64,
+    pub connects: u64,
+    pub reconnects: u64,
+    pub connected: bool,
+}
+
+/// One read's worth: the raw bytes and the samples they completed.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DecodedChunk {
+    pub raw: Bytes,
+    pub samples: Vec<Sample>,
+}
+
+/// `tokio_util` codec: every byte that arrives is taken (the frame decoder
+/// holds any partial frame), and comes back with the samples it completed.
+#[derive(Debug, Clone, Default)]
+pub struct FrameCodec {
+    decoder: FrameDecoder,
+}
+
+impl FrameCodec {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    pub fn counters(&self) -> DecodeCounters {
+        self.decoder.counters()
+    }
+
+    /// The stream broke: decide the partial frame (it counts as skipped).
+    pub fn finish(&mut self) -> Vec<Sample> {
+        let mut out = Vec::new();
+        self.decoder.finish(&mut |s| out.push(s));
+        out
+    }
+}
+
+impl Decoder for FrameCodec {
+    type Item = DecodedChunk;
+    type Error = io::Error;
+
+    fn decode(&mut self, src: &mut BytesMut) -> Result<Option<DecodedChunk>, io::Error> {
+        if src.is_empty() {
+            return Ok(None);
+        }
+        let raw = src.split().freeze();
+        let mut samples = Vec::with_capacity(raw.len() / 40 + 1);
+        self.decoder.push(&raw, &mut |s| samples.push(s));
+        Ok(Some(DecodedChunk { raw, samples }))
+    }
+}
+
+/// What to do when the very first open fails.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FirstOpen {
+    /// Return the error from `run` (a misconfigured device is reported at once).
+    FailFast,
+    /// Retry with backoff like a reconnect (the adapter may be plugged in later).
+    Retry,
+}
+
+/// The serial IMU source. Build it, then `run` it on a task.
+pub struct SerialSource {
+    device: PathBuf,
+    baud: u32,
+    sink: Option<Box<dyn RawSink>>,
+    backoff_initial: Duration,
+    backoff_max: Duration,
+    stats_interval: Duration,
+    first_open: FirstOpen,
+}
+
+impl SerialSource {
+    pub fn new(device: impl Into<PathBuf>, baud: u32) -> Self {
+        Self {
+            device: device.into(),
+            baud,
+            sink: None,
+            backoff_initial: Duration::from_millis(100),
+            backoff_max: Duration::from_secs(5),
+            stats_interval: Duration::from_secs(1),
+            first_open: FirstOpen::FailFast,
+        }
+    }
+
+    /// Tee every raw byte read to `sink` (the capture writer).
+    pub fn with_raw_sink(mut self, sink: Box<dyn RawSink>) -> Self {
+        self.sink = Some(sink);
+        self
+    }
+
+    /// Reconnect delays: `initial`, doubling up to `max`.
+    pub fn with_backoff(mut self, initial: Duration, max: Duration) -> Self {
+        self.backoff_initial = initial;
+        self.backoff_max = max.max(initial);
+        self
+    }
+
+    pub fn with_stats_interval(mut self, every: Duration) -> Self {
+        self.stats_interval = every.max(Duration::from_millis(10));
+        self
+    }
+
+    pub fn with_first_open(mut self, first_open: FirstOpen) -> Self {
+        self.first_open = first_open;
+        self
+    }
+
+    fn open(&self) -> Result<tokio_serial::SerialStream, SerialError> {
+        tokio_serial::new(self.device.to_string_lossy(), self.baud)
+            .data_bits(tokio_serial::DataBits::Eight)
+            .parity(tokio_serial::Parity::None)
+            .stop_bits(tokio_serial::StopBits::One)
+            .flow_control(tokio_serial::FlowControl::None)
+            .open_native_async()
+            .map_err(|e| SerialError::from_open(&self.device, self.baud, e))
+    }
+
+    /// Read until `cancel`, or until the sample receiver is dropped. Returns
+    /// the final counters (also sent as a last `Stats` event). Errors only
+    /// when the first open fails under [`FirstOpen::FailFast`].
+    pub async fn run(
+        mut self,
+        samples: mpsc::Sender<Sample>,
+        events: mpsc::Sender<SourceEvent>,
+        cancel: CancellationToken,
+    ) -> Result<SourceStats, SerialError> {
+        let dev = self.device.display().to_string();
+        let mut codec = Some(FrameCodec::new());
+        let mut stats = SourceStats::default();
+        let mut backoff = self.backoff_initial;
+        let mut failed_attempts = 0u32;
+        let mut lost_at: Option<Instant> = None;
+        let mut stats_tick = tokio::time::interval(self.stats_interval);
+        stats_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let emit = |e: SourceEvent| {
+            // Status events must never stall acquisition: drop one when full.
+            if let Err(mpsc::error::TrySendError::Full(e)) = events.try_send(e) {
+                tracing::debug!(?e, "source event channel full, event dropped");
+            }
+        };
+
+        'outer: loop {
+            if cancel.is_cancelled() {
+                break;
+            }
+            let port = match self.open() {
+                Ok(p) => p,
+                Err(e) => {
+                    if stats.connects == 0 && self.first_open == FirstOpen::FailFast {
+                        return Err(e);
+                    }
+                    failed_attempts += 1;
+                    tracing::warn!("{e}; retrying in {:.1} s", backoff.as_secs_f64());
+                    emit(SourceEvent::OpenFailed {
+                        device: dev.clone(),
+                        reason: e.to_string(),
+                        retry_in_s: backoff.as_secs_f64(),
+                    });
+                    tokio::select! {
+                        _ = cancel.cancelled() => break 'outer,
+                        _ = tokio::time::sleep(backoff) => {}
+                    }
+                    backoff = (backoff * 2).min(self.backoff_max);
+                    continue;
+                }
+            };
+            stats.connects += 1;
+            stats.connected = true;
+            if stats.connects == 1 {
+                tracing::info!("serial device {dev} connected at {} baud", self.baud);
+                emit(SourceEvent::Connected { device: dev.clone() });
+            } else {
+                stats.reconnects += 1;
+                let outage_s = lost_at.map_or(0.0, |t| t.elapsed().as_secs_f64());
+                tracing::info!(
+                    "serial device {dev} reconnected after {outage_s:.2} s ({failed_attempts} failed attempts)"
+                );
+                emit(SourceEvent::Reconnected { device: dev.clone(), attempts: failed_attempts, outage_s });
+            }
+            failed_attempts = 0;
+            backoff = self.backoff_initial;
+
+            let mut framed = FramedRead::with_capacity(port, codec.take().unwrap_or_default(), 16 * 1024);
+            let reason = loop {
+                tokio::select! {
+                    biased;
+                    _ = cancel.cancelled() => {
+                        codec = Some(framed.into_parts().codec);
+                        break 'outer;
+                    }
+                    _ = stats_tick.tick() => {
+                        stats.decode = framed.decoder().counters();
+                        emit(SourceEvent::Stats(stats));
+                    }
+                    item = framed.next() => match item {
+                        Some(Ok(chunk)) => {
+                            stats.bytes += chunk.raw.len() as u64;
+                            self.tee(&chunk.raw, &emit);
+                            if !send_all(&samples, chunk.samples, &cancel).await {
+                                codec = Some(framed.into_parts().codec);
+                                break 'outer;
+                            }
+                        }
+                        Some(Err(e)) => break SerialError::from_read(&self.device, &e).to_string(),
+                        None => break format!("serial device {dev}: end of stream (device closed or unplugged)"),
+                    }
+                }
+            };
+            let mut c = framed.into_parts().codec;
+            let tail = c.finish();
+            codec = Some(c);
+            stats.connected = false;
+            lost_at = Some(Instant::now());
+            tracing::warn!("{reason}; reconnecting");
+            emit(SourceEvent::Lost { device: dev.clone(), reason });
+            if !send_all(&samples, tail, &cancel).await {
+                break;
+            }
+            tokio::select! {
+                _ = cancel.cancelled() => break 'outer,
+                _ = tokio::time::sleep(backoff) => {}
+            }
+        }
+        if let Some(c) = codec.as_mut() {
+            let tail = c.finish();
+            // Best effort: the receiver may be gone at shutdown.
+            for s in tail {
+                if samples.try_send(s).is_err() {
+                    break;
+                }
+            }
+            stats.decode = c.counters();
+        }
+        stats.connected = false;
+        emit(SourceEvent::Stats(stats));
+        Ok(stats)
+    }
+
+    fn tee(&mut self, raw: &[u8], emit: &impl Fn(SourceEvent)) {
+        if let Some(sink) = self.sink.as_mut() {
+            if let Err(e) = sink.write_raw(raw) {
+                tracing::error!("raw capture stopped: {e}");
+                emit(SourceEvent::CaptureFailed { reason: e.to_string() });
+                self.sink = None;
+            }
+        }
+    }
+}
+
+/// Send in order; false when the receiver is gone or on cancellation.
+async fn send_all(tx: &mpsc::Sender<Sample>, samples: Vec<Sample>, cancel: &CancellationToken) -> bool {
+    for s in samples {
+        match tx.try_send(s) {
+            Ok(()) => {}
+            Err(mpsc::error::TrySendError::Closed(_)) => return false,
+            Err(mpsc::error::TrySendError::Full(s)) => {
+                tokio::select! {
+                    _ = cancel.cancelled() => return false,
+                    r = tx.send(s) => if r.is_err() { return false },
+                }
+            }
+        }
+    }
+    true
+}
