@@ -49,6 +49,13 @@ impl TableGeometry {
     pub fn attitude(&self, c0: &Matrix3<f64>, inner_deg: f64, outer_deg: f64) -> Matrix3<f64> {
         rot_up(outer_deg * DEG_RAD) * rot_north(inner_deg * DEG_RAD) * c0
     }
+
+    /// The same from the sines and cosines of the inner and outer angles.
+    pub fn attitude_sin_cos(c0: &Matrix3<f64>, si: f64, ci: f64, so: f64, co: f64) -> Matrix3<f64> {
+        let up = Matrix3::new(co, -so, 0.0, so, co, 0.0, 0.0, 0.0, 1.0);
+        let north = Matrix3::new(ci, 0.0, si, 0.0, 1.0, 0.0, -si, 0.0, ci);
+        up * (north * c0)
+    }
 }
 
 /// Repeatable attitude error of a real table: a small rotation (navigation
@@ -56,7 +63,8 @@ impl TableGeometry {
 /// encoder and orthogonality errors), a few arcsec.
 #[derive(Debug, Clone)]
 pub struct TableError {
-    /// `[component][harmonic]`: (amplitude rad, phase) for outer, then inner.
+    /// `[component][harmonic]`: `a sin(k x + p)` stored as `(a cos p, a sin p)`,
+    /// for the outer and the inner angle.
     outer: [[(f64, f64); 2]; 3],
     inner: [[(f64, f64); 2]; 3],
     constant: Vector3<f64>,
@@ -68,7 +76,10 @@ impl TableError {
         // Five terms per component: a constant and two harmonics of each
         // axis; sine terms have mean square a^2/2.
         let a = rms_arcsec * ARCSEC_RAD / (1.0 + 4.0 * 0.5f64).sqrt();
-        let mut draw = || (a * rng.gen_range(0.5..1.5), rng.gen_range(0.0..std::f64::consts::TAU));
+        let mut draw = || {
+            let (amp, p) = (a * rng.gen_range(0.5..1.5), rng.gen_range(0.0..std::f64::consts::TAU));
+            (amp * p.cos(), amp * p.sin())
+        };
         let mut outer = [[(0.0, 0.0); 2]; 3];
         let mut inner = [[(0.0, 0.0); 2]; 3];
         let mut constant = Vector3::zeros();
@@ -77,21 +88,28 @@ impl TableError {
                 outer[c][h] = draw();
                 inner[c][h] = draw();
             }
-            let (amp, ph) = draw();
-            constant[c] = amp * ph.cos();
+            constant[c] = draw().0;
         }
         Self { outer, inner, constant }
     }
 
     /// The error rotation vector (navigation frame) at these angles, rad.
     pub fn at(&self, inner_deg: f64, outer_deg: f64) -> Vector3<f64> {
-        let (i, o) = (inner_deg * DEG_RAD, outer_deg * DEG_RAD);
+        let (si, ci) = (inner_deg * DEG_RAD).sin_cos();
+        let (so, co) = (outer_deg * DEG_RAD).sin_cos();
+        self.at_sin_cos(si, ci, so, co)
+    }
+
+    /// The same from the sines and cosines of the angles (the second
+    /// harmonic by the double-angle formulas: no trigonometry here).
+    pub fn at_sin_cos(&self, si: f64, ci: f64, so: f64, co: f64) -> Vector3<f64> {
+        let harm = |s1: f64, c1: f64| [(s1, c1), (2.0 * s1 * c1, c1 * c1 - s1 * s1)];
+        let (hi, ho) = (harm(si, ci), harm(so, co));
         let mut v = self.constant;
         for c in 0..3 {
             for h in 0..2 {
-                let k = (h + 1) as f64;
-                v[c] += self.outer[c][h].0 * (k * o + self.outer[c][h].1).sin();
-                v[c] += self.inner[c][h].0 * (k * i + self.inner[c][h].1).sin();
+                v[c] += self.outer[c][h].0 * ho[h].0 + self.outer[c][h].1 * ho[h].1;
+                v[c] += self.inner[c][h].0 * hi[h].0 + self.inner[c][h].1 * hi[h].1;
             }
         }
         v
@@ -231,6 +249,24 @@ mod tests {
         // Triangle profile for a short move.
         let m = AxisMotion::profiled(0.0, 0.0, 5.0, 50.0, 20.0);
         assert!((m.end_s() - 2.0 * (5.0f64 / 20.0).sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn table_error_double_angle_form_matches_direct_sines() {
+        let e = TableError::new(3.0, 9);
+        for (i, o) in [(0.0, 0.0), (37.0, -120.0), (271.5, 359.9)] {
+            let (ir, or) = (i * DEG_RAD, o * DEG_RAD);
+            let mut v = e.constant;
+            for c in 0..3 {
+                for h in 0..2 {
+                    let k = (h + 1) as f64;
+                    v[c] += e.outer[c][h].0 * (k * or).sin() + e.outer[c][h].1 * (k * or).cos();
+                    v[c] += e.inner[c][h].0 * (k * ir).sin() + e.inner[c][h].1 * (k * ir).cos();
+                }
+            }
+            assert!((e.at(i, o) - v).norm() < 1e-18);
+            assert!(v.norm() > 0.1 * ARCSEC_RAD && v.norm() < 20.0 * ARCSEC_RAD);
+        }
     }
 
     #[test]

@@ -110,9 +110,11 @@ impl TableKinematics {
 
     /// True mount attitude with this `C_0` (which changes on a re-mount).
     pub fn attitude(&self, c0: &Matrix3<f64>, inner_deg: f64, outer_deg: f64) -> Matrix3<f64> {
-        let nominal = self.geometry.attitude(c0, inner_deg, outer_deg);
+        let (si, ci) = (inner_deg * DEG_RAD).sin_cos();
+        let (so, co) = (outer_deg * DEG_RAD).sin_cos();
+        let nominal = TableGeometry::attitude_sin_cos(c0, si, ci, so, co);
         match &self.error {
-            Some(e) => e.apply(&nominal, inner_deg, outer_deg),
+            Some(e) => exp_so3(&e.at_sin_cos(si, ci, so, co)) * nominal,
             None => nominal,
         }
     }

@@ -62,8 +62,8 @@ pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
 pub fn exp_so3(v: &Vector3<f64>) -> Matrix3<f64> {
     let th2 = v.norm_squared();
     let k = skew(v);
-    let (a, b) = if th2 < 1e-12 {
-        // Series to well below f64 resolution at these angles.
+    let (a, b) = if th2 < 1e-6 {
+        // Series: the next terms are below 1e-18 relative here.
         (1.0 - th2 / 6.0 + th2 * th2 / 120.0, 0.5 - th2 / 24.0 + th2 * th2 / 720.0)
     } else {
         let th = th2.sqrt();
