@@ -129,3 +129,19 @@ fn recorder_keeps_a_bounded_history_that_ends_at_the_last_estimate() {
     assert_eq!(c.steps.len(), 6);
     assert!(c.t_s.windows(2).all(|w| w[1] > w[0]));
 }
+
+#[test]
+fn readme_spec_section_is_the_default_and_partial_limits_name_the_key() {
+    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md")).unwrap();
+    let start = readme.find("```toml\n[spec]").expect("README shows [spec]") + "```toml\n".len();
+    let toml = &readme[start..start + readme[start..].find("```").unwrap()];
+    let cfg = station::config::Config::from_toml_str(toml, std::path::Path::new("README.md")).unwrap();
+    assert_eq!(cfg.spec, SpecConfig::default());
+    let err = station::config::Config::from_toml_str(
+        "[spec.gyro_bias_deg_h]\nmax_abs = -1.0\nmax_sigma = 0.003\n",
+        std::path::Path::new("t.toml"),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("spec.gyro_bias_deg_h.max_abs"), "{err}");
+}
