@@ -137,9 +137,12 @@ fn the_imu_follows_the_table_commanded_over_tcp() {
     BufReader::new(f).read_line(&mut reply).unwrap();
     assert_eq!(reply, "OK 90.000000\r\n");
 
-    let got = reader.join().unwrap();
+    let mut got = reader.join().unwrap();
     server.shutdown();
     assert!(got.len() >= 24_000);
+    // Exactly 12 s: whole periods of every dither frequency.
+    got.truncate(24_000);
+    assert!(got.windows(2).all(|w| w[1].seq == w[0].seq.wrapping_add(1)));
     // Body z is up and the outer axis turned +90 deg: the z gyro counted
     // 90 deg (x (1 + 100 ppm)) plus bias and Earth rate over the window.
     let z: i64 = got.iter().map(|s| i64::from(s.gyro_counts[2])).sum();

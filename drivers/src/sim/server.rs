@@ -110,8 +110,10 @@ fn lock(w: &Mutex<World>) -> MutexGuard<'_, World> {
     w.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-/// A pty pair in raw mode: (master, slave, slave path).
-fn open_pty(what: &'static str) -> Result<(OwnedFd, OwnedFd, PathBuf), ServeError> {
+/// A pty pair in raw mode: (master, slave path). The slave is closed again
+/// (its raw settings stay with the pty) so a reader can open it exclusively,
+/// and reopen it, like a real port.
+fn open_pty(what: &'static str) -> Result<(OwnedFd, PathBuf), ServeError> {
     let err = |source| ServeError::Pty { what, source };
     let (mut m, mut s) = (-1, -1);
     // SAFETY: openpty writes two fds into the out-parameters; null name,
@@ -143,15 +145,24 @@ fn open_pty(what: &'static str) -> Result<(OwnedFd, OwnedFd, PathBuf), ServeErro
     }
     // SAFETY: ttyname_r succeeded, so buf holds a NUL-terminated string.
     let name = unsafe { CStr::from_ptr(buf.as_ptr()) }.to_string_lossy().into_owned();
-    Ok((master, slave, PathBuf::from(name)))
+    drop(slave);
+    Ok((master, PathBuf::from(name)))
 }
 
-/// Wait until `fd` is ready for `events` or `ms` pass.
+/// Wait until `fd` is ready for `events` or `ms` pass. A pty master with no
+/// slave open reports a hang-up at once: then wait the `ms` here instead, so
+/// that nobody-reading is a pause, not a spin.
 fn poll_fd(fd: i32, events: i16, ms: i32) -> bool {
     let mut p = libc::pollfd { fd, events, revents: 0 };
     // SAFETY: one valid pollfd.
     let r = unsafe { libc::poll(&mut p, 1, ms) };
-    r > 0 && p.revents & events != 0
+    if r > 0 && p.revents & events != 0 {
+        return true;
+    }
+    if r > 0 {
+        std::thread::sleep(Duration::from_millis(ms as u64));
+    }
+    false
 }
 
 /// Write all of `buf` to the non-blocking master, waiting for the reader;
@@ -202,7 +213,7 @@ impl SimServer {
         let stop = Arc::new(AtomicBool::new(false));
         let mut threads = Vec::new();
 
-        let (master, slave, path) = open_pty("mock IMU")?;
+        let (master, path) = open_pty("mock IMU")?;
         if let Some(link) = &cfg.imu_link {
             relink(link, &path)?;
         }
@@ -220,10 +231,10 @@ impl SimServer {
                 threads.push(std::thread::spawn(move || serve_tcp(listener, w, st)));
             }
             if cfg.table_pty {
-                let (m, s, p) = open_pty("simulated table")?;
+                let (m, p) = open_pty("simulated table")?;
                 table_pty = Some(p);
                 let (w, st) = (world.clone(), stop.clone());
-                threads.push(std::thread::spawn(move || serve_table_pty(m, s, w, st)));
+                threads.push(std::thread::spawn(move || serve_table_pty(m, w, st)));
             }
         }
 
@@ -235,7 +246,7 @@ impl SimServer {
             vanish_for_s: cfg.sim.faults.vanish_for_s,
             link: cfg.imu_link.clone(),
         };
-        threads.push(std::thread::spawn(move || imu_loop(master, slave, w, st, ip, pace)));
+        threads.push(std::thread::spawn(move || imu_loop(master, w, st, ip, pace)));
         Ok(Self { world, stop, threads, imu_path, imu_link: cfg.imu_link, table_addr, table_pty })
     }
 
@@ -337,13 +348,12 @@ struct Pace {
 
 fn imu_loop(
     master: OwnedFd,
-    slave: OwnedFd,
     world: Arc<Mutex<World>>,
     stop: Arc<AtomicBool>,
     imu_path: Arc<Mutex<PathBuf>>,
     pace: Pace,
 ) {
-    let mut dev = Some((master, slave));
+    let mut dev = Some(master);
     let mut vanish_at = pace.vanish_at_s;
     let mut back_at: Option<Instant> = None;
     let (mut origin_wall, mut origin_imu) = (Instant::now(), 0.0);
@@ -353,7 +363,7 @@ fn imu_loop(
         // The device comes back.
         if back_at.is_some_and(|t| Instant::now() >= t) {
             match open_pty("mock IMU") {
-                Ok((m, s, p)) => {
+                Ok((m, p)) => {
                     tracing::info!("mock IMU back on {}", p.display());
                     if let Some(l) = &pace.link {
                         if let Err(e) = relink(l, &p) {
@@ -363,7 +373,7 @@ fn imu_loop(
                     if let Ok(mut ip) = imu_path.lock() {
                         *ip = p;
                     }
-                    dev = Some((m, s));
+                    dev = Some(m);
                     back_at = None;
                 }
                 Err(e) => {
@@ -415,7 +425,7 @@ fn imu_loop(
                 table.set_time(t);
             }
         }
-        if let Some((m, _)) = &dev {
+        if let Some(m) = &dev {
             if !buf.is_empty() && !write_all_fd(m.as_raw_fd(), &buf, &stop) {
                 if stop.load(Ordering::Relaxed) {
                     break;
@@ -501,7 +511,7 @@ fn serve_conn(stream: TcpStream, world: Arc<Mutex<World>>, stop: Arc<AtomicBool>
     }
 }
 
-fn serve_table_pty(master: OwnedFd, _slave: OwnedFd, world: Arc<Mutex<World>>, stop: Arc<AtomicBool>) {
+fn serve_table_pty(master: OwnedFd, world: Arc<Mutex<World>>, stop: Arc<AtomicBool>) {
     let fd = master.as_raw_fd();
     let mut line = Vec::new();
     let mut chunk = [0u8; 512];
