@@ -110,11 +110,8 @@ async fn serial_source_reconnects_when_the_mock_device_comes_back() {
     assert_eq!(stats.reconnects, 1);
     assert!(served.lost_while_gone > 0);
     // Exactly one seq gap, covering at least what was produced while gone.
-    let gaps: Vec<u64> = got
-        .windows(2)
-        .map(|w| u64::from(w[1].seq.wrapping_sub(w[0].seq)) - 1)
-        .filter(|&g| g > 0)
-        .collect();
+    let gaps: Vec<u64> =
+        got.windows(2).map(|w| u64::from(w[1].seq.wrapping_sub(w[0].seq)) - 1).filter(|&g| g > 0).collect();
     assert_eq!(gaps.len(), 1, "{gaps:?}");
     assert!(gaps[0] >= served.lost_while_gone, "{gaps:?} vs {}", served.lost_while_gone);
     assert_eq!(stats.decode.crc_errors, 0);
