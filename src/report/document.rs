@@ -78,7 +78,7 @@ pub fn assess(result: &CalibrationResult, spec: &SpecConfig) -> Vec<ParamRow> {
 }
 
 /// Decimals that show the sigma with two significant digits.
-fn decimals_for(sigma: f64) -> usize {
+pub(crate) fn decimals_for(sigma: f64) -> usize {
     if !(sigma.is_finite() && sigma > 0.0) {
         return 6;
     }

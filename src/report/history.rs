@@ -151,8 +151,11 @@ impl History {
             for c in &self.calibrations {
                 let Some(pv) = c.parameters.iter().find(|pv| &pv.id == id) else { continue };
                 let val = match (pv.value, pv.sigma) {
-                    (Some(v), Some(sg)) => format!("{v:>14.6} ± {sg:<10.6}"),
-                    (Some(v), None) => format!("{v:>14.6}"),
+                    (Some(v), Some(sg)) => {
+                        let d = super::document::decimals_for(sg);
+                        format!("{v:>14.d$} ± {sg:<12.d$}")
+                    }
+                    (Some(v), None) => format!("{v:>14}"),
                     _ => format!("{:>14}", "unobservable"),
                 };
                 let flag = if self.moved(id, &c.run_id) { " * moved" } else { "" };

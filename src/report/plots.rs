@@ -115,14 +115,14 @@ fn snap_zero(y: f64, span: f64) -> f64 {
     }
 }
 
-/// Short tick labels: at most 4 significant digits.
+/// Short tick labels: at most 5 significant digits, no trailing zeros.
 fn fmt_tick(y: f64) -> String {
     if y == 0.0 {
         return "0".into();
     }
     let a = y.abs();
     if (1e-3..1e5).contains(&a) {
-        let digits = (3 - a.log10().floor() as i32).clamp(0, 6) as usize;
+        let digits = (4 - a.log10().floor() as i32).clamp(0, 7) as usize;
         let s = format!("{y:.digits$}");
         if s.contains('.') {
             s.trim_end_matches('0').trim_end_matches('.').to_string()
