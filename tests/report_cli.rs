@@ -118,13 +118,16 @@ fn export_every_format_from_the_store_and_from_a_file() {
 fn report_of_a_stored_run_uses_its_config_snapshot() {
     let dir = tempfile::tempdir().unwrap();
     setup(dir.path());
-    let (ok, out, err) = station(dir.path(), &["report", "2", "--out", "rep"]);
+    let (ok, out, err) =
+        station(dir.path(), &["report", "2", "--out", "rep", "--operator", "A. Tester", "--station", "Lab 3"]);
     assert!(ok, "{err}");
     assert!(out.contains("rep/report.html"), "{out}");
     let html = std::fs::read_to_string(dir.path().join("rep/report.html")).unwrap();
     // The snapshot's spec asks for 0.001 deg/h: the 0.003 deg/h biases fail.
     assert_eq!(html.matches("<td>FAIL (sigma)</td>").count(), 3);
     assert!(html.contains("feedbeef") && html.contains("<td>Run id</td><td>2</td>"));
+    assert!(html.contains("<td>Operator</td><td>A. Tester</td>") && html.contains("<td>Station</td><td>Lab 3</td>"));
+    assert_eq!(html.matches("<td>Operator</td>").count(), 1, "no second, empty operator row");
     assert!(out.contains("FAIL"));
     let md = std::fs::read_to_string(dir.path().join("rep/report.md")).unwrap();
     assert!(md.contains("![Figure 1"));

@@ -21,6 +21,12 @@ pub struct Args {
     /// The station config, for the [spec] limits (default: ./station.toml when present, else the built-in limits).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// The station's name on the certificate (when the run did not record it).
+    #[arg(long)]
+    pub station: Option<String>,
+    /// The operator on the certificate (when the run did not record it).
+    #[arg(long)]
+    pub operator: Option<String>,
 }
 
 /// The config named on the command line, or ./station.toml, or the defaults.
@@ -112,7 +118,13 @@ pub fn write_report(src: &Source, dir: &Path) -> anyhow::Result<(PathBuf, bool)>
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let cfg = load_config(args.config.as_deref())?;
-    let src = resolve(&args.run, &cfg, args.config.is_some())?;
+    let mut src = resolve(&args.run, &cfg, args.config.is_some())?;
+    if let Some(s) = &args.station {
+        src.meta.push("Station", s.clone());
+    }
+    if let Some(o) = &args.operator {
+        src.meta.push("Operator", o.clone());
+    }
     let dir = args.out.clone().unwrap_or_else(|| PathBuf::from("var/reports").join(&src.name));
     let (html, passed) = write_report(&src, &dir)?;
     println!("{}", html.display());

@@ -177,12 +177,15 @@ impl Table {
 }
 
 /// Keys of the result's `run` map shown in the identification table, with labels.
-const RUN_FIELDS: [(&str, &str); 16] = [
+const RUN_FIELDS: [(&str, &str); 19] = [
     ("station", "Station"),
     ("operator", "Operator"),
     ("started", "Started"),
     ("ended", "Ended"),
+    ("run_id", "Run id"),
+    ("table", "Rate table"),
     ("table_ident", "Rate table"),
+    ("capture", "Capture"),
     ("imu_ident", "IMU identification"),
     ("config_digest", "Config digest (SHA-256)"),
     ("stage", "Stage"),
@@ -210,8 +213,13 @@ fn ident_table(result: &CalibrationResult, meta: &RunMeta) -> Table {
             continue;
         }
         match result.run.get(key).and_then(json_scalar) {
-            Some(v) => t.row(vec![label.into(), if v.is_empty() { "none".into() } else { v }], ""),
-            None if ["station", "operator", "started", "table_ident", "imu_ident", "config_digest"].contains(&key) => {
+            Some(v) => {
+                t.row(vec![label.into(), if v.is_empty() { "none".into() } else { v }], "");
+                shown.push(label.to_lowercase());
+            }
+            None if ["station", "operator", "started", "table", "imu_ident", "config_digest"].contains(&key)
+                && !(key == "table" && result.run.contains_key("table_ident")) =>
+            {
                 t.row(vec![label.into(), "not recorded".into()], "")
             }
             None => {}
