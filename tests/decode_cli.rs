@@ -117,3 +117,70 @@ fn missing_or_unreadable_capture_is_a_clear_error() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("directory"), "{err}");
 }
+
+/// A candump log at 500 Hz with known faults (ICD section 2 counters).
+fn candump_with_faults(n: u64) -> (String, u64) {
+    use station::drivers::imu::can::{carries_time, encode_can_sample};
+    use station::drivers::imu::capture::format_candump;
+    let rx0 = 1_700_000_000_000_000i64;
+    let mut log = String::new();
+    let mut emitted = 0;
+    for k in 0..n {
+        let s = Sample {
+            seq: k as u16,
+            t_us: (k as u32).wrapping_mul(2000).wrapping_add(u32::MAX - 1_000_000),
+            gyro_counts: [k as i32, 2, 3],
+            accel_counts: [4, 5, 6],
+            temp_centi_c: 2000,
+            status: status::NOMINAL,
+        };
+        // 300 samples missing outright (more than one 8-bit wrap).
+        if (1000..1300).contains(&k) {
+            continue;
+        }
+        let frames = encode_can_sample(&s, 0x180, carries_time(k)).unwrap();
+        for (i, f) in frames.rx(rx0 + k as i64 * 2000).enumerate() {
+            // One data frame missing from two samples.
+            if (k == 100 && i == 1) || (k == 2000 && i == 0) {
+                continue;
+            }
+            format_candump(&f, "can0", &mut log);
+        }
+        if k == 10 || k == 20 || k == 2500 {
+            log.push_str("(1700000000.0) can0 garbage line\n");
+        }
+        emitted += 1;
+    }
+    (log, emitted)
+}
+
+#[test]
+fn can_capture_with_known_faults() {
+    let n = 3000;
+    let (log, present) = candump_with_faults(n);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("faults.log");
+    std::fs::write(&path, log).unwrap();
+    let v = decode_json(&path, &["--can"]);
+    assert_eq!(v["frames"], present - 2);
+    assert_eq!(v["incomplete_samples"], 2);
+    assert_eq!(v["lost_samples"], 302);
+    assert_eq!(v["bad_lines"], 3);
+    for key in ["crc_errors", "len_errors", "resyncs", "bytes_skipped"] {
+        assert_eq!(v[key], 0, "{key}");
+    }
+    let duration = v["duration_s"].as_f64().unwrap();
+    assert!((duration - (n - 1) as f64 * 2000e-6).abs() < 1e-9, "{duration}");
+    let rate = v["sample_rate_hz"].as_f64().unwrap();
+    assert!((rate - 500.0).abs() < 1e-6, "{rate}");
+
+    // With a sidecar that says candump, --can is not needed.
+    let meta = station::drivers::imu::capture::CaptureMeta::new(
+        station::drivers::imu::capture::UnitInfo { model: "RLG-IMU".into(), serial_number: "SN1".into() },
+        "d",
+        station::drivers::imu::capture::CaptureInterface::Can { interface: "can0".into(), id_base: 0x180 },
+    );
+    let side = station::drivers::imu::capture::sidecar_path(&path);
+    std::fs::write(&side, serde_json::to_string(&meta).unwrap()).unwrap();
+    assert_eq!(decode_json(&path, &[])["lost_samples"], 302);
+}

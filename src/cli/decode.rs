@@ -4,7 +4,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use serde::Serialize;
-use station_drivers::imu::capture::{CaptureFormat, CaptureMeta, SerialCaptureReader};
+use station_drivers::imu::can::CanAssembler;
+use station_drivers::imu::capture::{CandumpReader, CaptureFormat, CaptureMeta, SerialCaptureReader};
 use station_drivers::imu::Sample;
 
 #[derive(Debug, clap::Args)]
@@ -18,6 +19,11 @@ pub struct Args {
     /// CAN id base of the unit (base+0..3), hex or decimal.
     #[arg(long, default_value = "0x180", value_parser = parse_id)]
     pub id_base: u16,
+    /// CAN: the unit's nominal sample rate, used to tell a gap of 256
+    /// samples or more from a wrap of the 8-bit seq until the unit's own
+    /// clock (id base+3) shows the interval.
+    #[arg(long, default_value_t = 500.0)]
+    pub sample_rate_hz: f64,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -87,6 +93,7 @@ struct Report {
     lost_samples: u64,
     resyncs: u64,
     bytes_skipped: u64,
+    /// Serial: good frames of other types. CAN: frames with other ids.
     other_frames: u64,
     /// CAN only: samples with a frame missing (dropped, counted in lost_samples).
     incomplete_samples: u64,
@@ -144,8 +151,43 @@ fn decode_serial(args: &Args) -> anyhow::Result<Report> {
 }
 
 fn decode_can(args: &Args) -> anyhow::Result<Report> {
-    let _ = args.id_base;
-    anyhow::bail!("{}: `station decode --can` is not built yet", args.capture.display())
+    let path = &args.capture;
+    if !(args.sample_rate_hz.is_finite() && (1.0..=4000.0).contains(&args.sample_rate_hz)) {
+        anyhow::bail!("--sample-rate-hz {} is out of range: expected 1 to 4000 Hz", args.sample_rate_hz);
+    }
+    let mut reader = CandumpReader::open(path)?;
+    let mut assembler = CanAssembler::new(args.id_base, args.sample_rate_hz);
+    let mut span = ClockSpan::default();
+    let mut first_seq = None;
+    let mut on_sample = |s: Sample| {
+        first_seq.get_or_insert(s.seq);
+        span.push(&s);
+    };
+    while let Some(f) = reader.next_frame()? {
+        assembler.push(&f, &mut on_sample);
+    }
+    assembler.finish(&mut on_sample);
+    let c = assembler.counters();
+    let st = reader.stats();
+    Ok(Report {
+        capture: path.display().to_string(),
+        format: CaptureFormat::Candump,
+        input_bytes: std::fs::metadata(path).map(|m| m.len()).unwrap_or(0),
+        frames: c.frames,
+        crc_errors: 0,
+        len_errors: 0,
+        lost_samples: c.lost_samples,
+        resyncs: 0,
+        bytes_skipped: 0,
+        other_frames: c.ignored_frames,
+        incomplete_samples: c.incomplete_samples,
+        bad_lines: st.bad_lines,
+        duration_s: span.duration_s(),
+        sample_rate_hz: span.sample_rate_hz(),
+        received_rate_hz: span.received_rate_hz(),
+        first_seq,
+        last_seq: first_seq.map(|_| span.last_seq),
+    })
 }
 
 fn print_text(r: &Report) {
@@ -160,6 +202,7 @@ fn print_text(r: &Report) {
         println!("other_frames       {}", r.other_frames);
     } else {
         println!("incomplete_samples {}", r.incomplete_samples);
+        println!("ignored_frames     {}", r.other_frames);
         println!("bad_lines          {}", r.bad_lines);
     }
     println!("lost_samples       {}", r.lost_samples);
