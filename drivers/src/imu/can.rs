@@ -250,11 +250,9 @@ impl CanAssembler {
                     return;
                 }
             }
-            let time = match self.early_time {
-                Some((q, temp, t)) if q == seq8 => {
-                    self.early_time = None;
-                    Some((temp, t))
-                }
+            // A time frame that came first belongs to the next sample only.
+            let time = match self.early_time.take() {
+                Some((q, temp, t)) if q == seq8 => Some((temp, t)),
                 _ => None,
             };
             self.cur = Some(Partial { seq8, have: 0, parts: [[0; 8]; 3], rx_time_us: f.rx_time_us, time });
@@ -283,7 +281,11 @@ impl CanAssembler {
         match (self.cur.as_mut(), self.last) {
             (Some(c), _) if c.seq8 == seq8 => c.time = Some((temp, t_us)),
             // After its sample completed: re-anchor the clock for the next ones.
-            (_, Some(d)) if d.seq8 == seq8 => self.set_anchor(d.unwrapped, temp, t_us, out),
+            (_, Some(d))
+                if d.seq8 == seq8 && (f.rx_time_us.saturating_sub(d.rx_time_us) as f64) < 128.0 * self.dt_us =>
+            {
+                self.set_anchor(d.unwrapped, temp, t_us, out)
+            }
             // Before any of its sample's frames.
             _ => self.early_time = Some((seq8, temp, t_us)),
         }
