@@ -348,3 +348,42 @@ fn same_seed_same_samples_and_clock_in_frames() {
     }
     assert!(differs);
 }
+
+#[test]
+fn lever_arm_adds_centripetal_and_tangential_acceleration() {
+    let mut cfg = ideal();
+    cfg.lever_arm_m = [0.1, 0.0, 0.0];
+    // z up, body x along the inner axis: the outer turn spins the offset IMU about Up.
+    let geometry = TableGeometry { inner_axis_body: [1.0, 0.0, 0.0], accel_limit_deg_s2: 10.0, ..TableGeometry::default() };
+    let tl = quiet_table(&cfg, geometry, |b| {
+        b.dwell(1.0);
+        b.turn(TableAxis::Outer, 360.0, 20.0);
+    });
+    let mut imu = SimImu::new(&cfg, site(), ImuNominal::default());
+    let dt = imu.sample_interval_s();
+    let (w, alpha) = (20.0 * DEG_RAD, 10.0 * DEG_RAD);
+    let (wn, wu) = (earth_rate_n()[1], earth_rate_n()[2]);
+    let mut checked = (0, 0);
+    for _ in 0..(tl.duration_s * 2000.0) as u64 {
+        imu.step(&tl);
+        let t = imu.time_s() - 0.5 * dt;
+        let f = imu.last_truth().dv_m_s / dt;
+        // f = a + 2 w_ie x v - g for the IMU centre circling at radius r:
+        // radial (-x) centripetal w^2 r and Coriolis 2 W_up w r, tangential
+        // (+y) alpha r, vertical Coriolis of W_north (below 2 W_n w r).
+        let r = 0.1;
+        let rate = if t < 3.0 { alpha * (t - 1.0) } else { w };
+        if (t > 1.01 && t < 2.99) || (t > 3.01 && t < 15.0) {
+            let tangential = if t < 3.0 { alpha * r } else { 0.0 };
+            assert!((f.y - tangential).abs() < 1e-7, "t {t}: f_y {}", f.y);
+            assert!((f.x + rate * rate * r + 2.0 * wu * rate * r).abs() < 1e-7, "t {t}: f_x {}", f.x);
+            assert!((f.z - G_28_22_50M).abs() < 2.0 * wn * rate * r + 1e-7, "t {t}: f_z {}", f.z);
+            if t < 3.0 {
+                checked.0 += 1;
+            } else {
+                checked.1 += 1;
+            }
+        }
+    }
+    assert!(checked.0 > 3000 && checked.1 > 20000, "{checked:?}");
+}
