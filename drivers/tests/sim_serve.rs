@@ -183,3 +183,34 @@ fn the_device_vanishes_and_comes_back_at_the_same_link() {
     assert!(gap >= stats.lost_while_gone, "gap {gap}, lost {}", stats.lost_while_gone);
     let _ = first_pty;
 }
+
+#[test]
+fn operator_mode_turns_the_unit_on_request() {
+    let mut sim = SimConfig::default();
+    sim.speedup = 20.0;
+    sim.operator.angle_error_deg = 0.0;
+    let mut cfg = serve_cfg(sim);
+    cfg.operator = true;
+    cfg.table_address = None;
+    cfg.table_pty = false;
+    let server = SimServer::start(cfg).unwrap();
+    assert!(server.table_command("*IDN?").is_err());
+    let path = server.imu_path();
+    let reader = std::thread::spawn(move || {
+        let mut dec = FrameDecoder::new();
+        let mut got = Vec::new();
+        read_samples(&path, 40_000, &mut dec, &mut got);
+        got
+    });
+    // A hand turn of 180 deg at about 30 deg/s, done within the 20 s read.
+    let t_done = server.operator_turn(180.0, 30.0).unwrap();
+    assert!(t_done < 15.0, "{t_done}");
+    let mut got = reader.join().unwrap();
+    server.shutdown();
+    got.truncate(40_000);
+    // Face +z up on the leveled base: the z gyro counts the turn (x (1 + 100 ppm)),
+    // plus vertical Earth rate; the wobble tilts return to level.
+    let z: i64 = got.iter().map(|s| i64::from(s.gyro_counts[2])).sum();
+    let want = 180.0 * 3600.0 / 0.9;
+    assert!((z as f64 - want).abs() < 0.001 * want, "{z} vs {want}");
+}
