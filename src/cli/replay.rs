@@ -1,10 +1,151 @@
 //! `station replay`: run the engine over a capture and write the result.
 
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-#[derive(Debug, clap::Args)]
-pub struct Args {}
+use anyhow::Context;
+use station_drivers::imu::capture::{CaptureFormat, CaptureMeta, SerialCaptureReader};
+use station_drivers::imu::Sample;
 
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`station replay` is not built yet")
+use crate::config::Config;
+use crate::engine::{calibrate, observability_of, Event};
+use crate::result::CalibrationResult;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The capture: raw serial bytes (ICD section 1), or a candump log with --can.
+    pub capture: PathBuf,
+    /// The station config the capture was made with (imu, site, filter).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Where to write the result (ICD section 5 JSON).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The capture is a candump log (ICD section 2).
+    #[arg(long)]
+    pub can: bool,
+    /// Passes over the capture (default: filter.passes, 2): pass n+1 applies
+    /// pass n's estimates as compensation.
+    #[arg(long)]
+    pub passes: Option<u32>,
+    /// Print nothing but errors.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// The samples of a serial capture; a read error ends the stream and is
+/// kept for the caller to report.
+struct SerialSamples {
+    reader: SerialCaptureReader,
+    error: std::rc::Rc<std::cell::RefCell<Option<String>>>,
+}
+
+impl Iterator for SerialSamples {
+    type Item = Sample;
+    fn next(&mut self) -> Option<Sample> {
+        match self.reader.next_sample() {
+            Ok(s) => s,
+            Err(e) => {
+                *self.error.borrow_mut() = Some(e.to_string());
+                None
+            }
+        }
+    }
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let cfg = Config::load(&args.config)?;
+    let meta = CaptureMeta::load_for(&args.capture).ok().flatten();
+    let can = args.can || meta.as_ref().is_some_and(|m| m.format == CaptureFormat::Candump);
+    if can {
+        anyhow::bail!(
+            "{}: replaying a candump capture needs the CAN sample assembler (station_drivers::imu::can), which is not built yet",
+            args.capture.display()
+        );
+    }
+    let passes = args.passes.unwrap_or(cfg.filter.passes).max(1);
+    let error = std::rc::Rc::new(std::cell::RefCell::new(None));
+    let mut warnings = Vec::new();
+    let mut lost_last = 0;
+    let result = calibrate(
+        &cfg,
+        None,
+        passes,
+        |_pass| SerialCaptureReader::open(&args.capture).map(|reader| SerialSamples { reader, error: error.clone() }),
+        &mut |pass, e| match e {
+            Event::Warning { t_s, message } if pass == passes => warnings.push(format!("t = {t_s:.1} s: {message}")),
+            Event::Progress { lost_samples, .. } => lost_last = *lost_samples,
+            _ => {}
+        },
+    )
+    .with_context(|| format!("replaying {}", args.capture.display()))?;
+    if let Some(e) = error.borrow().as_ref() {
+        anyhow::bail!("reading {}: {e}", args.capture.display());
+    }
+    let _ = lost_last;
+    let mut result = result;
+    result.run.insert("capture".into(), serde_json::json!(args.capture.display().to_string()));
+    result.run.insert("config_digest".into(), serde_json::json!(cfg.digest()));
+    std::fs::write(&args.out, result.to_json_pretty()).with_context(|| format!("writing {}", args.out.display()))?;
+    if !args.quiet {
+        for w in &warnings {
+            println!("warning: {w}");
+        }
+        print!("{}", summary(&result));
+        println!("result written to {}", args.out.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn num(v: f64, width: usize, prec: usize) -> String {
+    if v.is_finite() {
+        format!("{v:>width$.prec$}")
+    } else {
+        format!("{:>width$}", "unobservable")
+    }
+}
+
+/// The human summary: parameters with 1-sigma, then the observability table.
+pub fn summary(r: &CalibrationResult) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let (Some(g), Some(a)) = (r.gyro.as_ref(), r.accel.as_ref()) else {
+        return "no stage-2 result\n".into();
+    };
+    let _ = writeln!(s, "{:<14} {:>14} {:>12}  {}", "parameter", "estimate", "1-sigma", "unit");
+    let axes = ["x", "y", "z"];
+    for k in 0..3 {
+        let _ = writeln!(
+            s,
+            "{:<14} {} {}  deg/h",
+            format!("gyro bias {}", axes[k]),
+            num(g.bias_deg_h[k], 14, 5),
+            num(g.bias_sigma_deg_h[k], 12, 5)
+        );
+    }
+    for k in 0..3 {
+        let _ = writeln!(
+            s,
+            "{:<14} {} {}  ppm",
+            format!("gyro sf {}", axes[k]),
+            num(g.scale_factor_ppm[k], 14, 3),
+            num(g.scale_factor_sigma_ppm[k], 12, 3)
+        );
+    }
+    let (m, ms) = (g.misalignment_arcsec.to_array(), g.misalignment_sigma_arcsec.to_array());
+    for k in 0..6 {
+        let key = crate::result::Misalignment::KEYS[k];
+        let _ = writeln!(s, "{:<14} {} {}  arcsec", format!("gyro mis {key}"), num(m[k], 14, 3), num(ms[k], 12, 3));
+    }
+    for k in 0..3 {
+        let _ = writeln!(
+            s,
+            "{:<14} {} {}  m/s^2",
+            format!("accel bias {}", axes[k]),
+            num(a.bias_m_s2[k], 14, 7),
+            num(a.bias_sigma_m_s2[k], 12, 7)
+        );
+    }
+    s.push_str(&observability_of(r));
+    s
 }

@@ -186,3 +186,54 @@ pub fn final_result(cfg: &Config, nav: &NavCore, info: &RunInfo) -> CalibrationR
 fn round6(x: f64) -> f64 {
     (x * 1e6).round() / 1e6
 }
+
+/// The observability table of a result, as text: per parameter state its
+/// prior and final sigma, the verdict, and the variance reduction (percent)
+/// each step of the path achieved.
+pub fn observability_of(r: &CalibrationResult) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let (Some(Value::Object(obs)), steps) = (r.run.get("observability"), r.run.get("steps").and_then(|v| v.as_array()))
+    else {
+        return s;
+    };
+    let steps = steps.cloned().unwrap_or_default();
+    let _ = write!(
+        s,
+        "\nobservability (variance reduction per step, %)\n{:<8} {:>7} {:>12} {:>11} {:<13}",
+        "state", "unit", "prior sigma", "sigma", "verdict"
+    );
+    for st in &steps {
+        let _ = write!(s, " {:>5}", format!("s{}", st["step"].as_u64().unwrap_or(0)));
+    }
+    s.push('\n');
+    for name in &STATE_NAMES[NN..] {
+        let Some(o) = obs.get(*name) else { continue };
+        let f = |k: &str| o[k].as_f64().unwrap_or(f64::NAN);
+        let verdict = if o["observable"].as_bool().unwrap_or(false) { "observable" } else { "UNOBSERVABLE" };
+        let _ = write!(
+            s,
+            "{:<8} {:>7} {:>12.5} {:>11.5} {:<13}",
+            name,
+            o["unit"].as_str().unwrap_or(""),
+            f("prior_sigma"),
+            f("sigma"),
+            verdict
+        );
+        for st in &steps {
+            let v = st["variance_reduction_pct"][*name].as_f64().unwrap_or(f64::NAN);
+            let _ = write!(s, " {:>5.0}", v);
+        }
+        s.push('\n');
+    }
+    let degraded = r.run.get("degraded_steps").and_then(|v| v.as_array()).map(|v| v.len()).unwrap_or(0);
+    let _ = writeln!(
+        s,
+        "steps found {}, degraded {}, lost samples {}, passes {}",
+        steps.len(),
+        degraded,
+        r.run.get("lost_samples").and_then(|v| v.as_u64()).unwrap_or(0),
+        r.run.get("passes").and_then(|v| v.as_u64()).unwrap_or(0)
+    );
+    s
+}
