@@ -40,8 +40,7 @@ fn short_path() -> PathConfig {
 #[test]
 fn replay_twice_gives_identical_result_files() {
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = Config::default();
-    cfg.path = short_path();
+    let mut cfg = Config { path: short_path(), ..Config::default() };
     cfg.sim.seed = 7;
     let cap = dir.path().join("run.bin");
     let mut f = std::io::BufWriter::new(std::fs::File::create(&cap).unwrap());

@@ -106,13 +106,14 @@ fn num(v: f64, width: usize, prec: usize) -> String {
 }
 
 /// The human summary: parameters with 1-sigma, then the observability table.
+#[allow(clippy::needless_range_loop)] // k indexes several parallel arrays
 pub fn summary(r: &CalibrationResult) -> String {
     use std::fmt::Write;
     let mut s = String::new();
     let (Some(g), Some(a)) = (r.gyro.as_ref(), r.accel.as_ref()) else {
         return "no stage-2 result\n".into();
     };
-    let _ = writeln!(s, "{:<14} {:>14} {:>12}  {}", "parameter", "estimate", "1-sigma", "unit");
+    let _ = writeln!(s, "{:<14} {:>14} {:>12}  unit", "parameter", "estimate", "1-sigma");
     let axes = ["x", "y", "z"];
     for k in 0..3 {
         let _ = writeln!(
