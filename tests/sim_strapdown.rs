@@ -10,7 +10,7 @@ use nalgebra::{Matrix3, Vector3};
 use station::config::Config;
 use station::simrun::{imu_nominal, lay_out, site, PathMotion};
 use station_drivers::sim::world::{exp_so3, log_so3, ARCSEC_RAD, EARTH_RATE_RAD_S};
-use station_drivers::sim::{Motion, MisalignmentArcsec, SimImu};
+use station_drivers::sim::{MisalignmentArcsec, Motion, SimImu};
 
 fn quiet(cfg: &mut Config) {
     let s = &mut cfg.sim;

@@ -354,7 +354,8 @@ fn lever_arm_adds_centripetal_and_tangential_acceleration() {
     let mut cfg = ideal();
     cfg.lever_arm_m = [0.1, 0.0, 0.0];
     // z up, body x along the inner axis: the outer turn spins the offset IMU about Up.
-    let geometry = TableGeometry { inner_axis_body: [1.0, 0.0, 0.0], accel_limit_deg_s2: 10.0, ..TableGeometry::default() };
+    let geometry =
+        TableGeometry { inner_axis_body: [1.0, 0.0, 0.0], accel_limit_deg_s2: 10.0, ..TableGeometry::default() };
     let tl = quiet_table(&cfg, geometry, |b| {
         b.dwell(1.0);
         b.turn(TableAxis::Outer, 360.0, 20.0);
