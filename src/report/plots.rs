@@ -95,9 +95,15 @@ fn draw_panel<DB: DrawingBackend>(
         let mut poly: Vec<(f64, f64)> = run.iter().map(|(t, v, s)| (*t, clamp(v + s))).collect();
         poly.extend(run.iter().rev().map(|(t, v, s)| (*t, clamp(v - s))));
         chart.draw_series(std::iter::once(Polygon::new(poly, BAND.mix(0.6).filled()))).map_err(draw_err)?;
-        chart
-            .draw_series(LineSeries::new(run.iter().map(|(t, v, _)| (*t, clamp(*v))), LINE.stroke_width(1)))
-            .map_err(draw_err)?;
+        // The estimate where it is on the axis; off it, the line is left out
+        // rather than drawn along the edge.
+        for seg in run.split(|(_, v, _)| *v < lo || *v > hi) {
+            if seg.len() >= 2 {
+                chart
+                    .draw_series(LineSeries::new(seg.iter().map(|(t, v, _)| (*t, *v)), LINE.stroke_width(1)))
+                    .map_err(draw_err)?;
+            }
+        }
     }
     for s in &conv.steps {
         let x = minutes(s.t_s, conv.t0_s);
