@@ -125,3 +125,32 @@ fn ten_seeds_recover_bias_scale_factor_and_misalignment() {
         worst[0], worst[1], worst[2], worst_z
     );
 }
+
+#[test]
+fn a_table_fault_on_the_simulator_is_refused_by_name() {
+    let mut cfg = stage1_cfg(3);
+    cfg.stage1.dwell_s = 15.0;
+    let (_, dwells, _, _) = lay_out(&stage1::sim_config(&cfg)).unwrap();
+    let mut positions = stage1::positions_from_dwells(&dwells);
+    // The table reports position 7 but stopped 0.03 deg short of it (about the inner axis).
+    let c = positions[6].c_b_n();
+    let bad = nalgebra::Rotation3::new(nalgebra::Vector3::new(0.0, 0.03f64.to_radians(), 0.0)).into_inner() * c;
+    positions[6].c_b_n = [0, 1, 2].map(|r| [0, 1, 2].map(|k| bad[(r, k)]));
+    // Recorded positions survive the sidecar round trip.
+    let mut extra = std::collections::BTreeMap::new();
+    extra.insert(stage1::SIDECAR_KEY.to_string(), stage1::positions_to_sidecar(&positions));
+    let positions = stage1::positions_from_sidecar(&extra).unwrap();
+    let scfg = stage1::sim_config(&cfg);
+    let mut a = stage1::Stage1Accumulator::new(&scfg, positions).unwrap();
+    simulate(&scfg, &mut |s| a.push(s)).unwrap();
+    let err = a.finish(&scfg).expect_err("a wrong reported attitude must not be used");
+    let msg = err.to_string();
+    assert!(msg.contains("P07") && msg.contains("outlier") && msg.contains("re-measure"), "{msg}");
+    // And the clean run of the same unit goes through end to end.
+    let (out, sim, _) = stage1::run_simulated(&cfg).unwrap();
+    assert_eq!(out.used, 24);
+    let truth = sim.truth.accel_stage1.unwrap();
+    for j in 0..3 {
+        assert!((out.result.bias_m_s2[j] - truth.bias_m_s2[j]).abs() < 3.0 * out.result.bias_sigma_m_s2[j]);
+    }
+}

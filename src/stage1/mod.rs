@@ -77,6 +77,8 @@ pub enum Stage1Error {
     BadPositions(Vec<(String, String)>),
     #[error("stage 1: {0}")]
     Fit(#[from] FitError),
+    #[error("stage 1 on the simulator: {0}")]
+    Sim(String),
 }
 
 /// WGS-84 normal gravity (ICD section 4) unless the site gives a measured one.
@@ -423,4 +425,37 @@ pub fn positions_from_dwells(dwells: &[StillDwell]) -> Vec<Stage1Position> {
             })
         })
         .collect()
+}
+
+/// The capture sidecar key under which a stage-1 recording carries its
+/// table-reported positions (a JSON array of [`Stage1Position`]).
+pub const SIDECAR_KEY: &str = "stage1_positions";
+
+/// The sidecar value for these positions.
+pub fn positions_to_sidecar(positions: &[Stage1Position]) -> serde_json::Value {
+    serde_json::to_value(positions).unwrap_or_default()
+}
+
+/// The positions a recording's sidecar carries (its free `extra` fields).
+pub fn positions_from_sidecar(
+    extra: &std::collections::BTreeMap<String, serde_json::Value>,
+) -> Result<Vec<Stage1Position>, Stage1Error> {
+    let v = extra.get(SIDECAR_KEY).ok_or(Stage1Error::NoPositions)?;
+    serde_json::from_value(v.clone()).map_err(|e| Stage1Error::Position {
+        label: SIDECAR_KEY.into(),
+        reason: format!("the sidecar's positions cannot be read ({e}): re-record stage 1"),
+    })
+}
+
+/// Stage 1 end to end on the simulated station, offline at full speed:
+/// the `[stage1]` path on the simulated table (rigid mount, gyros off),
+/// streamed through the accumulator. Returns the outcome, the simulator's
+/// run (truth, dwells) and the positions (for a recording's sidecar).
+pub fn run_simulated(cfg: &Config) -> Result<(Stage1Outcome, crate::simrun::SimRun, Vec<Stage1Position>), Stage1Error> {
+    let scfg = sim_config(cfg);
+    let (_, dwells, _, _) = crate::simrun::lay_out(&scfg).map_err(|e| Stage1Error::Sim(e.to_string()))?;
+    let positions = positions_from_dwells(&dwells);
+    let mut acc = Stage1Accumulator::new(&scfg, positions.clone())?;
+    let sim = crate::simrun::simulate(&scfg, &mut |s| acc.push(s)).map_err(|e| Stage1Error::Sim(e.to_string()))?;
+    Ok((acc.finish(&scfg)?, sim, positions))
 }

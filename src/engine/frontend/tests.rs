@@ -516,3 +516,55 @@ fn stage1_accelerometer_compensation_recovers_the_true_force() {
     let f = dv / dt;
     assert!((f - f_true).norm() < 2e-5, "{f:?} vs {f_true:?}");
 }
+
+fn hostile_run(seed: u64, big: bool) -> (FrontEnd, Vec<NavIncrement>, i128) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut fe = default_fe();
+    let mut out = Vec::new();
+    let mut seq: u16 = 0;
+    let mut t: u32 = 0;
+    let mut sum_in = 0i128;
+    for k in 0..200_000 {
+        // Mostly a sane stream, with every kind of fault mixed in.
+        match rng.gen_range(0..100) {
+            0 => seq = rng.gen(),
+            1 => t = rng.gen(),
+            2 => {} // duplicate seq
+            3 => seq = seq.wrapping_add(rng.gen_range(2..8)),
+            _ => seq = seq.wrapping_add(1),
+        }
+        t = t.wrapping_add(500);
+        let huge = big && k % 1000 == 0;
+        let c = |rng: &mut ChaCha8Rng| if huge { rng.gen::<i32>() } else { rng.gen_range(-700..700) };
+        let s = Sample {
+            seq,
+            t_us: t,
+            gyro_counts: [c(&mut rng), c(&mut rng), c(&mut rng)],
+            accel_counts: [c(&mut rng), c(&mut rng), c(&mut rng)],
+            temp_centi_c: 0,
+            status: rng.gen(),
+        };
+        let before = fe.counters().samples;
+        fe.push(&s, &mut out);
+        if fe.counters().samples > before {
+            sum_in += s.gyro_counts[0] as i128;
+        }
+    }
+    fe.flush(&mut out);
+    (fe, out, sum_in)
+}
+
+#[test]
+fn hostile_samples_never_panic_and_received_counts_are_conserved() {
+    let (fe, out, _) = hostile_run(66, true);
+    let c = fe.counters();
+    assert!(c.duplicates > 0 && c.gaps > 0 && c.bridged_samples > 0 && c.clock_jumps > 0, "{c:?}");
+    assert!(out.iter().all(|o| o.t_s.is_finite() && o.dt_s.is_finite() && o.dtheta_rad.iter().all(|v| v.is_finite())));
+    // Without extreme counts: every received count comes out; bridged
+    // samples add at most the filtered rate (|count| < 700, overshoot < 15%) each.
+    let (fe, out, sum_in) = hostile_run(67, false);
+    let bridged = fe.counters().bridged_samples as f64 * 800.0;
+    let sum_out: f64 = out.iter().map(|o| o.dtheta_rad[0]).sum::<f64>() / (0.9 * ARCSEC_RAD);
+    assert!(fe.counters().bridged_samples > 100);
+    assert!((sum_out - sum_in as f64).abs() <= bridged, "{sum_out} vs {sum_in}, bridged bound {bridged}");
+}
