@@ -8,6 +8,7 @@ pub mod cli;
 pub mod config;
 pub mod control;
 pub mod engine;
+pub mod export;
 pub mod path;
 pub mod report;
 pub mod result;
