@@ -19,7 +19,7 @@ pub mod units;
 
 pub use config::FilterConfig;
 pub use filter::model::Params;
-pub use plan::{predict_sigmas, Prediction};
+pub use plan::{ideal_increments, predict_sigmas, Prediction};
 pub use result_build::{observability, observability_of, ObservabilityRow};
 
 use station_drivers::imu::Sample;

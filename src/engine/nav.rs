@@ -251,7 +251,8 @@ impl NavCore {
             Mode::Aligning => {
                 if inc.still {
                     self.align.add(&c.dtheta_rad, &c.dv_m_s, c.dt_s);
-                    self.align_buf.push(c);
+                    // Raw: compensated when navigated, with the compensation of that moment.
+                    self.align_buf.push(*inc);
                     if self.align.duration_s >= self.tune.coarse_align_s {
                         self.finish_alignment(events);
                     }
@@ -313,7 +314,8 @@ impl NavCore {
         // spent on alignment alone.
         let buf = std::mem::take(&mut self.align_buf);
         for inc in &buf {
-            self.nav_step(inc, events);
+            let c = self.compensate(inc);
+            self.nav_step(&c, events);
         }
         self.align_buf = buf;
         self.align_buf.clear();

@@ -74,9 +74,29 @@ pub fn predict_sigmas(cfg: &Config) -> Result<Prediction, EngineError> {
     if !issues.is_empty() {
         return Err(EngineError::Config(issues.iter().map(|i| i.to_string()).collect::<Vec<_>>().join("; ")));
     }
-    let ops = compile(&cfg.path, &cfg.table);
     let mut nav = NavCore::new(cfg, Params::default());
-    let earth = *nav.earth();
+    let mut events: Vec<Event> = Vec::new();
+    let motion_s = ideal_increments(cfg, &mut |inc| {
+        nav.push(inc, &mut events);
+        events.clear();
+    });
+    if nav.alignments == 0 {
+        return Err(EngineError::NeverAligned(motion_s));
+    }
+    nav.finish();
+    let info = RunInfo { samples: 0, pass: 1, passes: 1, stage1_applied: false };
+    let mut result = result_build::final_result(cfg, &nav, &info);
+    result.run.insert("prediction".into(), serde_json::json!(true));
+    let observability = result_build::observability(cfg, &nav);
+    Ok(Prediction { result, observability, duration_s: motion_s, steps_found: nav.steps.len(), covariance: nav.kf.p })
+}
+
+/// The error-free increments of the path's ideal motion at the nav rate
+/// (turns at constant rate, no ramps, no absorbers), with the stillness
+/// verdict the front-end would give; returns the duration.
+pub fn ideal_increments(cfg: &Config, sink: &mut dyn FnMut(&Inc)) -> f64 {
+    let ops = compile(&cfg.path, &cfg.table);
+    let earth = super::earth::Earth::new(&cfg.site);
     let dt = 1.0 / cfg.filter.nav_rate_hz;
     // The data's stillness verdict needs quiet on both sides of an increment.
     let margin_s = cfg.filter.still_margin_s + 2.0 * cfg.filter.still_subwindow_s;
@@ -91,15 +111,17 @@ pub fn predict_sigmas(cfg: &Config) -> Result<Prediction, EngineError> {
         c_op: operator_attitude(BodyAxis::PlusZ),
         table: cfg.table.kind != TableKind::None,
     };
-    let mut events: Vec<Event> = Vec::new();
     let mut time_s = 0.0;
-    let mut emit = |nav: &mut NavCore, c_prev: &Matrix3<f64>, c_next: &Matrix3<f64>, still: bool, time_s: &mut f64| {
-        // Body rate relative to n from the attitude change, plus Earth rate.
+    let mut emit = |_: &mut (), c_prev: &Matrix3<f64>, c_next: &Matrix3<f64>, still: bool, time_s: &mut f64| {
+        // Body rate relative to n from the attitude change (constant over
+        // the interval), plus Earth rate; Simpson's rule over the interval.
         let rel = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(c_prev.transpose() * c_next))
             .scaled_axis();
         let c_mid = c_prev * Rotation3::from_scaled_axis(rel * 0.5).matrix();
-        let dtheta = rel + c_mid.transpose() * earth.wie_n * dt;
-        let dv = c_mid.transpose() * (-earth.g_n) * dt;
+        let simpson =
+            |v: &dyn Fn(&Matrix3<f64>) -> Vector3<f64>| (v(c_prev) + 4.0 * v(&c_mid) + v(c_next)) * (dt / 6.0);
+        let dtheta = rel + simpson(&|c| c.transpose() * earth.wie_n);
+        let dv = simpson(&|c| c.transpose() * (-earth.g_n));
         *time_s += dt;
         let inc = Inc {
             t_s: *time_s,
@@ -111,9 +133,9 @@ pub fn predict_sigmas(cfg: &Config) -> Result<Prediction, EngineError> {
             gap: false,
             gyro_valid: true,
         };
-        nav.push(&inc, &mut events);
-        events.clear();
+        sink(&inc);
     };
+    let nav = &mut ();
     let mut motion_s = 0.0;
     for op in &ops {
         match op {
@@ -123,7 +145,7 @@ pub fn predict_sigmas(cfg: &Config) -> Result<Prediction, EngineError> {
                 for k in 0..n {
                     let tk = k as f64 * dt;
                     let still = tk >= margin_s && tk + margin_s <= *seconds;
-                    emit(&mut nav, &c, &c, still, &mut time_s);
+                    emit(nav, &c, &c, still, &mut time_s);
                 }
                 motion_s += seconds;
             }
@@ -154,7 +176,7 @@ pub fn predict_sigmas(cfg: &Config) -> Result<Prediction, EngineError> {
                             m.c_op = Rotation3::from_axis_angle(&Vector3::z_axis(), step).matrix() * m.c_op;
                         }
                     }
-                    emit(&mut nav, &c_prev, &m.c_bn(), false, &mut time_s);
+                    emit(nav, &c_prev, &m.c_bn(), false, &mut time_s);
                 }
                 motion_s += n as f64 * dt;
             }
@@ -181,7 +203,7 @@ pub fn predict_sigmas(cfg: &Config) -> Result<Prediction, EngineError> {
                 let mut c = start;
                 for _ in 0..n {
                     let c_next = Rotation3::from_scaled_axis(rel / n as f64).matrix() * c;
-                    emit(&mut nav, &c, &c_next, false, &mut time_s);
+                    emit(nav, &c, &c_next, false, &mut time_s);
                     c = c_next;
                 }
                 m.c_op = target;
@@ -190,13 +212,5 @@ pub fn predict_sigmas(cfg: &Config) -> Result<Prediction, EngineError> {
             Op::StepStart { .. } => {}
         }
     }
-    if nav.alignments == 0 {
-        return Err(EngineError::NeverAligned(time_s));
-    }
-    nav.finish();
-    let info = RunInfo { samples: 0, pass: 1, passes: 1, stage1_applied: false };
-    let mut result = result_build::final_result(cfg, &nav, &info);
-    result.run.insert("prediction".into(), serde_json::json!(true));
-    let observability = result_build::observability(cfg, &nav);
-    Ok(Prediction { result, observability, duration_s: motion_s, steps_found: nav.steps.len(), covariance: nav.kf.p })
+    motion_s
 }
