@@ -73,7 +73,7 @@ async fn serial_source_sees_every_frame_and_the_injected_faults() {
     server.shutdown();
     let (c, inj) = (stats.decode, served.injected);
     assert!(inj.dropped_samples > 0 && inj.corrupted_frames > 0 && inj.garbage_bursts > 0, "{inj:?}");
-    assert_eq!(served.sent_samples + inj.dropped_samples, 8000);
+    assert_eq!(served.sent_samples + served.unread_samples + inj.dropped_samples, 8000);
     assert_eq!(c.frames, served.sent_samples - inj.corrupted_frames, "{c:?} {inj:?}");
     assert_eq!(got.len() as u64, c.frames);
     assert_eq!(c.crc_errors, inj.corrupted_frames);

@@ -70,7 +70,7 @@ fn every_frame_arrives_and_injected_faults_are_counted() {
     let c = dec.counters();
     let inj = stats.injected;
     assert!(inj.dropped_samples > 0 && inj.corrupted_frames > 0 && inj.garbage_bursts > 0, "{inj:?}");
-    assert_eq!(stats.sent_samples, 6000 - inj.dropped_samples);
+    assert_eq!(stats.sent_samples + stats.unread_samples, 6000 - inj.dropped_samples);
     // Every frame that was sent intact is seen; each corrupted one is one CRC error.
     assert_eq!(c.frames, stats.sent_samples - inj.corrupted_frames, "{c:?} {inj:?}");
     assert_eq!(got.len() as u64, c.frames);
@@ -110,6 +110,10 @@ fn the_imu_follows_the_table_commanded_over_tcp() {
         read_samples(&path, 24_000, &mut dec, &mut got);
         got
     });
+    // Command the move once the IMU is being read.
+    while server.stats().sent_samples == 0 {
+        std::thread::sleep(Duration::from_millis(5));
+    }
     let stream = TcpStream::connect(server.table_addr().unwrap()).unwrap();
     let mut w = stream.try_clone().unwrap();
     let mut rd = BufReader::new(stream);
@@ -202,9 +206,13 @@ fn operator_mode_turns_the_unit_on_request() {
         read_samples(&path, 40_000, &mut dec, &mut got);
         got
     });
+    while server.stats().sent_samples == 0 {
+        std::thread::sleep(Duration::from_millis(5));
+    }
     // A hand turn of 180 deg at about 30 deg/s, done within the 20 s read.
     let t_done = server.operator_turn(180.0, 30.0).unwrap();
-    assert!(t_done < 15.0, "{t_done}");
+    let t_start = server.stats().imu_time_us as f64 * 1e-6;
+    assert!(t_done - t_start < 15.0, "{t_done}");
     let mut got = reader.join().unwrap();
     server.shutdown();
     got.truncate(40_000);

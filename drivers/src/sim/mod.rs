@@ -6,6 +6,23 @@
 //! - [`geometry`]: table geometry, the table's own attitude error, axis profiles.
 //! - [`imu`]: [`SimImu`], one `Sample` per step from any [`Motion`].
 //! - [`timeline`]: a whole path laid out in time (table or operator), offline.
+//! - [`table`]: [`SimTable`], the ICD section 6 dialect (`handle_line`) moving the axes.
+//! - [`server`]: [`SimServer`], the IMU on a pty and the table on TCP and a pty.
+//! - [`faults`]: dropped samples, corrupted bytes, garbage bursts (counted).
+//!
+//! The station side (`station::simrun`) maps `station.toml` onto these:
+//! `simulate` runs a path offline, `serve_config` + [`SimServer::start`]
+//! serve the live devices (`station sim serve`, or in-process).
+//!
+//! Mounting: the default table geometry (inner axis 45 deg between body x
+//! and y, z up at zero) turns about an axis with components on x and y and,
+//! with the vertical outer axis, reaches z-up and the x-y diagonal up with no
+//! re-mount; body z can only be brought horizontal by the inner axis, so a
+//! path that also needs x or y up uses re-mounts (`up` on a table step),
+//! which the simulator performs as a hand re-mount on the table.
+//!
+//! Not modelled: translational absorber modes, gyro g-sensitivity, clock
+//! drift, the lever arm's share of absorber sway.
 
 mod config;
 pub mod faults;

@@ -6,7 +6,9 @@
 //! clock (the IMU's), shared under a mutex by the IMU thread and the
 //! table's connections. When the reader of the IMU pty falls behind, the
 //! IMU waits for it (back-pressure) instead of losing samples, and the
-//! table's clock waits with it; pacing never bursts to catch up.
+//! table's clock waits with it; pacing never bursts to catch up. While
+//! nobody has the IMU device open, its frames go nowhere (counted as unread)
+//! and time runs on, so the table can be driven before the IMU is read.
 //!
 //! Plain threads, no tokio: the server is a device, not part of the station.
 
@@ -72,6 +74,7 @@ struct World {
     mover: Mover,
     faults: FaultInjector,
     sent_samples: u64,
+    unread_samples: u64,
     lost_while_gone: u64,
 }
 
@@ -89,6 +92,8 @@ impl World {
 pub struct ServeStats {
     /// Samples written to the IMU pty.
     pub sent_samples: u64,
+    /// Samples produced while nobody had the IMU device open (discarded).
+    pub unread_samples: u64,
     pub injected: InjectedFaults,
     /// Samples produced while the device was gone (a `seq` gap for the reader).
     pub lost_while_gone: u64,
@@ -165,14 +170,30 @@ fn poll_fd(fd: i32, events: i16, ms: i32) -> bool {
     false
 }
 
-/// Write all of `buf` to the non-blocking master, waiting for the reader;
-/// false when stopped first or the pty failed.
-fn write_all_fd(fd: i32, mut buf: &[u8], stop: &AtomicBool) -> bool {
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Written {
+    All,
+    /// Nobody has the device open: the bytes go nowhere, like a serial line
+    /// with no listener.
+    NoReader,
+    Stopped,
+    Failed,
+}
+
+/// Write all of `buf` to the non-blocking master, waiting for a slow reader
+/// (back-pressure) but not for an absent one.
+fn write_all_fd(fd: i32, mut buf: &[u8], stop: &AtomicBool) -> Written {
     while !buf.is_empty() {
         if stop.load(Ordering::Relaxed) {
-            return false;
+            return Written::Stopped;
         }
-        if !poll_fd(fd, libc::POLLOUT, 50) {
+        let mut p = libc::pollfd { fd, events: libc::POLLOUT, revents: 0 };
+        // SAFETY: one valid pollfd.
+        let r = unsafe { libc::poll(&mut p, 1, 50) };
+        if r > 0 && p.revents & libc::POLLHUP != 0 {
+            return Written::NoReader;
+        }
+        if r <= 0 || p.revents & libc::POLLOUT == 0 {
             continue;
         }
         // SAFETY: writing from a valid slice to a valid fd.
@@ -183,11 +204,11 @@ fn write_all_fd(fd: i32, mut buf: &[u8], stop: &AtomicBool) -> bool {
                 continue;
             }
             tracing::warn!("mock IMU pty write failed: {e}");
-            return false;
+            return Written::Failed;
         }
         buf = &buf[n as usize..];
     }
-    true
+    Written::All
 }
 
 fn relink(link: &Path, target: &Path) -> Result<(), ServeError> {
@@ -209,7 +230,7 @@ impl SimServer {
             Mover::Table(Box::new(SimTable::new(cfg.geometry.clone(), &cfg.sim)))
         };
         let faults = FaultInjector::new(&cfg.sim.faults, cfg.nominal.sample_rate_hz, cfg.sim.seed);
-        let world = Arc::new(Mutex::new(World { imu, mover, faults, sent_samples: 0, lost_while_gone: 0 }));
+        let world = Arc::new(Mutex::new(World { imu, mover, faults, sent_samples: 0, unread_samples: 0, lost_while_gone: 0 }));
         let stop = Arc::new(AtomicBool::new(false));
         let mut threads = Vec::new();
 
@@ -275,6 +296,7 @@ impl SimServer {
         let w = lock(&self.world);
         ServeStats {
             sent_samples: w.sent_samples,
+            unread_samples: w.unread_samples,
             injected: w.faults.counts,
             lost_while_gone: w.lost_while_gone,
             imu_time_us: (w.imu.time_s() * 1e6).round() as u64,
@@ -402,9 +424,10 @@ fn imu_loop(
             n = n.min(((d - now) / dt).round().max(1.0) as usize);
         }
         buf.clear();
+        let mut in_buf = 0u64;
         {
             let mut guard = lock(&world);
-            let World { imu, mover, faults, sent_samples, lost_while_gone } = &mut *guard;
+            let World { imu, mover, faults, sent_samples, lost_while_gone, .. } = &mut *guard;
             for _ in 0..n {
                 let s = match mover {
                     Mover::Table(t) => imu.step(t.as_ref()),
@@ -419,6 +442,7 @@ fn imu_loop(
                 }
                 faults.emit_frame(&encode_sample(&s), &mut buf);
                 *sent_samples += 1;
+                in_buf += 1;
             }
             let t = imu.time_s();
             if let Mover::Table(table) = mover {
@@ -426,11 +450,17 @@ fn imu_loop(
             }
         }
         if let Some(m) = &dev {
-            if !buf.is_empty() && !write_all_fd(m.as_raw_fd(), &buf, &stop) {
-                if stop.load(Ordering::Relaxed) {
-                    break;
+            if !buf.is_empty() {
+                match write_all_fd(m.as_raw_fd(), &buf, &stop) {
+                    Written::All => {}
+                    Written::NoReader => {
+                        let mut w = lock(&world);
+                        w.sent_samples -= in_buf;
+                        w.unread_samples += in_buf;
+                    }
+                    Written::Stopped => break,
+                    Written::Failed => std::thread::sleep(Duration::from_millis(10)),
                 }
-                std::thread::sleep(Duration::from_millis(10));
             }
         }
         // The device disappears (IMU time), for vanish_for_s of wall time.
@@ -530,7 +560,7 @@ fn serve_table_pty(master: OwnedFd, world: Arc<Mutex<World>>, stop: Arc<AtomicBo
                 let reply = reply_to(&world, &line);
                 line.clear();
                 let msg = format!("{reply}\r\n");
-                if !write_all_fd(fd, msg.as_bytes(), &stop) {
+                if write_all_fd(fd, msg.as_bytes(), &stop) == Written::Stopped {
                     return;
                 }
             } else if line.len() <= MAX_LINE {
