@@ -230,7 +230,8 @@ impl SimServer {
             Mover::Table(Box::new(SimTable::new(cfg.geometry.clone(), &cfg.sim)))
         };
         let faults = FaultInjector::new(&cfg.sim.faults, cfg.nominal.sample_rate_hz, cfg.sim.seed);
-        let world = Arc::new(Mutex::new(World { imu, mover, faults, sent_samples: 0, unread_samples: 0, lost_while_gone: 0 }));
+        let world =
+            Arc::new(Mutex::new(World { imu, mover, faults, sent_samples: 0, unread_samples: 0, lost_while_gone: 0 }));
         let stop = Arc::new(AtomicBool::new(false));
         let mut threads = Vec::new();
 
