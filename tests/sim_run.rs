@@ -42,9 +42,20 @@ fn default_path_runs_offline_with_truth_and_dwells() {
     assert_eq!(run.dwells.len(), want);
     let d = &run.dwells[1];
     assert_eq!((d.inner_deg, d.outer_deg), (Some(0.0), Some(0.0)));
-    // Step 3 settles at inner -90: the table reports 270.
-    let s3 = run.dwells.iter().find(|d| d.step == Some(2)).unwrap();
-    assert_eq!(s3.inner_deg, Some(270.0));
+    // Each step's settle dwell reports the step's angles, in [0, 360).
+    for (i, step) in cfg.path.steps.iter().enumerate() {
+        let settle = run.dwells.iter().find(|d| d.step == Some(i)).unwrap();
+        let wrap = |v: Option<f64>| v.map(|a| a.rem_euclid(360.0));
+        assert_eq!(settle.inner_deg, wrap(step.inner_deg), "step {i}");
+        assert_eq!(settle.outer_deg, wrap(step.outer_deg), "step {i}");
+    }
+    // A negative angle is reported modulo 360.
+    let mut c2 = cfg.clone();
+    c2.path.steps.truncate(1);
+    c2.path.steps[0].inner_deg = Some(-90.0);
+    c2.path.steps[0].turns.truncate(1);
+    let r2 = simulate(&c2, &mut |_| {}).unwrap();
+    assert_eq!(r2.dwells[1].inner_deg, Some(270.0));
     assert_eq!(truth(&cfg), run.truth);
 }
 
