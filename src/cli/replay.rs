@@ -31,6 +31,11 @@ pub struct Args {
     /// Print nothing but errors.
     #[arg(long)]
     pub quiet: bool,
+    /// `accel`: stage 1 over a multi-position recording (its sidecar carries
+    /// the table-reported positions). `gyro` (default): stage 2, applying the
+    /// newest stored stage-1 record of the unit.
+    #[arg(long, value_enum, default_value = "gyro")]
+    pub stage: crate::stage1::cli::StageArg,
 }
 
 /// The samples of a serial capture; a read error ends the stream and is
@@ -55,7 +60,13 @@ impl Iterator for SerialSamples {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let cfg = Config::load(&args.config)?;
+    if args.stage == crate::stage1::cli::StageArg::Accel {
+        return crate::stage1::cli::replay_cmd(&cfg, &args.capture, &args.out, args.quiet);
+    }
     let meta = CaptureMeta::load_for(&args.capture).ok().flatten();
+    // Stage 2 applies the unit's newest stored stage-1 parameters.
+    let serial = meta.as_ref().map_or(cfg.imu.serial_number.clone(), |m| m.unit.serial_number.clone());
+    let stage1 = crate::stage1::cli::stage1_for(&cfg, &serial)?;
     let can = args.can || meta.as_ref().is_some_and(|m| m.format == CaptureFormat::Candump);
     if can {
         anyhow::bail!(
@@ -71,7 +82,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let mut convergence = crate::report::ConvergenceRecorder::default();
     let result = calibrate(
         &cfg,
-        None,
+        stage1.as_ref().map(|r| r.params()),
         passes,
         |_pass| SerialCaptureReader::open(&args.capture).map(|reader| SerialSamples { reader, error: error.clone() }),
         &mut |pass, e| {
@@ -96,11 +107,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     convergence.write_into(&mut result);
     result.run.insert("capture".into(), serde_json::json!(args.capture.display().to_string()));
     result.run.insert("config_digest".into(), serde_json::json!(cfg.digest()));
+    if let Some(r) = &stage1 {
+        r.mark_applied(&mut result);
+    }
     std::fs::write(&args.out, result.to_json_pretty()).with_context(|| format!("writing {}", args.out.display()))?;
     if !args.quiet {
         for w in &warnings {
             println!("warning: {w}");
         }
+        println!("{}", crate::stage1::cli::applied_line(stage1.as_ref()));
         print!("{}", summary(&result));
         println!("result written to {}", args.out.display());
     }

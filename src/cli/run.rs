@@ -14,10 +14,21 @@ pub struct Args {
     /// The config file (default: ./station.toml, or the built-in defaults when there is none).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// `accel`: stage 1 (the `[stage1]` multi-position test; stores the
+    /// parameters for the unit). `gyro` (default): stage 2.
+    #[arg(long, value_enum, default_value = "gyro")]
+    pub stage: crate::stage1::cli::StageArg,
+    /// The unit's serial number (default: imu.serial_number).
+    #[arg(long)]
+    pub serial: Option<String>,
 }
 
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`station run` is not built yet")
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let cfg = load_config(args.config.as_deref())?;
+    if args.stage == crate::stage1::cli::StageArg::Accel {
+        return crate::stage1::cli::run_cmd(&cfg, args.serial.as_deref());
+    }
+    anyhow::bail!("`station run` (stage 2) is not built yet")
 }
 
 /// `--config FILE`, else `./station.toml` when present, else the defaults

@@ -16,8 +16,10 @@
 //!
 //! Pure and synchronous like the engine: samples in, a result out.
 
+pub mod cli;
 mod config;
 pub mod estimator;
+pub mod store;
 
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
