@@ -8,7 +8,7 @@ use station_drivers::imu::capture::{CaptureFormat, CaptureMeta, SerialCaptureRea
 use station_drivers::imu::Sample;
 
 use crate::config::Config;
-use crate::engine::{calibrate, observability_of, Event};
+use crate::engine::{observability_of, Event};
 use crate::result::CalibrationResult;
 
 #[derive(Debug, clap::Args)]
@@ -68,23 +68,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let mut warnings = Vec::new();
     let mut lost_last = 0;
     // The last pass's convergence history goes into the result (run.convergence).
-    let mut convergence = crate::report::ConvergenceRecorder::default();
-    let result = calibrate(
+    let result = crate::report::calibrate_recorded(
         &cfg,
         None,
         passes,
         |_pass| SerialCaptureReader::open(&args.capture).map(|reader| SerialSamples { reader, error: error.clone() }),
-        &mut |pass, e| {
-            if pass == passes {
-                convergence.observe(e);
-            }
-            match e {
-                Event::Warning { t_s, message } if pass == passes => {
-                    warnings.push(format!("t = {t_s:.1} s: {message}"))
-                }
-                Event::Progress { lost_samples, .. } => lost_last = *lost_samples,
-                _ => {}
-            }
+        &mut |pass, e| match e {
+            Event::Warning { t_s, message } if pass == passes => warnings.push(format!("t = {t_s:.1} s: {message}")),
+            Event::Progress { lost_samples, .. } => lost_last = *lost_samples,
+            _ => {}
         },
     )
     .with_context(|| format!("replaying {}", args.capture.display()))?;
@@ -93,7 +85,6 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     let _ = lost_last;
     let mut result = result;
-    convergence.write_into(&mut result);
     result.run.insert("capture".into(), serde_json::json!(args.capture.display().to_string()));
     result.run.insert("config_digest".into(), serde_json::json!(cfg.digest()));
     std::fs::write(&args.out, result.to_json_pretty()).with_context(|| format!("writing {}", args.out.display()))?;

@@ -201,6 +201,33 @@ impl ConvergenceRecorder {
     }
 }
 
+/// [`crate::engine::calibrate`] with the convergence history of its last
+/// pass recorded into the result's `run.convergence`: a drop-in for it (same
+/// arguments, `events` still sees every event of every pass).
+pub fn calibrate_recorded<I, E, F>(
+    cfg: &crate::config::Config,
+    stage1: Option<&crate::result::AccelStage1Result>,
+    passes: u32,
+    open: F,
+    events: &mut dyn FnMut(u32, &Event),
+) -> Result<CalibrationResult, crate::engine::EngineError>
+where
+    F: FnMut(u32) -> Result<I, E>,
+    I: Iterator<Item = station_drivers::imu::Sample>,
+    E: std::fmt::Display,
+{
+    let last = passes.max(1);
+    let mut rec = ConvergenceRecorder::default();
+    let mut result = crate::engine::calibrate(cfg, stage1, passes, open, &mut |pass, e| {
+        if pass == last {
+            rec.observe(e);
+        }
+        events(pass, e);
+    })?;
+    rec.write_into(&mut result);
+    Ok(result)
+}
+
 fn finite(x: f64) -> Option<f64> {
     x.is_finite().then_some(x)
 }

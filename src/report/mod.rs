@@ -11,6 +11,6 @@ pub mod params;
 pub mod plots;
 
 pub use config::{Limit, SpecConfig, Verdict};
-pub use convergence::{Convergence, ConvergenceRecorder};
+pub use convergence::{calibrate_recorded, Convergence, ConvergenceRecorder};
 pub use document::{assess, render, Figure, ParamRow, Report, ReportError, RunMeta};
 pub use history::{analyse, History, HistoryEntry, MOVE_SIGMAS};
