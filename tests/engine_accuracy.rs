@@ -1,90 +1,214 @@
-//! Accuracy of the engine on the simulator with the paper's Table 1 truth.
+//! Accuracy of the engine on the simulator with the paper's Table 1 truth
+//! (the simulator's defaults), over ten seeds each (issue 4, "Done when"):
+//! (a) realistic noise: every error within 3 sigma, every sigma within 1.3x
+//!     of the covariance analysis of the same path with the true noise;
+//! (b) low noise: the paper's accuracy where the path's information allows it;
+//! (c) an untold 5-8 cm lever arm and 120 arcsec/g absorbers: within 3 sigma.
+//! Seeds run on two threads; each seed is a full default path (about 23
+//! minutes of 2 kHz data) simulated once and calibrated with two passes.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Mutex;
 
 use station::config::Config;
 use station::engine::{calibrate, predict_sigmas};
-use station::result::CalibrationResult;
+use station::result::{CalibrationResult, Misalignment};
 use station::simrun::simulate;
 
-/// (name, estimate, sigma, truth) for the 15 parameters.
-fn rows(est: &CalibrationResult, truth: &CalibrationResult) -> Vec<(String, f64, f64, f64)> {
+const SEEDS: u64 = 10;
+
+/// One parameter of one run.
+#[derive(Debug, Clone)]
+struct Row {
+    name: String,
+    est: f64,
+    sigma: f64,
+    truth: f64,
+}
+
+impl Row {
+    fn err(&self) -> f64 {
+        self.est - self.truth
+    }
+}
+
+fn rows(est: &CalibrationResult, truth: &CalibrationResult) -> Vec<Row> {
     let (g, a) = (est.gyro.as_ref().unwrap(), est.accel.as_ref().unwrap());
     let (tg, ta) = (truth.gyro.as_ref().unwrap(), truth.accel.as_ref().unwrap());
+    let row = |name: String, est, sigma, truth| Row { name, est, sigma, truth };
     let mut v = Vec::new();
     for k in 0..3 {
-        v.push((format!("bias_{k}"), g.bias_deg_h[k], g.bias_sigma_deg_h[k], tg.bias_deg_h[k]));
+        v.push(row(format!("bias_{k}"), g.bias_deg_h[k], g.bias_sigma_deg_h[k], tg.bias_deg_h[k]));
     }
     for k in 0..3 {
-        v.push((format!("sf_{k}"), g.scale_factor_ppm[k], g.scale_factor_sigma_ppm[k], tg.scale_factor_ppm[k]));
+        v.push(row(format!("sf_{k}"), g.scale_factor_ppm[k], g.scale_factor_sigma_ppm[k], tg.scale_factor_ppm[k]));
     }
     let (m, ms, tm) =
         (g.misalignment_arcsec.to_array(), g.misalignment_sigma_arcsec.to_array(), tg.misalignment_arcsec.to_array());
     for k in 0..6 {
-        v.push((format!("mis_{}", station::result::Misalignment::KEYS[k]), m[k], ms[k], tm[k]));
+        v.push(row(format!("mis_{}", Misalignment::KEYS[k]), m[k], ms[k], tm[k]));
     }
     for k in 0..3 {
-        v.push((format!("accel_{k}"), a.bias_m_s2[k], a.bias_sigma_m_s2[k], ta.bias_m_s2[k]));
+        v.push(row(format!("accel_{k}"), a.bias_m_s2[k], a.bias_sigma_m_s2[k], ta.bias_m_s2[k]));
     }
     v
 }
 
-fn run_seed(cfg: &Config) -> (CalibrationResult, CalibrationResult) {
-    let mut samples = Vec::new();
-    let run = simulate(cfg, &mut |s| samples.push(*s)).unwrap();
-    let est = calibrate(cfg, None, 2, |_| Ok::<_, String>(samples.iter().copied()), &mut |_, _| {}).unwrap();
-    (est, run.truth)
+/// Simulate and calibrate every seed (two threads); results in seed order.
+fn run_seeds(make: &(dyn Fn(u64) -> Config + Sync)) -> Vec<(u64, Vec<Row>)> {
+    let next = AtomicU64::new(1);
+    let out = Mutex::new(Vec::new());
+    std::thread::scope(|sc| {
+        for _ in 0..2 {
+            sc.spawn(|| loop {
+                let seed = next.fetch_add(1, Ordering::SeqCst);
+                if seed > SEEDS {
+                    break;
+                }
+                let cfg = make(seed);
+                let mut samples = Vec::new();
+                let run = simulate(&cfg, &mut |s| samples.push(*s)).expect("simulate");
+                let est = calibrate(&cfg, None, 2, |_| Ok::<_, String>(samples.iter().copied()), &mut |_, _| {})
+                    .expect("calibrate");
+                drop(samples);
+                out.lock().unwrap().push((seed, rows(&est, &run.truth)));
+            });
+        }
+    });
+    let mut v = out.into_inner().unwrap();
+    v.sort_by_key(|r| r.0);
+    v
+}
+
+fn print(title: &str, runs: &[(u64, Vec<Row>)]) {
+    eprintln!("{title}");
+    for i in 0..runs[0].1.len() {
+        let errs: Vec<f64> = runs.iter().map(|r| r.1[i].err()).collect();
+        let zs: Vec<f64> = runs.iter().map(|r| r.1[i].err() / r.1[i].sigma).collect();
+        let rms = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
+        let max_z = zs.iter().fold(0.0f64, |m, z| m.max(z.abs()));
+        eprintln!(
+            "  {:8} sigma {:10.5}  rms err {:10.5}  max |err| {:10.5}  max |z| {:4.2}",
+            runs[0].1[i].name,
+            runs[0].1[i].sigma,
+            rms,
+            errs.iter().fold(0.0f64, |m, e| m.max(e.abs())),
+            max_z
+        );
+    }
+}
+
+fn within_3_sigma(runs: &[(u64, Vec<Row>)]) {
+    for (seed, rs) in runs {
+        for r in rs {
+            assert!(
+                r.err().abs() <= 3.0 * r.sigma,
+                "seed {seed}: {} = {} (truth {}), error {} is beyond 3 sigma = {}",
+                r.name,
+                r.est,
+                r.truth,
+                r.err(),
+                3.0 * r.sigma
+            );
+        }
+    }
+}
+
+fn realistic(seed: u64) -> Config {
+    let mut cfg = Config::default();
+    cfg.sim.seed = seed;
+    // The simulator's defaults are the issue's realistic case; say so.
+    cfg.sim.gyro.arw_deg_rth = 0.002;
+    cfg.sim.accel.vrw_ug_rthz = 10.0;
+    cfg.sim.dither.amplitude_arcsec = [150.0; 3];
+    cfg.sim.dither.frequency_hz = [380.0, 420.0, 460.0];
+    cfg.sim.absorber.deflection_arcsec_per_g = 60.0;
+    cfg.sim.absorber.vibration_rms_arcsec = 2.0;
+    // The engine is told the true noise.
+    cfg.imu.arw_deg_rth = 0.002;
+    cfg.imu.vrw_ug_rthz = 10.0;
+    cfg
 }
 
 #[test]
-fn one_seed_debug() {
-    let mut cfg = Config::default();
-    cfg.sim.seed = 1;
-    let env = |k: &str| std::env::var(k).is_ok();
-    if env("NOABS") {
-        cfg.sim.absorber.deflection_arcsec_per_g = 0.0;
-        cfg.sim.absorber.vibration_rms_arcsec = 0.0;
+fn a_realistic_noise_errors_within_3_sigma_and_sigmas_as_predicted() {
+    let runs = run_seeds(&realistic);
+    print("(a) realistic noise", &runs);
+    within_3_sigma(&runs);
+    let pred = predict_sigmas(&realistic(1)).unwrap();
+    let truth_like = &runs[0].1;
+    let prow = {
+        let mut r = pred.result.clone();
+        // Zero estimates: only the sigmas of the prediction are used.
+        r.run.clear();
+        r
+    };
+    let g = prow.gyro.as_ref().unwrap();
+    let a = prow.accel.as_ref().unwrap();
+    let mut ps = Vec::new();
+    ps.extend(g.bias_sigma_deg_h);
+    ps.extend(g.scale_factor_sigma_ppm);
+    ps.extend(g.misalignment_sigma_arcsec.to_array());
+    ps.extend(a.bias_sigma_m_s2);
+    for (seed, rs) in &runs {
+        for (r, p) in rs.iter().zip(&ps) {
+            let ratio = r.sigma / p;
+            assert!(
+                (1.0 / 1.3..=1.3).contains(&ratio),
+                "seed {seed}: {} sigma {} vs covariance analysis {} (ratio {ratio})",
+                r.name,
+                r.sigma,
+                p
+            );
+        }
     }
-    if env("NODITHER") {
-        cfg.sim.dither.amplitude_arcsec = [0.0; 3];
+    assert_eq!(truth_like.len(), ps.len());
+}
+
+#[test]
+fn b_low_noise_reaches_the_papers_accuracy() {
+    let low = |seed| {
+        let mut cfg = realistic(seed);
+        cfg.sim.gyro.arw_deg_rth = 0.0003;
+        cfg.sim.accel.vrw_ug_rthz = 5.0;
+        cfg.imu.arw_deg_rth = 0.0003;
+        cfg.imu.vrw_ug_rthz = 5.0;
+        cfg
+    };
+    let runs = run_seeds(&low);
+    print("(b) low noise", &runs);
+    within_3_sigma(&runs);
+    // The paper's accuracy (section 3). Gyro bias and the x scale factor are
+    // held to 3 sigma only: on this path their sigma (about 0.0014 deg/h,
+    // ARW/sqrt(T)-bound, and 0.5 ppm, bound by the x-y misalignment sum that
+    // a mount with x never on the inner axis leaves) is at the paper's figure.
+    for (seed, rs) in &runs {
+        for r in rs {
+            let bound = match r.name.as_str() {
+                "sf_1" | "sf_2" => 0.5,
+                n if n.starts_with("mis_") => 2.0,
+                n if n.starts_with("accel_") => 2e-5,
+                _ => continue,
+            };
+            assert!(r.err().abs() <= bound, "seed {seed}: {} error {} beyond the paper's {bound}", r.name, r.err());
+        }
     }
-    if env("NONOISE") {
-        cfg.sim.gyro.arw_deg_rth = 1e-6;
-        cfg.sim.accel.vrw_ug_rthz = 0.01;
-    }
-    if env("NOTABLE") {
-        cfg.sim.table.attitude_error_arcsec = 0.0;
-    }
-    if env("NOTEMP") {
-        cfg.sim.temperature.rise_c = 0.0;
-    }
-    let t0 = std::time::Instant::now();
-    let (est, truth) = run_seed(&cfg);
-    eprintln!("time {:?}", t0.elapsed());
-    let pred = predict_sigmas(&cfg).unwrap();
-    let prow = rows(&pred.result, &truth);
-    for (r, p) in rows(&est, &truth).iter().zip(prow) {
-        eprintln!(
-            "{:8} est {:12.5} truth {:12.5} err {:10.5} sigma {:9.5} pred {:9.5} z {:6.2}",
-            r.0,
-            r.1,
-            r.3,
-            r.1 - r.3,
-            r.2,
-            p.2,
-            (r.1 - r.3) / r.2
-        );
-    }
-    eprintln!(
-        "{}",
-        serde_json::to_string(
-            &est.run
-                .get("steps")
-                .unwrap()
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|s| (s["t_start_s"].clone(), s["up_body"].clone()))
-                .collect::<Vec<_>>()
-        )
-        .unwrap()
-    );
+}
+
+#[test]
+fn c_lever_arm_and_soft_absorbers_within_3_sigma() {
+    let lever = |seed: u64| {
+        let mut cfg = realistic(seed);
+        // 5 to 8 cm, direction varying with the seed; the engine is not told.
+        let len = 0.05 + 0.03 * ((seed * 7) % 10) as f64 / 9.0;
+        let dir =
+            nalgebra::Vector3::new(1.0 + (seed % 3) as f64, -1.0 + (seed % 2) as f64 * 2.0, 0.5 + (seed % 4) as f64)
+                .normalize();
+        cfg.sim.lever_arm_m = (dir * len).into();
+        cfg.sim.absorber.deflection_arcsec_per_g = 120.0;
+        cfg
+    };
+    let runs = run_seeds(&lever);
+    print("(c) lever arm 5-8 cm, absorbers 120 arcsec/g", &runs);
+    within_3_sigma(&runs);
 }

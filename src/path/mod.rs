@@ -271,13 +271,19 @@ fn horizontal_turns(revolutions_deg: f64, dwell_s: f64) -> Vec<Turn> {
 /// along the inner axis) does. Turns are half turns (see `half_turns`), and
 /// each mount ends with multi-revolution turns about its horizontal axis.
 pub fn default_table_path() -> PathConfig {
+    // 10.5 revolutions: ends upside down, like a half turn.
+    table_path(15.0, 3780.0, 2, 60.0)
+}
+
+/// The default table path's layout with its timing as parameters (for
+/// tuning with the covariance analysis).
+pub fn table_path(dwell: f64, revs: f64, n_half: usize, align_s: f64) -> PathConfig {
     use BodyAxis::{PlusX, PlusY};
     use TurnAxis::Outer;
-    let dwell = 15.0;
-    let revs = 3780.0; // 10.5 revolutions: ends upside down, like a half turn
+    let half_turns = |axis, n, rate, dwell| half_turns(axis, n_half.max(1) * n / 2, rate, dwell);
     PathConfig {
         name: "six-step lab path (two-axis table, two re-mounts)".into(),
-        align_s: 60.0,
+        align_s,
         steps: vec![
             table_step(
                 "1: Z up, half turns about the vertical Z (two-position alignment)",
