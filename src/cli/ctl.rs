@@ -1,10 +1,180 @@
 //! `station ctl`: the control-socket client.
 
+use std::io::{IsTerminal, Write};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-#[derive(Debug, clap::Args)]
-pub struct Args {}
+use crate::control::client::Client;
+use crate::control::{Message, Request, RunMode, Stage, StartRequest, UnitRequest};
 
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`station ctl` is not built yet")
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The control socket (default: control.socket from the config).
+    #[arg(long, global = true)]
+    pub socket: Option<PathBuf>,
+    /// The config file whose control.socket is used (default: ./station.toml).
+    #[arg(long, global = true)]
+    pub config: Option<PathBuf>,
+    /// Print the raw protocol objects (JSON lines).
+    #[arg(long, global = true)]
+    pub json: bool,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum Command {
+    /// The station's state, run and progress.
+    Status,
+    /// Follow prompts, progress, estimates and results (a progress bar in a terminal).
+    Watch {
+        /// Exit after the next run result.
+        #[arg(long)]
+        until_done: bool,
+    },
+    /// Start a run.
+    Start {
+        #[arg(long, value_enum, default_value = "gyro")]
+        stage: super::run::StageArg,
+        #[arg(long, value_enum)]
+        mode: Option<super::run::ModeArg>,
+        /// The unit's serial number (default: imu.serial_number of the daemon's config).
+        #[arg(long)]
+        serial: Option<String>,
+        #[arg(long)]
+        model: Option<String>,
+    },
+    /// The operator has done what the prompt asked.
+    Confirm,
+    /// Stop the run (the table is stopped safely; the capture is kept).
+    Abort {
+        #[arg(long)]
+        reason: Option<String>,
+    },
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let socket = match &args.socket {
+        Some(s) => s.clone(),
+        None => super::run::load_config(args.config.as_deref())?.control.socket,
+    };
+    let mut client = Client::connect(&socket)?;
+    let req = match &args.command {
+        Command::Status => Request::Status,
+        Command::Watch { .. } => Request::Watch,
+        Command::Start { stage, mode, serial, model } => Request::Start(StartRequest {
+            unit: (serial.is_some() || model.is_some())
+                .then(|| UnitRequest { model: model.clone(), serial_number: serial.clone() }),
+            stage: match stage {
+                super::run::StageArg::Gyro => Stage::Gyro,
+                super::run::StageArg::Accel => Stage::Accel,
+            },
+            mode: mode.map(|m| match m {
+                super::run::ModeArg::Table => RunMode::Table,
+                super::run::ModeArg::Operator => RunMode::Operator,
+                super::run::ModeArg::Mixed => RunMode::Mixed,
+            }),
+        }),
+        Command::Confirm => Request::Confirm,
+        Command::Abort { reason } => Request::Abort { reason: reason.clone() },
+    };
+    let reply = client.call(&req)?;
+    if let Command::Watch { until_done } = args.command {
+        return watch(&mut client, reply, until_done, args.json);
+    }
+    if args.json {
+        print!("{}", reply.to_line());
+    } else {
+        print_message(&reply, false);
+    }
+    Ok(match reply {
+        Message::Error(_) => ExitCode::from(1),
+        _ => ExitCode::SUCCESS,
+    })
+}
+
+fn watch(client: &mut Client, first: Message, until_done: bool, json: bool) -> anyhow::Result<ExitCode> {
+    let tty = std::io::stdout().is_terminal() && !json;
+    let mut msg = first;
+    loop {
+        if tty {
+            print_message(&msg, true);
+        } else {
+            print!("{}", msg.to_line());
+        }
+        let _ = std::io::stdout().flush();
+        if until_done && matches!(msg, Message::Result(_)) {
+            if tty {
+                println!();
+            }
+            return Ok(ExitCode::SUCCESS);
+        }
+        msg = match client.recv() {
+            Ok(m) => m,
+            Err(crate::control::client::ClientError::Closed) => {
+                if tty {
+                    println!();
+                }
+                eprintln!("the station closed the connection");
+                return Ok(ExitCode::SUCCESS);
+            }
+            Err(e) => return Err(e.into()),
+        };
+    }
+}
+
+fn bar(fraction: f64, width: usize) -> String {
+    let n = ((fraction.clamp(0.0, 1.0)) * width as f64).round() as usize;
+    format!("[{}{}]", "#".repeat(n), ".".repeat(width - n))
+}
+
+fn print_message(msg: &Message, live: bool) {
+    let clear = if live { "\r\x1b[2K" } else { "" };
+    match msg {
+        Message::Status(s) => {
+            let mut line = format!("state: {:?}", s.state).to_lowercase();
+            if let Some(r) = s.run {
+                line.push_str(&format!(", run {r}"));
+            }
+            if let Some(sn) = &s.serial_number {
+                line.push_str(&format!(", unit {sn}"));
+            }
+            if let Some(p) = &s.progress {
+                line.push_str(&format!(", {}", super::run::progress_line(p, "")));
+            }
+            println!("{clear}{line}");
+            if let Some(p) = &s.prompt {
+                println!(">>> {}", p.text);
+            }
+            if let Some(l) = &s.last {
+                println!(
+                    "last run {}: {}{}",
+                    l.run,
+                    l.status,
+                    l.reason.as_deref().map(|r| format!(": {r}")).unwrap_or_default()
+                );
+            }
+        }
+        Message::Progress(p) if live => {
+            print!("{clear}{} {}", bar(p.fraction, 30), super::run::progress_line(p, ""));
+        }
+        Message::Progress(p) => println!("{}", super::run::progress_line(p, "")),
+        Message::Estimate(e) if live => {
+            print!("{clear}1-sigma at t = {:.0} s: {}", e.t_s, super::run::sigma_summary(&e.estimate));
+        }
+        Message::Estimate(e) => println!("1-sigma at t = {:.0} s: {}", e.t_s, super::run::sigma_summary(&e.estimate)),
+        Message::Prompt(p) => println!("{clear}>>> {}{}", p.text, if p.confirm { "  (station ctl confirm)" } else { "" }),
+        Message::Result(r) => {
+            println!(
+                "{clear}run {}: {}{}",
+                r.run,
+                r.status,
+                r.reason.as_deref().map(|x| format!(": {x}")).unwrap_or_default()
+            );
+            if let Some(p) = &r.result_path {
+                println!("result file: {p}");
+            }
+        }
+        Message::Error(e) => println!("{clear}error: {}", e.message),
+    }
 }

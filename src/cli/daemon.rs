@@ -1,10 +1,24 @@
 //! `station daemon`: the station under systemd, controlled over the socket.
 
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-#[derive(Debug, clap::Args)]
-pub struct Args {}
+use tokio_util::sync::CancellationToken;
 
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`station daemon` is not built yet")
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The config file (default: ./station.toml, or the built-in defaults when there is none).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let cfg = super::run::load_config(args.config.as_deref())?;
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    rt.block_on(async move {
+        let shutdown = CancellationToken::new();
+        super::run::on_signals(shutdown.clone())?;
+        crate::daemon::serve(cfg, shutdown).await?;
+        Ok(ExitCode::SUCCESS)
+    })
 }

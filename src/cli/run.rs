@@ -1,23 +1,247 @@
 //! `station run`: the whole calibration in the foreground.
 
 use std::fmt::Write as _;
+use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::Arc;
 
 use anyhow::Context;
+use tokio_util::sync::CancellationToken;
 
 use crate::config::Config;
-use crate::result::CalibrationResult;
+use crate::control::hub::ControlCommand;
+use crate::control::{Hub, Message, Progress, RunMode, Stage};
+use crate::daemon::{JobSpec, Station};
+use crate::result::{CalibrationResult, UnitIdent};
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum StageArg {
+    /// Stage 2: gyros, absorbers fitted.
+    Gyro,
+    /// Stage 1: accelerometers, rigid mount.
+    Accel,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum ModeArg {
+    Table,
+    Operator,
+    Mixed,
+}
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// The config file (default: ./station.toml, or the built-in defaults when there is none).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "gyro")]
+    pub stage: StageArg,
+    /// Who turns the unit (default: from table.kind and the path).
+    #[arg(long, value_enum)]
+    pub mode: Option<ModeArg>,
+    /// The unit's serial number (default: imu.serial_number).
+    #[arg(long)]
+    pub serial: Option<String>,
+    /// Confirm operator prompts automatically once the unit is still again
+    /// (dry runs on the simulator, whose simulated operator does the turning).
+    #[arg(long)]
+    pub yes: bool,
 }
 
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`station run` is not built yet")
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let cfg = load_config(args.config.as_deref())?;
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    rt.block_on(foreground(cfg, args))
+}
+
+/// SIGTERM and SIGINT cancel `token` (the run stops safely and is marked interrupted).
+pub fn on_signals(token: CancellationToken) -> anyhow::Result<()> {
+    use tokio::signal::unix::{signal, SignalKind};
+    let mut term = signal(SignalKind::terminate())?;
+    let mut int = signal(SignalKind::interrupt())?;
+    tokio::spawn(async move {
+        let which = tokio::select! { _ = term.recv() => "SIGTERM", _ = int.recv() => "SIGINT" };
+        tracing::warn!("{which}: stopping safely (table off, capture flushed, run marked interrupted)");
+        token.cancel();
+    });
+    Ok(())
+}
+
+async fn foreground(cfg: Config, args: Args) -> anyhow::Result<ExitCode> {
+    let shutdown = CancellationToken::new();
+    on_signals(shutdown.clone())?;
+    let (hub, mut commands) = Hub::new();
+    let mut station = Station::open(cfg.clone(), hub.clone())?;
+    station.auto_confirm = args.yes;
+    let abort = CancellationToken::new();
+    // The control socket serves watchers (and confirm/abort) of this run too.
+    let server = match crate::control::server::bind(&cfg.control.socket) {
+        Ok(l) => Some(tokio::spawn(crate::control::server::serve(
+            l,
+            cfg.control.socket.clone(),
+            hub.clone(),
+            shutdown.child_token(),
+        ))),
+        Err(e) => {
+            tracing::warn!("no control socket for this run: {e}");
+            None
+        }
+    };
+    let server_stop = CancellationToken::new();
+    {
+        let abort = abort.clone();
+        tokio::spawn(async move {
+            while let Some(cmd) = commands.recv().await {
+                match cmd {
+                    ControlCommand::Start(_, reply) => {
+                        let _ = reply.send(Err("this station is running a foreground `station run`; start is not available".into()));
+                    }
+                    ControlCommand::Abort(_, reply) => {
+                        abort.cancel();
+                        let _ = reply.send(Err("aborting the foreground run".into()));
+                    }
+                }
+            }
+        });
+    }
+    let printer = tokio::spawn(print_events(hub.clone(), std::io::stdout().is_terminal()));
+    spawn_stdin_confirm(hub.clone());
+    let spec = JobSpec {
+        stage: match args.stage {
+            StageArg::Gyro => Stage::Gyro,
+            StageArg::Accel => Stage::Accel,
+        },
+        mode: args.mode.map(|m| match m {
+            ModeArg::Table => RunMode::Table,
+            ModeArg::Operator => RunMode::Operator,
+            ModeArg::Mixed => RunMode::Mixed,
+        }),
+        unit: UnitIdent {
+            model: cfg.imu.model.clone(),
+            serial_number: args.serial.clone().unwrap_or_else(|| cfg.imu.serial_number.clone()),
+        },
+    };
+    let rr = station.run_job(spec, abort, shutdown.clone()).await;
+    server_stop.cancel();
+    // Let the printer show the result event, then stop it.
+    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    printer.abort();
+    shutdown.cancel();
+    if let Some(s) = server {
+        let _ = s.await;
+    }
+    println!();
+    match rr.status.as_str() {
+        "completed" => {
+            if let Some(r) = &rr.result {
+                print!("{}", result_table(r));
+            }
+            println!("run {}: completed", rr.run);
+            if let Some(p) = &rr.result_path {
+                println!("result file: {p}");
+            }
+            if let Some(p) = &rr.capture_path {
+                println!("raw capture: {p}");
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        status => {
+            println!("run {}: {status}{}", rr.run, rr.reason.as_deref().map(|r| format!(": {r}")).unwrap_or_default());
+            if let Some(p) = &rr.capture_path {
+                println!("raw capture (replayable): {p}");
+            }
+            Ok(ExitCode::from(match status {
+                "interrupted" => 130,
+                "aborted" => 3,
+                _ => 1,
+            }))
+        }
+    }
+}
+
+/// Enter confirms the waiting prompt.
+fn spawn_stdin_confirm(hub: Arc<Hub>) {
+    let _ = std::thread::Builder::new().name("stdin".into()).spawn(move || {
+        let mut line = String::new();
+        while std::io::stdin().read_line(&mut line).map(|n| n > 0).unwrap_or(false) {
+            if let Err(e) = hub.confirm() {
+                eprintln!("{e}");
+            }
+            line.clear();
+        }
+    });
+}
+
+/// The live view: a progress line (rewritten in a terminal), the prompts,
+/// warnings.
+async fn print_events(hub: Arc<Hub>, tty: bool) {
+    let mut rx = hub.subscribe();
+    let mut sigma = String::new();
+    let mut last_line = String::new();
+    loop {
+        let msg = match rx.recv().await {
+            Ok(m) => m,
+            Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => continue,
+            Err(_) => return,
+        };
+        let mut out = std::io::stdout().lock();
+        match msg {
+            Message::Progress(p) => {
+                let line = progress_line(&p, &sigma);
+                if tty {
+                    let _ = write!(out, "\r\x1b[2K{line}");
+                } else {
+                    // One line per change of activity, not a stream of updates.
+                    let key = format!("{} {}", p.step, p.activity);
+                    if key != last_line {
+                        let _ = writeln!(out, "{line}");
+                        last_line = key;
+                    }
+                }
+            }
+            Message::Estimate(e) => sigma = sigma_summary(&e.estimate),
+            Message::Prompt(p) => {
+                let _ = writeln!(out, "{}>>> {}{}", if tty { "\r\x1b[2K" } else { "" }, p.text, if p.confirm { "  [Enter]" } else { "" });
+            }
+            Message::Error(e) => {
+                let _ = writeln!(out, "{}!!! {}", if tty { "\r\x1b[2K" } else { "" }, e.message);
+            }
+            Message::Result(_) | Message::Status(_) => {}
+        }
+        let _ = out.flush();
+    }
+}
+
+pub fn progress_line(p: &Progress, sigma: &str) -> String {
+    let step = if p.steps == 0 { "-".to_string() } else { format!("{}/{}", (p.step + 1).min(p.steps), p.steps) };
+    format!(
+        "step {step} {:>3.0}% | {} | {} left | lost {}{}",
+        p.fraction * 100.0,
+        p.activity,
+        fmt_duration(p.remaining_s),
+        p.lost_samples,
+        if sigma.is_empty() { String::new() } else { format!(" | 1-sigma {sigma}") }
+    )
+}
+
+fn fmt_duration(s: f64) -> String {
+    let s = s.max(0.0).round() as u64;
+    format!("{}:{:02}", s / 60, s % 60)
+}
+
+/// The largest 1-sigma of each parameter group, for the progress line.
+pub fn sigma_summary(r: &CalibrationResult) -> String {
+    let max = |v: &[f64]| v.iter().cloned().fold(0.0_f64, f64::max);
+    match &r.gyro {
+        Some(g) => format!(
+            "bias {:.4} deg/h, sf {:.1} ppm, mis {:.1} arcsec",
+            max(&g.bias_sigma_deg_h),
+            max(&g.scale_factor_sigma_ppm),
+            max(&g.misalignment_sigma_arcsec.to_array())
+        ),
+        None => String::new(),
+    }
 }
 
 /// `--config FILE`, else `./station.toml` when present, else the defaults

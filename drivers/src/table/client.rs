@@ -237,12 +237,12 @@ impl TableClient {
             if st.move_done() {
                 return Ok(MoveReport { final_deg: pos, turned_deg: turned, wall_s: start.elapsed().as_secs_f64() });
             }
-            self.pause(axis, &during, start, budget, cancel).await?;
+            Self::pause(self.opts.poll_interval, axis, &during, start, budget, cancel).await?;
         }
     }
 
     async fn pause(
-        &self,
+        poll: Duration,
         axis: Axis,
         during: &str,
         start: Instant,
@@ -254,7 +254,7 @@ impl TableClient {
         }
         tokio::select! {
             _ = cancel.cancelled() => Err(TableError::Aborted { reason: format!("cancelled during {during}") }),
-            _ = tokio::time::sleep(self.opts.poll_interval) => Ok(()),
+            _ = tokio::time::sleep(poll) => Ok(()),
         }
     }
 
@@ -304,7 +304,7 @@ impl TableClient {
         let mut turned = 0.0;
         // Run until the ramp-down distance is left.
         loop {
-            self.pause(axis, &during, start, budget, cancel).await?;
+            Self::pause(self.opts.poll_interval, axis, &during, start, budget, cancel).await?;
             let st = self.status(axis).await?;
             if st.fault {
                 return Err(TableError::Fault { axis, status: st, during });
@@ -319,7 +319,7 @@ impl TableClient {
         self.ok(Command::DemandRate(axis, 0.0)).await?;
         // Wait for the ramp down before switching modes.
         loop {
-            self.pause(axis, &during, start, budget, cancel).await?;
+            Self::pause(self.opts.poll_interval, axis, &during, start, budget, cancel).await?;
             let st = self.status(axis).await?;
             if st.fault {
                 return Err(TableError::Fault { axis, status: st, during });
@@ -346,7 +346,7 @@ impl TableClient {
             if st.move_done() {
                 return Ok(MoveReport { final_deg: pos, turned_deg: turned, wall_s: start.elapsed().as_secs_f64() });
             }
-            self.pause(axis, &during, start, budget, cancel).await?;
+            Self::pause(self.opts.poll_interval, axis, &during, start, budget, cancel).await?;
         }
     }
 }

@@ -1,0 +1,691 @@
+//! The station's async shell: one run is the IMU source with its raw
+//! capture tee, the engine on its own thread behind a bounded channel, the
+//! path executor over the table or the operator, and the store; the control
+//! socket and systemd see it through the [`Hub`] and the [`Notifier`].
+//!
+//! Shutdown comes from one [`CancellationToken`] handed in by `main`
+//! (SIGTERM/SIGINT): the table is stopped, the capture flushed and the run
+//! marked interrupted. An abort (over the socket or Ctrl-C in the
+//! foreground) ends the run as aborted.
+
+pub mod notify;
+pub mod sim;
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use tokio::sync::{mpsc, watch};
+use tokio_util::sync::CancellationToken;
+
+use station_drivers::imu::capture::{CaptureInterface, CaptureMeta, CaptureWriter, UnitInfo};
+use station_drivers::imu::serial::{FirstOpen, SerialSource, SourceEvent};
+use station_drivers::imu::Sample;
+use station_drivers::table::{Acutrol, ClientOptions, LineTransport, StreamLink, TableClient};
+
+use crate::config::{Config, InterfaceKind, TableKind};
+use crate::control::{Estimate, Hub, Message, RunMode, RunResult, Stage, State};
+use crate::engine::{Engine, Event};
+use crate::path::executor::{ExecError, Executor, ImuState, OperatorHands};
+use crate::path::Op;
+use crate::result::{CalibrationResult, UnitIdent};
+use crate::store::{NewRun, RunStatus, Store};
+
+pub use notify::Notifier;
+
+/// What to run.
+#[derive(Debug, Clone)]
+pub struct JobSpec {
+    pub stage: Stage,
+    pub mode: Option<RunMode>,
+    pub unit: UnitIdent,
+}
+
+/// Samples per batch handed to the engine thread, and batches in flight:
+/// about 2 s of data at 2000 Hz before the source is held back.
+const BATCH: usize = 1024;
+const ENGINE_QUEUE: usize = 4;
+
+/// The mode a config implies when none is asked for.
+pub fn default_mode(cfg: &Config) -> RunMode {
+    let ops = crate::path::compile(&cfg.path, &cfg.table);
+    let remounts = ops.iter().any(|op| matches!(op, Op::Reorient { .. }));
+    match (cfg.table.kind, remounts) {
+        (TableKind::None, _) => RunMode::Operator,
+        (_, true) => RunMode::Mixed,
+        _ => RunMode::Table,
+    }
+}
+
+/// The long-lived parts: config, run history, hub, systemd link.
+pub struct Station {
+    pub cfg: Config,
+    pub hub: Arc<Hub>,
+    pub store: Arc<Mutex<Store>>,
+    pub notifier: Arc<Notifier>,
+    /// Confirm prompts automatically once the unit is still (a dry run on
+    /// the simulator, where the simulated operator does the moving).
+    pub auto_confirm: bool,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonError {
+    #[error(transparent)]
+    Store(#[from] crate::store::StoreError),
+    #[error(transparent)]
+    Control(#[from] crate::control::server::ControlError),
+}
+
+impl Station {
+    /// Open the store and mark runs a crash left `running` as interrupted.
+    pub fn open(cfg: Config, hub: Arc<Hub>) -> Result<Self, DaemonError> {
+        let store = Store::open(&cfg.store.database)?;
+        let cut_off = store.mark_interrupted()?;
+        if !cut_off.is_empty() {
+            tracing::warn!(runs = ?cut_off, "runs cut off by a crash or power loss are marked interrupted");
+        }
+        Ok(Self { cfg, hub, store: Arc::new(Mutex::new(store)), notifier: Arc::new(Notifier::from_env()), auto_confirm: false })
+    }
+
+    fn store<T>(&self, f: impl FnOnce(&Store) -> Result<T, crate::store::StoreError>) -> Result<T, String> {
+        let s = self.store.lock().unwrap_or_else(|e| e.into_inner());
+        f(&s).map_err(|e| e.to_string())
+    }
+
+    /// One whole run. Never panics on device or data trouble: the outcome
+    /// (completed, failed with the reason, aborted, interrupted) is stored
+    /// and returned.
+    pub async fn run_job(&self, spec: JobSpec, abort: CancellationToken, shutdown: CancellationToken) -> RunResult {
+        let cfg = &self.cfg;
+        let mode = spec.mode.unwrap_or_else(|| default_mode(cfg));
+        let new = NewRun {
+            model: spec.unit.model.clone(),
+            serial_number: spec.unit.serial_number.clone(),
+            stage: spec.stage.name().into(),
+            mode: mode.name().into(),
+            config_toml: cfg.to_toml(),
+            config_digest: cfg.digest(),
+            capture_path: None,
+        };
+        let run_id = match self.store(|s| s.begin(&new)) {
+            Ok(id) => id,
+            Err(e) => {
+                return RunResult {
+                    run: 0,
+                    status: "failed".into(),
+                    reason: Some(e),
+                    result_path: None,
+                    capture_path: None,
+                    result: None,
+                }
+            }
+        };
+        self.hub.update_status(|s| {
+            s.state = State::Starting;
+            s.run = Some(run_id);
+            s.serial_number = Some(spec.unit.serial_number.clone());
+            s.stage = Some(spec.stage);
+            s.mode = Some(mode);
+            s.progress = None;
+            s.prompt = None;
+        });
+        self.notifier.status(&format!("run {run_id}: starting"));
+        // The run stops on an abort or a shutdown, whichever comes first.
+        let cancel = CancellationToken::new();
+        let link = {
+            let (c, a, s) = (cancel.clone(), abort.clone(), shutdown.clone());
+            tokio::spawn(async move {
+                tokio::select! { _ = a.cancelled() => {}, _ = s.cancelled() => {}, _ = c.cancelled() => {} }
+                c.cancel();
+            })
+        };
+        let mut capture_path = None;
+        let outcome = self.run_inner(&spec, mode, run_id, &cancel, &mut capture_path).await;
+        cancel.cancel();
+        let _ = link.await;
+        let (status, result, result_path) = match outcome {
+            Ok((result, path)) => (RunStatus::Completed, Some(result), Some(path)),
+            Err(_) if shutdown.is_cancelled() => (RunStatus::Interrupted, None, None),
+            Err(RunError::Exec(ExecError::Aborted)) | Err(RunError::Aborted) => (RunStatus::Aborted, None, None),
+            Err(e) => (RunStatus::Failed(e.to_string()), None, None),
+        };
+        match &status {
+            RunStatus::Completed => tracing::info!(run = run_id, "run completed"),
+            RunStatus::Failed(r) => tracing::error!(run = run_id, "run failed: {r}"),
+            s => tracing::warn!(run = run_id, "run {s}"),
+        }
+        let json = result.as_ref().map(|r| r.to_json_pretty());
+        if let Err(e) = self.store(|s| s.finish(run_id, &status, json.as_deref(), result_path.as_deref())) {
+            tracing::error!("cannot record the end of run {run_id}: {e}");
+        }
+        let rr = RunResult {
+            run: run_id,
+            status: status.name().into(),
+            reason: status.reason().map(str::to_string),
+            result_path: result_path.map(|p| p.display().to_string()),
+            capture_path: capture_path.map(|p: PathBuf| p.display().to_string()),
+            result: result.map(Box::new),
+        };
+        self.hub.publish(Message::Result(rr.clone()));
+        self.hub.update_status(|s| {
+            s.state = State::Idle;
+            s.prompt = None;
+        });
+        self.notifier.status(&format!("idle; run {run_id} {}", status));
+        rr
+    }
+
+    async fn run_inner(
+        &self,
+        spec: &JobSpec,
+        mode: RunMode,
+        run_id: i64,
+        cancel: &CancellationToken,
+        capture_out: &mut Option<PathBuf>,
+    ) -> Result<(CalibrationResult, PathBuf), RunError> {
+        let cfg = &self.cfg;
+        if spec.stage == Stage::Accel {
+            return Err(RunError::Setup(
+                "stage 1 (accel) runs are not available from the daemon in this build; run `station run --stage gyro`"
+                    .into(),
+            ));
+        }
+        // The simulated devices, when the config asks for them.
+        let sim = if cfg.interface.kind == InterfaceKind::Sim || cfg.table.kind == TableKind::Sim {
+            Some(sim::SimDevices::start(cfg, cancel).await.map_err(RunError::Setup)?)
+        } else {
+            None
+        };
+        let device = match (&sim, cfg.interface.kind) {
+            (Some(s), InterfaceKind::Sim) => s.imu_device(),
+            (_, InterfaceKind::Serial) => cfg.interface.serial.device.clone(),
+            (_, InterfaceKind::Can) => {
+                return Err(RunError::Setup(
+                    "live CAN runs are not wired into the daemon yet: record with candump and use `station replay`"
+                        .into(),
+                ))
+            }
+            (None, InterfaceKind::Sim) => unreachable!("the simulator starts for interface.kind = sim"),
+        };
+
+        // The raw capture, created before the first byte arrives.
+        std::fs::create_dir_all(&cfg.capture.dir)
+            .map_err(|e| RunError::Setup(format!("capture.dir {}: {e}", cfg.capture.dir.display())))?;
+        let stamp = crate::store::now_rfc3339().replace([':', '-'], "").replace('.', "_");
+        let capture_path = cfg.capture.dir.join(format!("{}-run{run_id}-{}.bin", spec.unit.serial_number, &stamp[..15]));
+        let interface = match cfg.interface.kind {
+            InterfaceKind::Sim => CaptureInterface::Sim { description: format!("simulated IMU on {}", device.display()) },
+            _ => CaptureInterface::Serial {
+                device: device.display().to_string(),
+                baud: cfg.interface.serial.baud,
+            },
+        };
+        let unit = UnitInfo { model: spec.unit.model.clone(), serial_number: spec.unit.serial_number.clone() };
+        let mut meta = CaptureMeta::new(unit, cfg.digest(), interface);
+        meta.extra.insert("run".into(), run_id.into());
+        meta.extra.insert("path".into(), cfg.path.name.clone().into());
+        let writer = CaptureWriter::create(&capture_path, meta).map_err(|e| RunError::Setup(e.to_string()))?;
+        let capture = Arc::new(Mutex::new(writer));
+        *capture_out = Some(capture_path.clone());
+        self.store(|s| s.set_capture(run_id, &capture_path)).map_err(RunError::Setup)?;
+
+        // The table.
+        let mut table = match cfg.table.kind {
+            TableKind::None => None,
+            kind => {
+                let reply = Duration::from_secs(2);
+                let link: Box<dyn LineTransport> = match (kind, &sim) {
+                    (TableKind::Sim, Some(s)) => Box::new(StreamLink::tcp(&s.table_address(), reply).await?),
+                    (TableKind::Serial, _) => {
+                        Box::new(StreamLink::serial(&cfg.table.device.to_string_lossy(), 9600, reply)?)
+                    }
+                    _ => Box::new(StreamLink::tcp(&cfg.table.address, reply).await?),
+                };
+                let opts = ClientOptions {
+                    rate_limit_deg_s: cfg.table.rate_limit_deg_s,
+                    accel_limit_deg_s2: cfg.table.accel_limit_deg_s2,
+                    move_timeout_margin_s: cfg.table.move_timeout_margin_s,
+                    poll_interval: Duration::from_millis(5),
+                };
+                Some(TableClient::connect(link, Box::new(Acutrol), opts).await?)
+            }
+        };
+        if let Some(t) = &table {
+            capture.lock().unwrap_or_else(|e| e.into_inner()).set_extra("table", t.ident().into());
+        }
+
+        // The IMU source and the sample loop.
+        let source_cancel = CancellationToken::new();
+        let (sample_tx, sample_rx) = mpsc::channel::<Sample>(16 * BATCH);
+        let (event_tx, event_rx) = mpsc::channel::<SourceEvent>(64);
+        let source = SerialSource::new(&device, cfg.interface.serial.baud)
+            .with_raw_sink(Box::new(capture.clone()))
+            .with_first_open(FirstOpen::FailFast);
+        let source_task = {
+            let c = source_cancel.clone();
+            tokio::spawn(async move { source.run(sample_tx, event_tx, c).await })
+        };
+        let (state_tx, state_rx) = watch::channel(ImuState { connected: true, ..Default::default() });
+        let (engine_tx, engine_rx) = mpsc::channel::<ToEngine>(ENGINE_QUEUE);
+        let processed = Arc::new(AtomicU64::new(0));
+        let engine = {
+            let cfg = cfg.clone();
+            let hub = self.hub.clone();
+            let processed = processed.clone();
+            std::thread::Builder::new()
+                .name("engine".into())
+                .spawn(move || engine_thread(&cfg, engine_rx, state_tx, hub, run_id, processed))
+                .map_err(|e| RunError::Setup(format!("cannot start the engine thread: {e}")))?
+        };
+        let sample_loop = tokio::spawn(sample_loop(
+            sample_rx,
+            event_rx,
+            engine_tx,
+            capture.clone(),
+            Duration::from_secs_f64(cfg.capture.flush_interval_s),
+            self.notifier.clone(),
+            self.hub.clone(),
+            processed,
+        ));
+
+        self.hub.update_status(|s| s.state = State::Running);
+        self.notifier.status(&format!("run {run_id}: running"));
+        let hands: Option<&dyn OperatorHands> = sim.as_ref().and_then(|s| s.hands());
+        let auto = self.auto_confirm.then(|| spawn_auto_confirm(self.hub.clone(), state_rx.clone(), cancel.clone()));
+        let exec = Executor::new(cfg, mode, run_id, table.as_mut(), state_rx.clone(), self.hub.clone(), cancel.clone(), hands);
+        // A source that fails to open ends the run at once, not after a timeout.
+        let exec_result = tokio::select! {
+            r = exec.run() => r,
+            r = wait_source_failure(&source_task) => Err(ExecError::Imu(r)),
+        };
+        if let Some(a) = auto {
+            a.abort();
+        }
+        if let (Err(_), Some(t)) = (&exec_result, table.as_mut()) {
+            t.safe_stop().await;
+        }
+
+        // Stop the source; the sample loop drains and the engine finishes.
+        source_cancel.cancel();
+        let source_result = source_task.await;
+        let _ = sample_loop.await;
+        let live = tokio::task::spawn_blocking(move || engine.join()).await;
+        let meta = {
+            let w = Arc::try_unwrap(capture).map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()));
+            match w {
+                Ok(w) => w.finish().map_err(|e| RunError::Setup(e.to_string())),
+                Err(shared) => {
+                    let mut g = shared.lock().unwrap_or_else(|e| e.into_inner());
+                    g.flush().map_err(|e| RunError::Setup(e.to_string())).map(|()| g.meta().clone())
+                }
+            }
+        };
+        if let Err(e) = &meta {
+            tracing::error!("capture {}: {e}", capture_path.display());
+        }
+        drop(sim);
+        let report = exec_result?;
+        if let Ok(Err(e)) = source_result {
+            tracing::warn!("IMU source ended with: {e}");
+        }
+        match live {
+            Ok(Ok(Ok(_pass1))) => {}
+            Ok(Ok(Err(e))) => return Err(RunError::Engine(e.to_string())),
+            _ => return Err(RunError::Engine("the engine thread stopped unexpectedly".into())),
+        }
+        meta?;
+
+        // The second pass(es): the engine over the recorded capture, the same
+        // computation `station replay` does, so both give the same numbers.
+        self.hub.update_status(|s| s.state = State::Finishing);
+        self.notifier.status(&format!("run {run_id}: final pass over the capture"));
+        let mut result = {
+            let cfg = cfg.clone();
+            let path = capture_path.clone();
+            tokio::task::spawn_blocking(move || replay_capture(&cfg, &path))
+                .await
+                .map_err(|e| RunError::Engine(e.to_string()))??
+        };
+        result.imu = spec.unit.clone();
+        result.run.insert("run_id".into(), run_id.into());
+        result.run.insert("mode".into(), mode.name().into());
+        result.run.insert("capture".into(), capture_path.display().to_string().into());
+        if let Some(t) = &table {
+            result.run.insert("table".into(), t.ident().into());
+        }
+        result.run.insert("executor".into(), serde_json::to_value(&report).unwrap_or_default());
+        let path = write_result(cfg, run_id, &result).map_err(RunError::Setup)?;
+        Ok((result, path))
+    }
+}
+
+async fn wait_source_failure(
+    task: &tokio::task::JoinHandle<Result<station_drivers::imu::serial::SourceStats, station_drivers::imu::serial::SerialError>>,
+) -> String {
+    // Poll without consuming the handle: the source only ends early on failure.
+    loop {
+        if task.is_finished() {
+            return "the IMU source stopped: see the log for the device error (interface.serial.device)".into();
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// The multi-pass engine over a capture: what `station replay` computes.
+pub fn replay_capture(cfg: &Config, capture: &Path) -> Result<CalibrationResult, RunError> {
+    let open = |_pass: u32| {
+        station_drivers::imu::capture::read_serial_capture(capture.to_path_buf()).map(|mut r| {
+            std::iter::from_fn(move || match r.next_sample() {
+                Ok(s) => s,
+                Err(e) => {
+                    tracing::error!("reading {}: {e}", capture.display());
+                    None
+                }
+            })
+        })
+    };
+    crate::engine::calibrate(cfg, None, cfg.filter.passes, open, &mut |_, _| {}).map_err(|e| RunError::Engine(e.to_string()))
+}
+
+fn write_result(cfg: &Config, run_id: i64, result: &CalibrationResult) -> Result<PathBuf, String> {
+    let dir = &cfg.store.results_dir;
+    std::fs::create_dir_all(dir).map_err(|e| format!("store.results_dir {}: {e}", dir.display()))?;
+    let path = dir.join(format!("{}-run{run_id}.json", result.imu.serial_number));
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, result.to_json_pretty()).map_err(|e| format!("{}: {e}", tmp.display()))?;
+    std::fs::rename(&tmp, &path).map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok(path)
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("{0}")]
+    Setup(String),
+    #[error(transparent)]
+    Table(#[from] station_drivers::table::TableError),
+    #[error(transparent)]
+    Exec(#[from] ExecError),
+    #[error("engine: {0}")]
+    Engine(String),
+    #[error("aborted")]
+    Aborted,
+}
+
+enum ToEngine {
+    Samples(Vec<Sample>),
+    Link { connected: bool },
+    LostSamples(u64),
+}
+
+/// The engine's own thread: samples in, state and events out.
+fn engine_thread(
+    cfg: &Config,
+    mut rx: mpsc::Receiver<ToEngine>,
+    state_tx: watch::Sender<ImuState>,
+    hub: Arc<Hub>,
+    run_id: i64,
+    processed: Arc<AtomicU64>,
+) -> Result<CalibrationResult, crate::engine::EngineError> {
+    let mut engine = Engine::new(cfg, None)?;
+    let mut events = Vec::new();
+    let mut st = ImuState { connected: true, ..Default::default() };
+    let mut clock = ImuClock::default();
+    let mut last_estimate: Option<Instant> = None;
+    while let Some(msg) = rx.blocking_recv() {
+        match msg {
+            ToEngine::Samples(batch) => {
+                for s in &batch {
+                    engine.push(s, &mut events);
+                    st.t_s = clock.push(s.t_us);
+                    for i in 0..3 {
+                        st.gyro_sum[i] += s.gyro_counts[i] as i64;
+                        st.accel_sum[i] += s.accel_counts[i] as i64;
+                    }
+                }
+                st.samples += batch.len() as u64;
+                st.still = engine.is_still();
+                processed.fetch_add(batch.len() as u64, Ordering::Relaxed);
+                for e in events.drain(..) {
+                    forward_event(&hub, run_id, e, &mut last_estimate);
+                }
+            }
+            ToEngine::Link { connected } => {
+                if !connected && st.connected {
+                    st.outages += 1;
+                }
+                st.connected = connected;
+            }
+            ToEngine::LostSamples(n) => st.lost_samples = n,
+        }
+        state_tx.send_replace(st.clone());
+    }
+    let r = engine.finish(&mut events);
+    for e in events.drain(..) {
+        forward_event(&hub, run_id, e, &mut last_estimate);
+    }
+    r
+}
+
+fn forward_event(hub: &Hub, run_id: i64, e: Event, last_estimate: &mut Option<Instant>) {
+    match e {
+        Event::Estimate { t_s, estimate } => {
+            // Watchers want a live view, not every estimate of a 50x run.
+            let now = Instant::now();
+            if last_estimate.is_none_or(|t| now.duration_since(t) >= Duration::from_millis(500)) {
+                *last_estimate = Some(now);
+                hub.publish(Message::Estimate(Estimate { run: run_id, t_s, estimate }));
+            }
+        }
+        Event::Warning { t_s, message } => {
+            tracing::warn!(t_s, "engine: {message}");
+        }
+        Event::Aligned { t_s, roll_deg, pitch_deg, yaw_deg, .. } => {
+            tracing::info!(t_s, roll_deg, pitch_deg, yaw_deg, "aligned");
+        }
+        Event::StepBoundary { t_s, index } => tracing::info!(t_s, index, "engine: step boundary in the data"),
+        Event::Stillness { .. } | Event::Progress { .. } => {}
+    }
+}
+
+/// Unwraps the 32-bit microsecond IMU clock into seconds since the first sample.
+#[derive(Default)]
+struct ImuClock {
+    last: Option<u32>,
+    t_us: u64,
+}
+
+impl ImuClock {
+    fn push(&mut self, t_us: u32) -> f64 {
+        if let Some(last) = self.last {
+            self.t_us += t_us.wrapping_sub(last) as u64;
+        }
+        self.last = Some(t_us);
+        self.t_us as f64 * 1e-6
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+async fn sample_loop(
+    mut samples: mpsc::Receiver<Sample>,
+    mut events: mpsc::Receiver<SourceEvent>,
+    engine: mpsc::Sender<ToEngine>,
+    capture: Arc<Mutex<CaptureWriter>>,
+    flush_every: Duration,
+    notifier: Arc<Notifier>,
+    hub: Arc<Hub>,
+    processed: Arc<AtomicU64>,
+) {
+    let mut flush = tokio::time::interval(flush_every);
+    flush.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut watchdog = tokio::time::interval(notifier.watchdog_interval().map_or(Duration::from_secs(1), |d| d / 2));
+    watchdog.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut buf = Vec::with_capacity(BATCH);
+    let mut last_processed = 0;
+    let mut link_up = true;
+    let mut events_open = true;
+    loop {
+        tokio::select! {
+            n = samples.recv_many(&mut buf, BATCH) => {
+                if n == 0 {
+                    break;
+                }
+                let batch = std::mem::replace(&mut buf, Vec::with_capacity(BATCH));
+                if engine.send(ToEngine::Samples(batch)).await.is_err() {
+                    break;
+                }
+            }
+            ev = events.recv(), if events_open => match ev {
+                None => events_open = false,
+                Some(SourceEvent::Lost { device, reason }) => {
+                    link_up = false;
+                    hub.publish(Message::error(format!("IMU lost on {device}: {reason}; waiting for it to come back")));
+                    let _ = engine.send(ToEngine::Link { connected: false }).await;
+                }
+                Some(SourceEvent::Reconnected { device, outage_s, .. }) => {
+                    link_up = true;
+                    hub.publish(Message::error(format!("IMU back on {device} after {outage_s:.1} s; the run continues at the next dwell")));
+                    let _ = engine.send(ToEngine::Link { connected: true }).await;
+                }
+                Some(SourceEvent::CaptureFailed { reason }) => {
+                    hub.publish(Message::error(format!("raw capture stopped: {reason}")));
+                }
+                Some(SourceEvent::Stats(s)) => {
+                    let _ = engine.send(ToEngine::LostSamples(s.decode.lost_samples)).await;
+                }
+                Some(_) => {}
+            },
+            _ = flush.tick() => {
+                if let Err(e) = capture.lock().unwrap_or_else(|e| e.into_inner()).flush() {
+                    tracing::error!("capture flush: {e}");
+                }
+            }
+            _ = watchdog.tick() => {
+                // Only a pipeline that moves (or waits for a lost device) is alive.
+                let now = processed.load(Ordering::Relaxed);
+                if now != last_processed || !link_up {
+                    notifier.watchdog();
+                }
+                last_processed = now;
+            }
+        }
+    }
+    if let Err(e) = capture.lock().unwrap_or_else(|e| e.into_inner()).flush() {
+        tracing::error!("capture flush: {e}");
+    }
+}
+
+/// Dry runs: confirm each prompt once the simulated operator has finished
+/// and the unit is still again.
+fn spawn_auto_confirm(
+    hub: Arc<Hub>,
+    mut imu: watch::Receiver<ImuState>,
+    cancel: CancellationToken,
+) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        let mut status = hub.watch_status();
+        loop {
+            let waiting = status.borrow_and_update().prompt.as_ref().filter(|p| p.confirm).map(|p| p.id);
+            if let Some(id) = waiting {
+                // Moving first, then still: the hands did their work.
+                let mut moved = false;
+                loop {
+                    tokio::select! {
+                        _ = cancel.cancelled() => return,
+                        r = imu.changed() => if r.is_err() { return },
+                    }
+                    let still = imu.borrow().still;
+                    moved |= !still;
+                    if moved && still {
+                        break;
+                    }
+                }
+                if hub.status().prompt.as_ref().is_some_and(|p| p.id == id) {
+                    let _ = hub.confirm();
+                }
+            }
+            tokio::select! {
+                _ = cancel.cancelled() => return,
+                r = status.changed() => if r.is_err() { return },
+            }
+        }
+    })
+}
+
+/// `station daemon`: serve the control socket and run jobs on request until shutdown.
+pub async fn serve(cfg: Config, shutdown: CancellationToken) -> Result<(), DaemonError> {
+    let (hub, mut commands) = Hub::new();
+    let listener = crate::control::server::bind(&cfg.control.socket)?;
+    let socket = cfg.control.socket.clone();
+    let station = Arc::new(Station::open(cfg, hub.clone())?);
+    let server = tokio::spawn(crate::control::server::serve(listener, socket.clone(), hub.clone(), shutdown.clone()));
+    tracing::info!(socket = %socket.display(), "station daemon ready");
+    station.notifier.ready("idle");
+    let mut watchdog = tokio::time::interval(station.notifier.watchdog_interval().map_or(Duration::from_secs(5), |d| d / 2));
+    let mut job: Option<(tokio::task::JoinHandle<RunResult>, CancellationToken)> = None;
+    loop {
+        let job_done = async {
+            match job.as_mut() {
+                Some((h, _)) => {
+                    let _ = h.await;
+                }
+                None => std::future::pending().await,
+            }
+        };
+        tokio::select! {
+            _ = shutdown.cancelled() => break,
+            _ = job_done => job = None,
+            _ = watchdog.tick() => {
+                // Between runs the supervisor is the loop; during a run the sample loop feeds it.
+                if job.is_none() {
+                    station.notifier.watchdog();
+                }
+            }
+            cmd = commands.recv() => match cmd {
+                None => break,
+                Some(crate::control::hub::ControlCommand::Start(req, reply)) => {
+                    if let Some(run) = hub.status().run.filter(|_| job.is_some()) {
+                        let _ = reply.send(Err(format!("run {run} is in progress; `abort` it first")));
+                        continue;
+                    }
+                    let unit = req.unit.clone().unwrap_or_default();
+                    let spec = JobSpec {
+                        stage: req.stage,
+                        mode: req.mode,
+                        unit: UnitIdent {
+                            model: unit.model.unwrap_or_else(|| station.cfg.imu.model.clone()),
+                            serial_number: unit.serial_number.unwrap_or_else(|| station.cfg.imu.serial_number.clone()),
+                        },
+                    };
+                    if spec.unit.serial_number.trim().is_empty() || spec.unit.serial_number.contains(['/', '\0']) {
+                        let _ = reply.send(Err("unit.serial_number must be non-empty and contain no '/'".into()));
+                        continue;
+                    }
+                    let abort = CancellationToken::new();
+                    let (st, a, s) = (station.clone(), abort.clone(), shutdown.clone());
+                    hub.update_status(|s| s.state = State::Starting);
+                    let handle = tokio::spawn(async move { st.run_job(spec, a, s).await });
+                    job = Some((handle, abort));
+                    let _ = reply.send(Ok(hub.status()));
+                }
+                Some(crate::control::hub::ControlCommand::Abort(reason, reply)) => match &job {
+                    Some((_, abort)) => {
+                        tracing::warn!(reason = reason.as_deref().unwrap_or("-"), "abort requested");
+                        abort.cancel();
+                        let _ = reply.send(Ok(hub.status()));
+                    }
+                    None => {
+                        let _ = reply.send(Err("no run to abort".into()));
+                    }
+                },
+            },
+        }
+    }
+    station.notifier.stopping();
+    if let Some((h, _)) = job.take() {
+        // The run sees the same shutdown token: it stops the table, flushes and marks itself interrupted.
+        let _ = h.await;
+    }
+    let _ = server.await;
+    Ok(())
+}
