@@ -4,10 +4,10 @@ use std::os::unix::fs::{FileTypeExt, PermissionsExt};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use futures::{SinkExt, StreamExt};
+use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
+use tokio::net::unix::OwnedReadHalf;
 use tokio::net::{UnixListener, UnixStream};
 use tokio::sync::broadcast::error::RecvError;
-use tokio_util::codec::{Framed, LinesCodec, LinesCodecError};
 use tokio_util::sync::CancellationToken;
 
 use super::hub::ControlCommand;
@@ -65,8 +65,52 @@ pub async fn serve(listener: UnixListener, path: PathBuf, hub: Arc<Hub>, cancel:
     let _ = std::fs::remove_file(&path);
 }
 
+/// Newline-delimited lines of at most [`MAX_LINE`] bytes; the state lives
+/// outside the read future so that a `select!` may drop it mid-line.
+struct LineReader {
+    r: BufReader<OwnedReadHalf>,
+    buf: Vec<u8>,
+    discarding: bool,
+}
+
+enum Line {
+    Text(String),
+    TooLong,
+    Eof,
+}
+
+impl LineReader {
+    async fn next(&mut self) -> std::io::Result<Line> {
+        loop {
+            let avail = self.r.fill_buf().await?;
+            if avail.is_empty() {
+                return Ok(Line::Eof);
+            }
+            let (take, end) = match avail.iter().position(|&b| b == b'\n') {
+                Some(i) => (i, true),
+                None => (avail.len(), false),
+            };
+            if !self.discarding {
+                if self.buf.len() + take > MAX_LINE {
+                    self.discarding = true;
+                    self.buf.clear();
+                } else {
+                    self.buf.extend_from_slice(&avail[..take]);
+                }
+            }
+            self.r.consume(if end { take + 1 } else { take });
+            if end {
+                let was_discarding = std::mem::take(&mut self.discarding);
+                let line = std::mem::take(&mut self.buf);
+                return Ok(if was_discarding { Line::TooLong } else { Line::Text(String::from_utf8_lossy(&line).into_owned()) });
+            }
+        }
+    }
+}
+
 async fn connection(stream: UnixStream, hub: Arc<Hub>, cancel: CancellationToken) {
-    let mut framed = Framed::new(stream, LinesCodec::new_with_max_length(MAX_LINE));
+    let (r, mut w) = stream.into_split();
+    let mut lines = LineReader { r: BufReader::new(r), buf: Vec::new(), discarding: false };
     let mut watch: Option<tokio::sync::broadcast::Receiver<Message>> = None;
     loop {
         let event = async {
@@ -77,16 +121,14 @@ async fn connection(stream: UnixStream, hub: Arc<Hub>, cancel: CancellationToken
         };
         let out = tokio::select! {
             _ = cancel.cancelled() => break,
-            line = framed.next() => match line {
-                None => break,
-                Some(Err(LinesCodecError::MaxLineLengthExceeded)) => {
-                    Message::error(format!("request longer than {MAX_LINE} bytes: discarded"))
-                }
-                Some(Err(LinesCodecError::Io(e))) => {
+            line = lines.next() => match line {
+                Ok(Line::Eof) => break,
+                Ok(Line::TooLong) => Message::error(format!("request longer than {MAX_LINE} bytes: discarded")),
+                Err(e) => {
                     tracing::debug!("control connection: {e}");
                     break;
                 }
-                Some(Ok(line)) => {
+                Ok(Line::Text(line)) => {
                     if line.trim().is_empty() {
                         continue;
                     }
@@ -106,7 +148,7 @@ async fn connection(stream: UnixStream, hub: Arc<Hub>, cancel: CancellationToken
                 Err(RecvError::Closed) => break,
             },
         };
-        if framed.send(out.to_line().trim_end_matches('\n')).await.is_err() {
+        if w.write_all(out.to_line().as_bytes()).await.is_err() {
             break;
         }
     }
