@@ -262,9 +262,16 @@ impl Station {
         let source = SerialSource::new(&device, cfg.interface.serial.baud)
             .with_raw_sink(Box::new(capture.clone()))
             .with_first_open(FirstOpen::FailFast);
+        let (fail_tx, mut fail_rx) = tokio::sync::oneshot::channel::<String>();
         let source_task = {
             let c = source_cancel.clone();
-            tokio::spawn(async move { source.run(sample_tx, event_tx, c).await })
+            tokio::spawn(async move {
+                let r = source.run(sample_tx, event_tx, c).await;
+                if let Err(e) = &r {
+                    let _ = fail_tx.send(e.to_string());
+                }
+                r
+            })
         };
         let (state_tx, state_rx) = watch::channel(ImuState { connected: true, ..Default::default() });
         let (engine_tx, engine_rx) = mpsc::channel::<ToEngine>(ENGINE_QUEUE);
@@ -297,7 +304,7 @@ impl Station {
         // A source that fails to open ends the run at once, not after a timeout.
         let exec_result = tokio::select! {
             r = exec.run() => r,
-            r = wait_source_failure(&source_task) => Err(ExecError::Imu(r)),
+            Ok(why) = &mut fail_rx => Err(ExecError::Imu(format!("the IMU source stopped: {why}"))),
         };
         if let Some(a) = auto {
             a.abort();
@@ -357,18 +364,6 @@ impl Station {
         result.run.insert("executor".into(), serde_json::to_value(&report).unwrap_or_default());
         let path = write_result(cfg, run_id, &result).map_err(RunError::Setup)?;
         Ok((result, path))
-    }
-}
-
-async fn wait_source_failure(
-    task: &tokio::task::JoinHandle<Result<station_drivers::imu::serial::SourceStats, station_drivers::imu::serial::SerialError>>,
-) -> String {
-    // Poll without consuming the handle: the source only ends early on failure.
-    loop {
-        if task.is_finished() {
-            return "the IMU source stopped: see the log for the device error (interface.serial.device)".into();
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
 

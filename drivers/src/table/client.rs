@@ -167,8 +167,8 @@ impl TableClient {
                     return Err(TableError::InterlockFault { axis });
                 }
             }
-            self.ok(Command::SetMode(axis.into(), Mode::Position)).await?;
             self.ok(Command::InterlockClose(axis.into())).await?;
+            self.ok(Command::SetMode(axis.into(), Mode::Position)).await?;
             self.ok(Command::RateLimit(axis, self.opts.rate_limit_deg_s)).await?;
             self.ok(Command::AccelLimit(axis, self.opts.accel_limit_deg_s2)).await?;
         }
@@ -327,7 +327,7 @@ impl TableClient {
             let pos = self.position_deg(axis).await?;
             turned += short_delta(last, pos);
             last = pos;
-            if self.rate_deg_s(axis).await?.abs() < 0.05 * rate.max(0.1) {
+            if self.rate_deg_s(axis).await?.abs() < (0.002 * rate).max(0.01) {
                 break;
             }
         }
