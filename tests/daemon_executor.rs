@@ -20,6 +20,8 @@ struct World {
     rate_deg_s: f64,
     turn_factor: f64,
     turns_asked: Vec<f64>,
+    /// Ticks left of a re-mount (the unit is picked up: not still).
+    remount_ticks: u32,
 }
 
 struct Hands(Arc<Mutex<World>>);
@@ -33,7 +35,10 @@ impl OperatorHands for Hands {
                 w.remaining_deg = deg * w.turn_factor;
                 w.rate_deg_s = *rate_deg_s;
             }
-            Op::Reorient { up } => w.up = up.vector(),
+            Op::Reorient { up } => {
+                w.up = up.vector();
+                w.remount_ticks = 30;
+            }
             _ => {}
         }
     }
@@ -49,13 +54,17 @@ fn spawn_world(world: Arc<Mutex<World>>, tx: watch::Sender<ImuState>, stop: Canc
                 let mut w = world.lock().unwrap();
                 let step = (w.rate_deg_s * dt).min(w.remaining_deg.abs()) * w.remaining_deg.signum();
                 w.remaining_deg -= step;
-                let moving = step != 0.0;
+                let moving = step != 0.0 || w.remount_ticks > 0;
+                w.remount_ticks = w.remount_ticks.saturating_sub(1);
                 for i in 0..3 {
                     // Right-handed about up; 0.9 arcsec per gyro pulse, 1e-5 m/s per accel pulse.
                     st.gyro_sum[i] += (step * 3600.0 / 0.9 * w.up[i]).round() as i64;
                     st.accel_sum[i] += (9.8 * dt / 1e-5 * w.up[i]).round() as i64;
                 }
                 st.still = !moving;
+                if moving {
+                    st.last_motion_t_s = st.t_s;
+                }
             }
             st.t_s += dt;
             st.samples += per_tick;
@@ -89,7 +98,11 @@ fn spawn_confirmer(hub: Arc<Hub>, world: Arc<Mutex<World>>, stop: CancellationTo
     tokio::spawn(async move {
         while !stop.is_cancelled() {
             let waiting = hub.status().prompt.is_some_and(|p| p.confirm);
-            if waiting && world.lock().unwrap().remaining_deg == 0.0 {
+            let idle = {
+                let w = world.lock().unwrap();
+                w.remaining_deg == 0.0 && w.remount_ticks == 0
+            };
+            if waiting && idle {
                 let _ = hub.confirm();
             }
             tokio::time::sleep(Duration::from_millis(5)).await;
@@ -126,10 +139,8 @@ async fn an_operator_run_completes_with_prompts_and_checked_turns() {
     assert_eq!(report.turns.len(), 1);
     let m = report.turns[0].measured_deg.unwrap();
     assert!((m - 180.0).abs() < 0.5, "measured {m}");
-    let prompts: Vec<String> = seen
-        .iter()
-        .filter_map(|m| if let Message::Prompt(p) = m { Some(p.text.clone()) } else { None })
-        .collect();
+    let prompts: Vec<String> =
+        seen.iter().filter_map(|m| if let Message::Prompt(p) = m { Some(p.text.clone()) } else { None }).collect();
     assert_eq!(prompts.len(), 2, "{prompts:?}");
     assert!(prompts[0].contains("+X face up"), "{}", prompts[0]);
     assert!(prompts[1].contains("180 deg counter-clockwise"), "{}", prompts[1]);

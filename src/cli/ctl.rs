@@ -163,7 +163,9 @@ fn print_message(msg: &Message, live: bool) {
             print!("{clear}1-sigma at t = {:.0} s: {}", e.t_s, super::run::sigma_summary(&e.estimate));
         }
         Message::Estimate(e) => println!("1-sigma at t = {:.0} s: {}", e.t_s, super::run::sigma_summary(&e.estimate)),
-        Message::Prompt(p) => println!("{clear}>>> {}{}", p.text, if p.confirm { "  (station ctl confirm)" } else { "" }),
+        Message::Prompt(p) => {
+            println!("{clear}>>> {}{}", p.text, if p.confirm { "  (station ctl confirm)" } else { "" })
+        }
         Message::Result(r) => {
             println!(
                 "{clear}run {}: {}{}",

@@ -95,7 +95,9 @@ async fn foreground(cfg: Config, args: Args) -> anyhow::Result<ExitCode> {
             while let Some(cmd) = commands.recv().await {
                 match cmd {
                     ControlCommand::Start(_, reply) => {
-                        let _ = reply.send(Err("this station is running a foreground `station run`; start is not available".into()));
+                        let _ = reply.send(Err(
+                            "this station is running a foreground `station run`; start is not available".into(),
+                        ));
                     }
                     ControlCommand::Abort(_, reply) => {
                         abort.cancel();
@@ -202,7 +204,13 @@ async fn print_events(hub: Arc<Hub>, tty: bool) {
             }
             Message::Estimate(e) => sigma = sigma_summary(&e.estimate),
             Message::Prompt(p) => {
-                let _ = writeln!(out, "{}>>> {}{}", if tty { "\r\x1b[2K" } else { "" }, p.text, if p.confirm { "  [Enter]" } else { "" });
+                let _ = writeln!(
+                    out,
+                    "{}>>> {}{}",
+                    if tty { "\r\x1b[2K" } else { "" },
+                    p.text,
+                    if p.confirm { "  [Enter]" } else { "" }
+                );
             }
             Message::Error(e) => {
                 let _ = writeln!(out, "{}!!! {}", if tty { "\r\x1b[2K" } else { "" }, e.message);

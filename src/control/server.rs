@@ -102,7 +102,11 @@ impl LineReader {
             if end {
                 let was_discarding = std::mem::take(&mut self.discarding);
                 let line = std::mem::take(&mut self.buf);
-                return Ok(if was_discarding { Line::TooLong } else { Line::Text(String::from_utf8_lossy(&line).into_owned()) });
+                return Ok(if was_discarding {
+                    Line::TooLong
+                } else {
+                    Line::Text(String::from_utf8_lossy(&line).into_owned())
+                });
             }
         }
     }

@@ -85,7 +85,13 @@ impl Station {
         if !cut_off.is_empty() {
             tracing::warn!(runs = ?cut_off, "runs cut off by a crash or power loss are marked interrupted");
         }
-        Ok(Self { cfg, hub, store: Arc::new(Mutex::new(store)), notifier: Arc::new(Notifier::from_env()), auto_confirm: false })
+        Ok(Self {
+            cfg,
+            hub,
+            store: Arc::new(Mutex::new(store)),
+            notifier: Arc::new(Notifier::from_env()),
+            auto_confirm: false,
+        })
     }
 
     fn store<T>(&self, f: impl FnOnce(&Store) -> Result<T, crate::store::StoreError>) -> Result<T, String> {
@@ -213,13 +219,13 @@ impl Station {
         std::fs::create_dir_all(&cfg.capture.dir)
             .map_err(|e| RunError::Setup(format!("capture.dir {}: {e}", cfg.capture.dir.display())))?;
         let stamp = crate::store::now_rfc3339().replace([':', '-'], "").replace('.', "_");
-        let capture_path = cfg.capture.dir.join(format!("{}-run{run_id}-{}.bin", spec.unit.serial_number, &stamp[..15]));
+        let capture_path =
+            cfg.capture.dir.join(format!("{}-run{run_id}-{}.bin", spec.unit.serial_number, &stamp[..15]));
         let interface = match cfg.interface.kind {
-            InterfaceKind::Sim => CaptureInterface::Sim { description: format!("simulated IMU on {}", device.display()) },
-            _ => CaptureInterface::Serial {
-                device: device.display().to_string(),
-                baud: cfg.interface.serial.baud,
-            },
+            InterfaceKind::Sim => {
+                CaptureInterface::Sim { description: format!("simulated IMU on {}", device.display()) }
+            }
+            _ => CaptureInterface::Serial { device: device.display().to_string(), baud: cfg.interface.serial.baud },
         };
         let unit = UnitInfo { model: spec.unit.model.clone(), serial_number: spec.unit.serial_number.clone() };
         let mut meta = CaptureMeta::new(unit, cfg.digest(), interface);
@@ -299,8 +305,9 @@ impl Station {
         self.hub.update_status(|s| s.state = State::Running);
         self.notifier.status(&format!("run {run_id}: running"));
         let hands: Option<&dyn OperatorHands> = sim.as_ref().and_then(|s| s.hands());
-        let auto = self.auto_confirm.then(|| spawn_auto_confirm(self.hub.clone(), state_rx.clone(), cancel.clone()));
-        let exec = Executor::new(cfg, mode, run_id, table.as_mut(), state_rx.clone(), self.hub.clone(), cancel.clone(), hands);
+        let auto = self.auto_confirm.then(|| spawn_auto_confirm(self.hub.clone(), cancel.clone()));
+        let exec =
+            Executor::new(cfg, mode, run_id, table.as_mut(), state_rx.clone(), self.hub.clone(), cancel.clone(), hands);
         // A source that fails to open ends the run at once, not after a timeout.
         let exec_result = tokio::select! {
             r = exec.run() => r,
@@ -380,7 +387,8 @@ pub fn replay_capture(cfg: &Config, capture: &Path) -> Result<CalibrationResult,
             })
         })
     };
-    crate::engine::calibrate(cfg, None, cfg.filter.passes, open, &mut |_, _| {}).map_err(|e| RunError::Engine(e.to_string()))
+    crate::engine::calibrate(cfg, None, cfg.filter.passes, open, &mut |_, _| {})
+        .map_err(|e| RunError::Engine(e.to_string()))
 }
 
 fn write_result(cfg: &Config, run_id: i64, result: &CalibrationResult) -> Result<PathBuf, String> {
@@ -424,7 +432,7 @@ fn engine_thread(
 ) -> Result<CalibrationResult, crate::engine::EngineError> {
     let mut engine = Engine::new(cfg, None)?;
     let mut events = Vec::new();
-    let mut st = ImuState { connected: true, ..Default::default() };
+    let mut st = ImuState { connected: true, last_motion_t_s: -1.0, ..Default::default() };
     let mut clock = ImuClock::default();
     let mut last_estimate: Option<Instant> = None;
     while let Some(msg) = rx.blocking_recv() {
@@ -440,6 +448,9 @@ fn engine_thread(
                 }
                 st.samples += batch.len() as u64;
                 st.still = engine.is_still();
+                if !st.still {
+                    st.last_motion_t_s = st.t_s;
+                }
                 processed.fetch_add(batch.len() as u64, Ordering::Relaxed);
                 for e in events.drain(..) {
                     forward_event(&hub, run_id, e, &mut last_estimate);
@@ -570,34 +581,14 @@ async fn sample_loop(
     }
 }
 
-/// Dry runs: confirm each prompt once the simulated operator has finished
-/// and the unit is still again.
-fn spawn_auto_confirm(
-    hub: Arc<Hub>,
-    mut imu: watch::Receiver<ImuState>,
-    cancel: CancellationToken,
-) -> tokio::task::JoinHandle<()> {
+/// Dry runs: confirm each prompt as it comes (the executor still waits for
+/// the simulated operator's motion and the engine's "still").
+fn spawn_auto_confirm(hub: Arc<Hub>, cancel: CancellationToken) -> tokio::task::JoinHandle<()> {
     tokio::spawn(async move {
         let mut status = hub.watch_status();
         loop {
-            let waiting = status.borrow_and_update().prompt.as_ref().filter(|p| p.confirm).map(|p| p.id);
-            if let Some(id) = waiting {
-                // Moving first, then still: the hands did their work.
-                let mut moved = false;
-                loop {
-                    tokio::select! {
-                        _ = cancel.cancelled() => return,
-                        r = imu.changed() => if r.is_err() { return },
-                    }
-                    let still = imu.borrow().still;
-                    moved |= !still;
-                    if moved && still {
-                        break;
-                    }
-                }
-                if hub.status().prompt.as_ref().is_some_and(|p| p.id == id) {
-                    let _ = hub.confirm();
-                }
+            if status.borrow_and_update().prompt.as_ref().is_some_and(|p| p.confirm) {
+                let _ = hub.confirm();
             }
             tokio::select! {
                 _ = cancel.cancelled() => return,
@@ -616,7 +607,8 @@ pub async fn serve(cfg: Config, shutdown: CancellationToken) -> Result<(), Daemo
     let server = tokio::spawn(crate::control::server::serve(listener, socket.clone(), hub.clone(), shutdown.clone()));
     tracing::info!(socket = %socket.display(), "station daemon ready");
     station.notifier.ready("idle");
-    let mut watchdog = tokio::time::interval(station.notifier.watchdog_interval().map_or(Duration::from_secs(5), |d| d / 2));
+    let mut watchdog =
+        tokio::time::interval(station.notifier.watchdog_interval().map_or(Duration::from_secs(5), |d| d / 2));
     let mut job: Option<(tokio::task::JoinHandle<RunResult>, CancellationToken)> = None;
     loop {
         let job_done = async {

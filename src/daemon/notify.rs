@@ -57,7 +57,8 @@ impl Notifier {
             NotifyAddr::Path(p) => sock.send_to(msg.as_bytes(), p),
             NotifyAddr::Abstract(name) => {
                 use std::os::linux::net::SocketAddrExt;
-                std::os::unix::net::SocketAddr::from_abstract_name(name).and_then(|a| sock.send_to_addr(msg.as_bytes(), &a))
+                std::os::unix::net::SocketAddr::from_abstract_name(name)
+                    .and_then(|a| sock.send_to_addr(msg.as_bytes(), &a))
             }
         };
         if let Err(e) = r {

@@ -28,6 +28,8 @@ pub struct ImuState {
     pub lost_samples: u64,
     /// The engine's latest stillness verdict.
     pub still: bool,
+    /// IMU time of the last "not still" verdict (negative: none yet).
+    pub last_motion_t_s: f64,
     /// Running sums of the raw counts since the start of the run (exact).
     pub gyro_sum: [i64; 3],
     pub accel_sum: [i64; 3],
@@ -408,8 +410,28 @@ impl<'a> Executor<'a> {
         if let Some(h) = self.hands {
             h.perform(op);
         }
+        let t_prompt = self.imu.borrow().t_s;
         let hub = self.hub.clone();
-        hub.prompt_and_wait(prompt, &self.cancel).await.ok_or(ExecError::Aborted)
+        hub.prompt_and_wait(prompt, &self.cancel).await.ok_or(ExecError::Aborted)?;
+        // A confirm may come before the motion is over (or even began, from a
+        // script): the step is done once the unit moved and is still again.
+        self.wait_moved_since(t_prompt).await
+    }
+
+    async fn wait_moved_since(&mut self, t_prompt: f64) -> Result<(), ExecError> {
+        let t0 = self.imu.borrow().t_s;
+        let limit = self.cfg.control.stillness_timeout_s;
+        loop {
+            let s = self.imu.borrow().clone();
+            if s.last_motion_t_s >= t_prompt {
+                return Ok(());
+            }
+            if s.t_s - t0 > limit {
+                tracing::warn!(step = self.step, "confirmed, but no motion was seen since the prompt");
+                return Ok(()); // the motion check says what is wrong
+            }
+            self.next_state().await?;
+        }
     }
 
     /// Wait for the engine's "still", then `seconds` of IMU time. A data
