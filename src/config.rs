@@ -455,11 +455,20 @@ pub struct ControlConfig {
     pub imu_lost_timeout_s: f64,
     /// IMU seconds to wait for the unit to come to rest before a dwell fails.
     pub stillness_timeout_s: f64,
+    /// Confirm operator prompts without waiting for a person. Default: on
+    /// when the simulator plays the operator (a dry run), off otherwise.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub auto_confirm: Option<bool>,
 }
 
 impl Default for ControlConfig {
     fn default() -> Self {
-        Self { socket: PathBuf::from("var/station.sock"), imu_lost_timeout_s: 30.0, stillness_timeout_s: 120.0 }
+        Self {
+            socket: PathBuf::from("var/station.sock"),
+            imu_lost_timeout_s: 30.0,
+            stillness_timeout_s: 120.0,
+            auto_confirm: None,
+        }
     }
 }
 

@@ -305,7 +305,8 @@ impl Station {
         self.hub.update_status(|s| s.state = State::Running);
         self.notifier.status(&format!("run {run_id}: running"));
         let hands: Option<&dyn OperatorHands> = sim.as_ref().and_then(|s| s.hands());
-        let auto = self.auto_confirm.then(|| spawn_auto_confirm(self.hub.clone(), cancel.clone()));
+        let auto_confirm = self.auto_confirm || cfg.control.auto_confirm.unwrap_or(hands.is_some());
+        let auto = auto_confirm.then(|| spawn_auto_confirm(self.hub.clone(), cancel.clone()));
         let exec =
             Executor::new(cfg, mode, run_id, table.as_mut(), state_rx.clone(), self.hub.clone(), cancel.clone(), hands);
         // A source that fails to open ends the run at once, not after a timeout.

@@ -153,8 +153,8 @@ impl<'a> Executor<'a> {
 
     /// Run every op. On any error the table has already been stopped.
     pub async fn run(mut self) -> Result<ExecReport, ExecError> {
+        let axes = self.table_axes();
         if let Some(t) = self.table.as_deref_mut() {
-            let axes: &[Axis] = if self.cfg.table.axes >= 2 { &[Axis::Inner, Axis::Outer] } else { &[Axis::Outer] };
             t.prepare(axes).await?;
         }
         let ops = self.ops.clone();
@@ -357,13 +357,59 @@ impl<'a> Executor<'a> {
         }
     }
 
+    fn table_axes(&self) -> &'static [Axis] {
+        if self.cfg.table.axes >= 2 {
+            &[Axis::Inner, Axis::Outer]
+        } else {
+            &[Axis::Outer]
+        }
+    }
+
     async fn reorient(&mut self, up: BodyAxis) -> Result<(), ExecError> {
+        // Mixed mode: the table goes to its mount position, then servo off
+        // and interlocks open before anyone touches it.
+        let on_table = self.table.is_some();
+        if on_table {
+            self.activity = "table: to the mount position for a re-mount".into();
+            self.publish_progress(true);
+            let cancel = self.cancel.clone();
+            let axes = self.table_axes();
+            let rate = self.cfg.table.rate_limit_deg_s.min(20.0);
+            for &ax in axes {
+                let t = self.table.as_deref_mut().ok_or_else(|| ExecError::NoTable("re-mount".into()))?;
+                t.move_to(ax, 0.0, rate, &cancel).await.map_err(|e| self.table_error(e))?;
+            }
+            if let Some(t) = self.table.as_deref_mut() {
+                t.shutdown().await;
+            }
+        }
+        let r = self.reorient_prompted(up, on_table).await;
+        if on_table {
+            let axes = self.table_axes();
+            if let Some(t) = self.table.as_deref_mut() {
+                if r.is_ok() {
+                    t.prepare(axes).await?;
+                }
+            }
+        }
+        r
+    }
+
+    async fn reorient_prompted(&mut self, up: BodyAxis, on_table: bool) -> Result<(), ExecError> {
         for attempt in 1..=2 {
-            let text = format!(
-                "step {}: put the unit on the leveled base with its {} face up, then hold it still and confirm",
-                self.step + 1,
-                up.name()
-            );
+            let text = if on_table {
+                format!(
+                    "step {}: the table is off at its mount position: re-mount the unit with its {} face up, stand clear, then confirm",
+                    self.step + 1,
+                    up.name()
+                )
+            } else {
+                format!(
+                    "step {}: put the unit on the leveled base with its {} face up, then hold it still and confirm",
+                    self.step + 1,
+                    up.name()
+                )
+            };
             self.activity = format!("operator: {} face up", up.name());
             self.prompt(text, &Op::Reorient { up }, Some(up.name().to_string()), None, None).await?;
             self.wait_still().await?;
