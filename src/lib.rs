@@ -9,6 +9,7 @@ pub mod config;
 pub mod control;
 pub mod daemon;
 pub mod engine;
+pub mod export;
 pub mod path;
 pub mod report;
 pub mod result;

@@ -11,6 +11,8 @@ mod config;
 pub mod faults;
 pub mod geometry;
 pub mod imu;
+pub mod server;
+pub mod table;
 pub mod timeline;
 pub mod world;
 
@@ -20,5 +22,7 @@ pub use config::{
 };
 pub use geometry::{AxisMotion, TableGeometry};
 pub use imu::{ImuNominal, Motion, Pose, SimImu, TruthIncrement};
+pub use server::{ServeConfig, ServeStats, SimServer};
+pub use table::SimTable;
 pub use timeline::{OperatorTimelineBuilder, StepMark, StillDwell, TableAxis, TableTimelineBuilder};
 pub use world::Site;
