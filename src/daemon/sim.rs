@@ -1,34 +1,89 @@
 //! The simulated station, started in-process for `interface.kind = "sim"`
 //! and/or `table.kind = "sim"`: the simulated IMU on a pty (a mock serial
-//! device) and the simulated rate table on loopback TCP, accelerated by
-//! `sim.speedup`.
+//! device behind a stable symlink) and the simulated rate table on loopback
+//! TCP, accelerated by `sim.speedup`. With `table.kind = "none"` the
+//! simulator also plays the operator ([`OperatorHands`]).
 
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use tokio_util::sync::CancellationToken;
 
-use crate::config::Config;
+use station_drivers::sim::server::{ServeConfig, SimServer};
+
+use crate::config::{Config, TableKind};
 use crate::path::executor::OperatorHands;
+use crate::path::Op;
 
 pub struct SimDevices {
-    imu_device: PathBuf,
-    table_address: String,
+    server: Arc<SimServer>,
+    hands: Option<SimHands>,
+    link: PathBuf,
+}
+
+struct SimHands(Arc<SimServer>);
+
+impl OperatorHands for SimHands {
+    fn perform(&self, op: &Op) {
+        let r = match op {
+            Op::Turn { deg, rate_deg_s, .. } => self.0.operator_turn(*deg, *rate_deg_s),
+            Op::Reorient { up } => self.0.operator_reorient(up.vector()),
+            _ => return,
+        };
+        if let Err(e) = r {
+            tracing::warn!("simulated operator: {e}");
+        }
+    }
 }
 
 impl SimDevices {
-    pub async fn start(_cfg: &Config, _cancel: &CancellationToken) -> Result<Self, String> {
-        Err("the simulated station is not available in this build".into())
+    pub async fn start(cfg: &Config, _cancel: &CancellationToken) -> Result<Self, String> {
+        let operator = cfg.table.kind == TableKind::None;
+        // The symlink the source opens; the simulator re-points it when the
+        // device comes back after a simulated unplug.
+        let dir = cfg.control.socket.parent().filter(|d| !d.as_os_str().is_empty()).map_or(PathBuf::from("."), PathBuf::from);
+        std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        let link = dir.join(format!("sim-imu-{}", std::process::id()));
+        let serve = ServeConfig {
+            sim: cfg.sim.clone(),
+            site: crate::simrun::site(&cfg.site),
+            nominal: crate::simrun::imu_nominal(&cfg.imu),
+            geometry: crate::simrun::table_geometry(&cfg.table),
+            operator,
+            table_address: (cfg.table.kind == TableKind::Sim).then(|| "127.0.0.1:0".to_string()),
+            table_pty: false,
+            imu_link: Some(link.clone()),
+            duration_s: None,
+        };
+        let server = SimServer::start(serve).map_err(|e| format!("the simulated station: {e}"))?;
+        let server = Arc::new(server);
+        tracing::info!(
+            imu = %server.imu_path().display(),
+            table = ?server.table_addr(),
+            speedup = cfg.sim.speedup,
+            "simulated station started"
+        );
+        let hands = operator.then(|| SimHands(server.clone()));
+        Ok(Self { server, hands, link })
     }
 
     pub fn imu_device(&self) -> PathBuf {
-        self.imu_device.clone()
+        self.server.imu_path()
     }
 
     pub fn table_address(&self) -> String {
-        self.table_address.clone()
+        self.server.table_addr().map(|a| a.to_string()).unwrap_or_default()
     }
 
     pub fn hands(&self) -> Option<&dyn OperatorHands> {
-        None
+        self.hands.as_ref().map(|h| h as &dyn OperatorHands)
+    }
+}
+
+impl Drop for SimDevices {
+    fn drop(&mut self) {
+        // The server stops when its last handle goes (the hands hold one).
+        self.hands = None;
+        let _ = std::fs::remove_file(&self.link);
     }
 }

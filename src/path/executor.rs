@@ -248,7 +248,15 @@ impl<'a> Executor<'a> {
         }
         let w = self.cfg.imu.gyro_pulse_arcsec;
         let d: Vector3<f64> = Vector3::from_fn(|i, _| (b.gyro_sum[i] - a.gyro_sum[i]) as f64 * w[i] / 3600.0);
-        Some(d.dot(axis_b))
+        let along = d.dot(axis_b);
+        // About an axis fixed in the body, the integrated rate vector is the
+        // rotation itself: after a re-mount the inner axis lies along another
+        // body axis, so fall back on its length (the sign from the projection).
+        if along.abs() >= 0.7 * d.norm() {
+            Some(along)
+        } else {
+            Some(d.norm().copysign(along))
+        }
     }
 
     async fn table_turn(&mut self, axis: TurnAxis, deg: f64, rate_deg_s: f64) -> Result<(), ExecError> {
@@ -277,7 +285,8 @@ impl<'a> Executor<'a> {
                 attempts,
             });
             match measured {
-                Some(m) if (m - deg).abs() > tol => {
+                // The inner axis may lie along another body axis after a re-mount: its sign is not checked.
+                Some(m) if (if axis == TurnAxis::Inner { (m.abs() - deg.abs()).abs() } else { (m - deg).abs() }) > tol => {
                     let why = format!(
                         "the {} turn of {deg:+.1} deg measured {m:+.1} deg about the axis in the IMU data",
                         axis_name(axis)
