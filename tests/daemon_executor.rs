@@ -152,7 +152,7 @@ async fn a_turn_short_by_half_is_corrected_once_then_fails_with_the_reason() {
     let (r, asked, _) = run(0.5).await;
     assert_eq!(asked, vec![180.0, 90.0]);
     match r {
-        Err(ExecError::Motion { step: 0, reason }) => assert!(reason.contains("+135"), "{reason}"),
+        Err(ExecError::Motion { step: 1, reason }) => assert!(reason.contains("+135"), "{reason}"),
         other => panic!("{other:?}"),
     }
 }

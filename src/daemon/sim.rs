@@ -21,12 +21,15 @@ pub struct SimDevices {
     link: PathBuf,
 }
 
-struct SimHands(Arc<SimServer>);
+/// The simulated operator: on a leveled base, or re-mounting on the table.
+struct SimHands(Arc<SimServer>, bool);
 
 impl OperatorHands for SimHands {
     fn perform(&self, op: &Op) {
+        let on_table = self.1;
         let r = match op {
-            Op::Turn { deg, rate_deg_s, .. } => self.0.operator_turn(*deg, *rate_deg_s),
+            Op::Turn { deg, rate_deg_s, .. } if !on_table => self.0.operator_turn(*deg, *rate_deg_s),
+            Op::Reorient { up } if on_table => self.0.table_remount(up.vector()),
             Op::Reorient { up } => self.0.operator_reorient(up.vector()),
             _ => return,
         };
@@ -63,7 +66,8 @@ impl SimDevices {
             speedup = cfg.sim.speedup,
             "simulated station started"
         );
-        let hands = operator.then(|| SimHands(server.clone()));
+        // The simulator plays the operator for hand turns and re-mounts.
+        let hands = (operator || cfg.table.kind == TableKind::Sim).then(|| SimHands(server.clone(), !operator));
         Ok(Self { server, hands, link })
     }
 

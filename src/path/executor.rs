@@ -55,6 +55,7 @@ pub enum ExecError {
     #[error("{0}")]
     Imu(String),
     #[error("step {step}: {reason}")]
+    /// `step` is 1-based, as the prompts say it.
     Motion { step: usize, reason: String },
     #[error("the path needs a rate table for `{0}`, but table.kind = \"none\"; use an operator path (steps with `up`, turns about \"vertical\")")]
     NoTable(String),
@@ -252,7 +253,7 @@ impl<'a> Executor<'a> {
         // About an axis fixed in the body, the integrated rate vector is the
         // rotation itself: after a re-mount the inner axis lies along another
         // body axis, so fall back on its length (the sign from the projection).
-        if along.abs() >= 0.7 * d.norm() {
+        if along.abs() >= 0.95 * d.norm() {
             Some(along)
         } else {
             Some(d.norm().copysign(along))
@@ -296,14 +297,14 @@ impl<'a> Executor<'a> {
                             t.safe_stop().await;
                         }
                         return Err(ExecError::Motion {
-                            step: self.step,
+                            step: self.step + 1,
                             reason: format!(
                                 "{why}, twice; check the mounting (is the unit slipping?) and table.inner_axis_body"
                             ),
                         });
                     }
                     tracing::warn!("{why}: repeating the turn once");
-                    self.hub.publish(Message::error(format!("step {}: {why}; repeating the turn", self.step)));
+                    self.hub.publish(Message::error(format!("step {}: {why}; repeating the turn", self.step + 1)));
                 }
                 None => {
                     tracing::warn!(
@@ -354,7 +355,7 @@ impl<'a> Executor<'a> {
             }
             if attempts >= 2 {
                 return Err(ExecError::Motion {
-                    step: self.step,
+                    step: self.step + 1,
                     reason: format!("asked for a turn of {deg:+.0} deg about the vertical, the IMU measured {total_measured:+.0} deg, also after one correction"),
                 });
             }
@@ -434,7 +435,7 @@ impl<'a> Executor<'a> {
             }
             let why = format!("the unit is not {} up: its up direction is {angle_deg:.0} deg away from it", up.name());
             if attempt == 2 {
-                return Err(ExecError::Motion { step: self.step, reason: why });
+                return Err(ExecError::Motion { step: self.step + 1, reason: why });
             }
             self.hub.publish(Message::error(format!("step {}: {why}; try again", self.step + 1)));
         }
@@ -526,7 +527,7 @@ impl<'a> Executor<'a> {
             }
             if s.connected && s.t_s - t0 > limit {
                 return Err(ExecError::Motion {
-                    step: self.step,
+                    step: self.step + 1,
                     reason: format!("the unit did not come to rest within {limit:.0} s (control.stillness_timeout_s); is something vibrating or moving it?"),
                 });
             }

@@ -316,6 +316,14 @@ impl SimServer {
         }
     }
 
+    /// Mixed mode: a hand re-mount on the table top with body face `up_b`
+    /// up, starting now (IMU time); returns the IMU time when it is done.
+    pub fn table_remount(&self, up_b: [f64; 3]) -> Result<f64, ServeError> {
+        let mut w = lock(&self.world);
+        let now = w.imu.time_s();
+        w.table().map(|t| t.remount(up_b, now)).ok_or(ServeError::NoTable("re-mount"))
+    }
+
     /// Stop all threads and close the devices.
     pub fn shutdown(mut self) {
         self.stop_all();

@@ -17,12 +17,12 @@
 //! - Error codes: 10 unknown command, 11 bad argument, 12 fault latched,
 //!   13 interlock not closed, 14 wrong mode, 15 out of limits, 16 no such axis.
 
-use nalgebra::Matrix3;
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 
 use super::config::SimConfig;
 use super::geometry::{short_way_deg, wrap_360, AxisMotion, TableGeometry};
 use super::imu::{Motion, Pose};
-use super::timeline::TableKinematics;
+use super::timeline::{face_up_attitude, Remount, TableKinematics};
 
 /// The simulated table's hardware limits (what `:LIM:*` may set at most).
 pub const MAX_RATE_DEG_S: f64 = 400.0;
@@ -129,6 +129,10 @@ pub struct SimTable {
     fault_on_move: Option<u32>,
     stall_on_move: Option<u32>,
     ident: String,
+    /// A hand re-mount on the table top (live mixed mode): the mount before
+    /// it, and the re-mount in time; `c0` is the mount after it.
+    remounting: Option<(Matrix3<f64>, Remount)>,
+    reorient_s: f64,
 }
 
 impl SimTable {
@@ -144,6 +148,8 @@ impl SimTable {
             moves: 0,
             fault_on_move: cfg.faults.table_fault_on_move,
             stall_on_move: cfg.faults.table_stall_on_move,
+            remounting: None,
+            reorient_s: cfg.operator.reorient_s,
             ident: format!("Station-Sim,SIM-{axes_n}AX,{},{}", cfg.table.serial, env!("CARGO_PKG_VERSION")),
         }
     }
@@ -430,9 +436,45 @@ impl SimTable {
     }
 }
 
+impl SimTable {
+    /// A hand re-mount with body face `up_b` up, starting at IMU time
+    /// `t_s` (the axes at rest, as the station leaves them): the same mount
+    /// rule as the offline [`super::timeline::TableTimelineBuilder::remount`].
+    /// Returns the IMU time when the unit is down again.
+    pub fn remount(&mut self, up_b: [f64; 3], t_s: f64) -> f64 {
+        let (i, o) = self.angles_deg(t_s);
+        let c_before = self.pose(t_s).c_m_n;
+        let u = Vector3::from(up_b).normalize();
+        let a = Vector3::from(self.kin.geometry.inner_axis_body).normalize();
+        let inner_b = if a.dot(&u).abs() < 0.5 { a } else { face_up_attitude(up_b).row(1).transpose() };
+        let g = TableGeometry { inner_axis_body: inner_b.into(), up_body_at_zero: up_b, ..self.kin.geometry.clone() };
+        let c0 = g.c0();
+        let c_after = self.kin.attitude(&c0, i, o);
+        let t1 = t_s + self.reorient_s;
+        let r = Remount {
+            t0_s: t_s,
+            t1_s: t1,
+            q0: UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(c_before)),
+            q1: UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(c_after)),
+            lift_m: 0.0,
+        };
+        let before = std::mem::replace(&mut self.c0, c0);
+        self.remounting = Some((before, r));
+        t1
+    }
+}
+
 impl Motion for SimTable {
     fn pose(&self, t_s: f64) -> Pose {
         let (i, o) = self.angles_deg(t_s);
+        if let Some((before, r)) = &self.remounting {
+            if t_s < r.t0_s {
+                return Pose::still(self.kin.attitude(before, i, o));
+            }
+            if t_s < r.t1_s {
+                return r.pose(t_s);
+            }
+        }
         Pose::still(self.kin.attitude(&self.c0, i, o))
     }
 }

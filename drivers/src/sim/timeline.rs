@@ -72,16 +72,16 @@ fn slerp(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>, s: f64) -> Matrix3<f6
 
 /// A re-mount by hand: from one attitude to another, lifted and set down.
 #[derive(Debug, Clone)]
-struct Remount {
-    t0_s: f64,
-    t1_s: f64,
-    q0: UnitQuaternion<f64>,
-    q1: UnitQuaternion<f64>,
-    lift_m: f64,
+pub(crate) struct Remount {
+    pub(crate) t0_s: f64,
+    pub(crate) t1_s: f64,
+    pub(crate) q0: UnitQuaternion<f64>,
+    pub(crate) q1: UnitQuaternion<f64>,
+    pub(crate) lift_m: f64,
 }
 
 impl Remount {
-    fn pose(&self, t_s: f64) -> Pose {
+    pub(crate) fn pose(&self, t_s: f64) -> Pose {
         let d = self.t1_s - self.t0_s;
         let s = ((t_s - self.t0_s) / d).clamp(0.0, 1.0);
         let c = slerp(&self.q0, &self.q1, min_jerk(s));

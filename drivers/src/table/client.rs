@@ -183,9 +183,12 @@ impl TableClient {
         }
     }
 
-    /// End of a run (or shutdown): all axes off, interlocks open.
+    /// End of a run (or a re-mount): all axes off, interlocks open.
     pub async fn shutdown(&mut self) {
-        self.safe_stop().await;
+        match self.ok(Command::SetMode(AxisSel::All, Mode::Off)).await {
+            Ok(()) => tracing::info!("rate table off (:MODE:OFF ALL)"),
+            Err(e) => tracing::error!("could not stop the rate table (:MODE:OFF ALL): {e}"),
+        }
         if let Err(e) = self.ok(Command::InterlockOpen(AxisSel::All)).await {
             tracing::warn!("could not open the table interlocks: {e}");
         }
@@ -300,8 +303,7 @@ impl TableClient {
         let during = format!("turn of {deg:.1} deg at {rate:.2} deg/s");
         self.ok(Command::SetMode(axis.into(), Mode::Rate)).await?;
         self.ok(Command::DemandRate(axis, signed_rate)).await?;
-        let mut last = from;
-        let mut turned = 0.0;
+        let mut unwrap = Unwrapper::new(from, deg.signum());
         // Run until the ramp-down distance is left.
         loop {
             Self::pause(self.opts.poll_interval, axis, &during, start, budget, cancel).await?;
@@ -310,9 +312,7 @@ impl TableClient {
                 return Err(TableError::Fault { axis, status: st, during });
             }
             let pos = self.position_deg(axis).await?;
-            turned += short_delta(last, pos);
-            last = pos;
-            if turned.abs() >= deg.abs() - ramp_deg {
+            if unwrap.push(pos).abs() >= deg.abs() - ramp_deg {
                 break;
             }
         }
@@ -324,9 +324,7 @@ impl TableClient {
             if st.fault {
                 return Err(TableError::Fault { axis, status: st, during });
             }
-            let pos = self.position_deg(axis).await?;
-            turned += short_delta(last, pos);
-            last = pos;
+            unwrap.push(self.position_deg(axis).await?);
             if self.rate_deg_s(axis).await?.abs() < (0.002 * rate).max(0.01) {
                 break;
             }
@@ -335,6 +333,7 @@ impl TableClient {
         self.ok(Command::SetMode(axis.into(), Mode::Position)).await?;
         self.ok(Command::RateLimit(axis, rate)).await?;
         self.ok(Command::DemandPosition(axis, target)).await?;
+        let (mut last, mut turned) = (unwrap.last_deg, unwrap.turned_deg);
         loop {
             let st = self.status(axis).await?;
             if st.fault {
@@ -348,6 +347,49 @@ impl TableClient {
             }
             Self::pause(self.opts.poll_interval, axis, &during, start, budget, cancel).await?;
         }
+    }
+}
+
+/// Counts the angle of a one-way turn from wrapped position readings. An
+/// accelerated simulator (or a loaded host) can turn the axis more than
+/// half a revolution between two polls, so each step is taken in the
+/// direction of the turn and whole revolutions are added from the rate seen
+/// so far (per wall second) times the time since the last poll, when that
+/// product says a revolution may have passed between two polls.
+struct Unwrapper {
+    dir: f64,
+    last_deg: f64,
+    last_t: Instant,
+    turned_deg: f64,
+    wall_rate: Option<f64>,
+}
+
+impl Unwrapper {
+    fn new(from_deg: f64, dir: f64) -> Self {
+        Self { dir: if dir < 0.0 { -1.0 } else { 1.0 }, last_deg: from_deg, last_t: Instant::now(), turned_deg: 0.0, wall_rate: None }
+    }
+
+    /// The angle turned so far (signed), given the latest position.
+    fn push(&mut self, pos_deg: f64) -> f64 {
+        let now = Instant::now();
+        let dt = now.duration_since(self.last_t).as_secs_f64();
+        // The forward step modulo a revolution; a reading a hair behind is a standstill.
+        let mut fwd = (self.dir * (pos_deg - self.last_deg)).rem_euclid(360.0);
+        if fwd > 359.0 {
+            fwd -= 360.0;
+        }
+        // Only when the rate says a revolution may have passed unseen: a
+        // wrong guess there is no worse than none.
+        if let Some(w) = self.wall_rate.filter(|w| w * dt > 300.0) {
+            fwd += 360.0 * ((w * dt - fwd) / 360.0).round().max(0.0);
+        }
+        if dt > 0.0 && fwd < 180.0 {
+            self.wall_rate = Some(fwd / dt);
+        }
+        self.turned_deg += self.dir * fwd;
+        self.last_deg = pos_deg;
+        self.last_t = now;
+        self.turned_deg
     }
 }
 
