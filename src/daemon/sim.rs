@@ -44,7 +44,8 @@ impl SimDevices {
         let operator = cfg.table.kind == TableKind::None;
         // The symlink the source opens; the simulator re-points it when the
         // device comes back after a simulated unplug.
-        let dir = cfg.control.socket.parent().filter(|d| !d.as_os_str().is_empty()).map_or(PathBuf::from("."), PathBuf::from);
+        let dir =
+            cfg.control.socket.parent().filter(|d| !d.as_os_str().is_empty()).map_or(PathBuf::from("."), PathBuf::from);
         std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
         let link = dir.join(format!("sim-imu-{}", std::process::id()));
         let serve = ServeConfig {

@@ -287,7 +287,9 @@ impl<'a> Executor<'a> {
             });
             match measured {
                 // The inner axis may lie along another body axis after a re-mount: its sign is not checked.
-                Some(m) if (if axis == TurnAxis::Inner { (m.abs() - deg.abs()).abs() } else { (m - deg).abs() }) > tol => {
+                Some(m)
+                    if (if axis == TurnAxis::Inner { (m.abs() - deg.abs()).abs() } else { (m - deg).abs() }) > tol =>
+                {
                     let why = format!(
                         "the {} turn of {deg:+.1} deg measured {m:+.1} deg about the axis in the IMU data",
                         axis_name(axis)

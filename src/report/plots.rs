@@ -95,9 +95,15 @@ fn draw_panel<DB: DrawingBackend>(
         let mut poly: Vec<(f64, f64)> = run.iter().map(|(t, v, s)| (*t, clamp(v + s))).collect();
         poly.extend(run.iter().rev().map(|(t, v, s)| (*t, clamp(v - s))));
         chart.draw_series(std::iter::once(Polygon::new(poly, BAND.mix(0.6).filled()))).map_err(draw_err)?;
-        chart
-            .draw_series(LineSeries::new(run.iter().map(|(t, v, _)| (*t, clamp(*v))), LINE.stroke_width(1)))
-            .map_err(draw_err)?;
+        // The estimate where it is on the axis; off it, the line is left out
+        // rather than drawn along the edge.
+        for seg in run.split(|(_, v, _)| *v < lo || *v > hi) {
+            if seg.len() >= 2 {
+                chart
+                    .draw_series(LineSeries::new(seg.iter().map(|(t, v, _)| (*t, *v)), LINE.stroke_width(1)))
+                    .map_err(draw_err)?;
+            }
+        }
     }
     for s in &conv.steps {
         let x = minutes(s.t_s, conv.t0_s);
@@ -115,14 +121,14 @@ fn snap_zero(y: f64, span: f64) -> f64 {
     }
 }
 
-/// Short tick labels: at most 4 significant digits.
+/// Short tick labels: at most 5 significant digits, no trailing zeros.
 fn fmt_tick(y: f64) -> String {
     if y == 0.0 {
         return "0".into();
     }
     let a = y.abs();
     if (1e-3..1e5).contains(&a) {
-        let digits = (3 - a.log10().floor() as i32).clamp(0, 6) as usize;
+        let digits = (4 - a.log10().floor() as i32).clamp(0, 7) as usize;
         let s = format!("{y:.digits$}");
         if s.contains('.') {
             s.trim_end_matches('0').trim_end_matches('.').to_string()

@@ -366,7 +366,13 @@ struct Unwrapper {
 
 impl Unwrapper {
     fn new(from_deg: f64, dir: f64) -> Self {
-        Self { dir: if dir < 0.0 { -1.0 } else { 1.0 }, last_deg: from_deg, last_t: Instant::now(), turned_deg: 0.0, wall_rate: None }
+        Self {
+            dir: if dir < 0.0 { -1.0 } else { 1.0 },
+            last_deg: from_deg,
+            last_t: Instant::now(),
+            turned_deg: 0.0,
+            wall_rate: None,
+        }
     }
 
     /// The angle turned so far (signed), given the latest position.
