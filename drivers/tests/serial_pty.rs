@@ -268,3 +268,22 @@ async fn cancellation_stops_a_waiting_source() {
     assert_eq!(stats.decode.frames, 0);
     assert!(!stats.connected);
 }
+
+/// What the reconnect test relies on, measured on this kernel (6.x): when the
+/// master closes, the slave reads end-of-file (not EIO), input it had not read
+/// yet is discarded, and the `/dev/pts/N` node is gone at once (the number is
+/// reused by the next pty opened anywhere). A USB adapter pulled out gives
+/// EIO instead; the source treats both as "lost".
+#[tokio::test]
+async fn pty_master_close_looks_like_an_unplug() {
+    use tokio::io::AsyncReadExt;
+    let (mut master, mut slave) = SerialStream::pair().unwrap();
+    let name = slave.name().unwrap();
+    master.write_all(b"never read").await.unwrap();
+    master.flush().await.unwrap();
+    drop(master);
+    assert!(!Path::new(&name).exists(), "{name} still exists");
+    let mut buf = [0u8; 64];
+    let n = tokio::time::timeout(WAIT, slave.read(&mut buf)).await.unwrap();
+    assert!(matches!(n, Ok(0)), "expected end-of-file, got {n:?}");
+}
