@@ -237,7 +237,7 @@ async fn source_over_memory_and_candump_transports() {
     let counters = run_can_source(
         MemoryTransport::new(frames.clone()),
         CanAssembler::new(BASE, 500.0),
-        "can0",
+        "can0".into(),
         Some(Box::new(writer.clone())),
         tx,
         CancellationToken::new(),
@@ -260,7 +260,7 @@ async fn source_over_memory_and_candump_transports() {
     });
     let transport = CandumpTransport::open(&path).unwrap();
     let counters2 =
-        run_can_source(transport, CanAssembler::new(BASE, 500.0), "can0", None, tx, CancellationToken::new())
+        run_can_source(transport, CanAssembler::new(BASE, 500.0), "can0".into(), None, tx, CancellationToken::new())
             .await
             .unwrap();
     assert_same(&collect.await.unwrap(), &want);

@@ -19,7 +19,7 @@ async fn samples_through_a_live_vcan_interface() {
     let task = tokio::spawn(run_can_source(
         transport,
         CanAssembler::new(0x180, 500.0),
-        &"vcan0"[..],
+        iface.clone(),
         None,
         tx,
         cancel.clone(),

@@ -532,7 +532,7 @@ impl CanTransport for SocketCanTransport {
 pub async fn run_can_source<T: CanTransport>(
     mut transport: T,
     mut assembler: CanAssembler,
-    interface: &str,
+    interface: String,
     mut sink: Option<Box<dyn RawSink>>,
     samples: mpsc::Sender<Sample>,
     cancel: CancellationToken,
@@ -547,7 +547,7 @@ pub async fn run_can_source<T: CanTransport>(
         let Some(frame) = frame else { break };
         if let Some(s) = sink.as_mut() {
             line.clear();
-            format_candump(&frame, interface, &mut line);
+            format_candump(&frame, &interface, &mut line);
             if let Err(e) = s.write_raw(line.as_bytes()) {
                 tracing::error!("raw CAN capture stopped: {e}");
                 sink = None;
