@@ -1,0 +1,78 @@
+//! Engine speed: the filter's predict and zero-velocity update, and a whole
+//! pass of the engine (front-end, navigation, filter) over one hour of
+//! simulated 2000 Hz samples of the default path (repeated). Real-time
+//! factor = 3600 s / (time per pass).
+
+use std::time::Duration;
+
+use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use nalgebra::Vector3;
+use station::config::Config;
+use station::drivers::imu::Sample;
+use station::engine::filter::kalman::Kalman;
+use station::engine::filter::model::{Cov, StateVec, TransitionAccum};
+use station::engine::{Engine, Params};
+use station::simrun::simulate;
+
+fn filter(c: &mut Criterion) {
+    let p0 = StateVec::from_fn(|i, _| 1e-6 * (i + 1) as f64);
+    let mut acc = TransitionAccum::default();
+    let cbn = *nalgebra::Rotation3::from_euler_angles(0.1, 0.2, 0.3).matrix();
+    for _ in 0..10 {
+        acc.add(&cbn, &Vector3::new(1e-3, 2e-3, -1e-3), &Vector3::new(0.0, 0.0, 0.049), 0.005);
+    }
+    let wie = Vector3::new(0.0, 6.4e-5, 3.4e-5);
+    let q = StateVec::from_element(1e-12);
+    c.bench_function("filter transition (accumulated, 10 increments)", |b| {
+        b.iter(|| black_box(acc.transition(black_box(&wie))))
+    });
+    let (p11, p12) = acc.transition(&wie);
+    let mut kf = Kalman::new(&p0);
+    c.bench_function("filter predict (21 states, block-sparse)", |b| b.iter(|| kf.predict(&p11, &p12, &q)));
+    let mut kf = Kalman::new(&p0);
+    c.bench_function("filter zero-velocity update (Joseph)", |b| {
+        b.iter(|| {
+            kf.p = Cov::from_diagonal(&p0);
+            black_box(kf.zupt(&Vector3::new(1e-4, -2e-4, 3e-5), 9e-8))
+        })
+    });
+}
+
+/// One hour of samples: the default path three times over.
+fn hour_of_samples() -> (Config, Vec<Sample>) {
+    let mut cfg = Config::default();
+    let steps = cfg.path.steps.clone();
+    for _ in 0..2 {
+        cfg.path.steps.extend(steps.iter().cloned());
+    }
+    let mut v = Vec::with_capacity(8_000_000);
+    simulate(&cfg, &mut |s| {
+        if v.len() < 7_200_000 {
+            v.push(*s)
+        }
+    })
+    .expect("simulate");
+    (cfg, v)
+}
+
+fn replay(c: &mut Criterion) {
+    let (cfg, samples) = hour_of_samples();
+    assert!(samples.len() >= 7_200_000, "the path gave only {} samples", samples.len());
+    let mut g = c.benchmark_group("replay");
+    g.sample_size(10).measurement_time(Duration::from_secs(40));
+    g.bench_function("one pass over 1 h of 2000 Hz samples", |b| {
+        b.iter(|| {
+            let mut e = Engine::with_compensation(&cfg, None, Params::default(), 1, 1).unwrap();
+            let mut ev = Vec::new();
+            for s in &samples {
+                e.push(s, &mut ev);
+                ev.clear();
+            }
+            black_box(e.finish(&mut ev).unwrap())
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, filter, replay);
+criterion_main!(benches);
