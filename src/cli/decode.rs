@@ -68,7 +68,7 @@ impl ClockSpan {
 
     /// IMU time from the first sample to the last.
     pub fn duration_s(&self) -> f64 {
-        self.elapsed_us as f64 * 1e-6
+        self.elapsed_us as f64 / 1e6
     }
 
     /// The unit's sample rate: seq steps (received or lost) per second of IMU clock.
