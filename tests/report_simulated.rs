@@ -217,11 +217,12 @@ fn compensation_file_within_one_sigma_removes_the_injected_errors_from_raw_outpu
 /// The engine's own result of the simulated run: its compensation file
 /// removes the injected errors to within the sigmas the engine reported.
 #[test]
-#[ignore = "needs the engine at issue 4's accuracy on the default path: run with --ignored"]
 fn compensation_file_of_the_engine_result_removes_the_injected_errors() {
     let sim = simulated();
     let c = check_compensation_on_raw_output(sim, &sim.result);
-    assert!(c.raw_rms[0] > 20.0 * c.corrected_rms[0]);
+    assert!(c.windows >= 8, "{} windows", c.windows);
+    assert!(c.raw_rms[0] > 20.0 * c.corrected_rms[0], "gyro: raw {:e} vs {:e}", c.raw_rms[0], c.corrected_rms[0]);
+    assert!(c.raw_rms[1] > 5.0 * c.corrected_rms[1], "accel: raw {:e} vs {:e}", c.raw_rms[1], c.corrected_rms[1]);
 }
 
 fn chromium() -> PathBuf {

@@ -375,7 +375,8 @@ impl Station {
     }
 }
 
-/// The multi-pass engine over a capture: what `station replay` computes.
+/// The multi-pass engine over a capture: what `station replay` computes
+/// (with the convergence history of the last pass in `run.convergence`).
 pub fn replay_capture(cfg: &Config, capture: &Path) -> Result<CalibrationResult, RunError> {
     let open = |_pass: u32| {
         station_drivers::imu::capture::read_serial_capture(capture.to_path_buf()).map(|mut r| {
@@ -388,7 +389,7 @@ pub fn replay_capture(cfg: &Config, capture: &Path) -> Result<CalibrationResult,
             })
         })
     };
-    crate::engine::calibrate(cfg, None, cfg.filter.passes, open, &mut |_, _| {})
+    crate::report::calibrate_recorded(cfg, None, cfg.filter.passes, open, &mut |_, _| {})
         .map_err(|e| RunError::Engine(e.to_string()))
 }
 
