@@ -222,7 +222,11 @@ async fn print_events(hub: Arc<Hub>, tty: bool) {
 }
 
 pub fn progress_line(p: &Progress, sigma: &str) -> String {
-    let step = if p.steps == 0 { "-".to_string() } else { format!("{}/{}", (p.step + 1).min(p.steps), p.steps) };
+    let step = if p.step_name == "alignment" || p.steps == 0 {
+        "align".to_string()
+    } else {
+        format!("{}/{}", (p.step + 1).min(p.steps), p.steps)
+    };
     format!(
         "step {step} {:>3.0}% | {} | {} left | lost {}{}",
         p.fraction * 100.0,

@@ -632,8 +632,9 @@ pub async fn serve(cfg: Config, shutdown: CancellationToken) -> Result<(), Daemo
             cmd = commands.recv() => match cmd {
                 None => break,
                 Some(crate::control::hub::ControlCommand::Start(req, reply)) => {
-                    if let Some(run) = hub.status().run.filter(|_| job.is_some()) {
-                        let _ = reply.send(Err(format!("run {run} is in progress; `abort` it first")));
+                    if job.is_some() {
+                        let run = hub.status().run.map(|r| format!("run {r}")).unwrap_or_else(|| "a run".into());
+                        let _ = reply.send(Err(format!("{run} is in progress; `abort` it first")));
                         continue;
                     }
                     let unit = req.unit.clone().unwrap_or_default();

@@ -1,0 +1,330 @@
+//! The whole station end to end on the simulated devices: the IMU on a pty,
+//! the table on loopback TCP, accelerated. Short paths keep each run to a
+//! few seconds of wall time.
+
+use std::io::{BufRead, BufReader, Write};
+use std::net::{TcpListener, TcpStream};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use station::config::{Config, InterfaceKind, TableKind};
+use station::control::client::Client;
+use station::control::{Hub, Message, Request, RunMode, Stage, StartRequest};
+use station::daemon::{JobSpec, Station};
+use station::path::{BodyAxis, PathConfig, Step, Turn, TurnAxis};
+use station::result::UnitIdent;
+use station::store::{RunStatus, Store};
+use station_drivers::imu::capture::read_serial_capture;
+use station_drivers::sim::server::{ServeConfig, SimServer};
+use tokio_util::sync::CancellationToken;
+
+fn rt() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap()
+}
+
+fn turn(axis: TurnAxis, deg: f64, rate_deg_s: f64, dwell_s: f64) -> Turn {
+    Turn { axis, deg, rate_deg_s, dwell_s }
+}
+
+/// A short table path: alignment, then half turns and a full turn.
+fn short_config(dir: &Path) -> Config {
+    let mut cfg = Config::default();
+    cfg.sim.speedup = 100.0;
+    cfg.capture.dir = dir.join("captures");
+    cfg.store.database = dir.join("station.db");
+    cfg.store.results_dir = dir.join("results");
+    cfg.control.socket = dir.join("station.sock");
+    cfg.control.imu_lost_timeout_s = 10.0;
+    cfg.path = PathConfig {
+        name: "short test path".into(),
+        align_s: 60.0,
+        steps: vec![Step {
+            name: "1: half turns about the vertical".into(),
+            inner_deg: Some(0.0),
+            outer_deg: Some(0.0),
+            up: None,
+            settle_s: 5.0,
+            turns: vec![
+                turn(TurnAxis::Outer, 180.0, 30.0, 10.0),
+                turn(TurnAxis::Outer, -180.0, 30.0, 10.0),
+                turn(TurnAxis::Inner, 360.0, 30.0, 10.0),
+            ],
+        }],
+    };
+    assert!(cfg.check().is_empty(), "{:?}", cfg.check());
+    cfg
+}
+
+fn unit() -> UnitIdent {
+    UnitIdent { model: "RLG-IMU".into(), serial_number: "SN-E2E".into() }
+}
+
+fn run_once(cfg: Config) -> (station::control::RunResult, Vec<Message>) {
+    let rt = rt();
+    rt.block_on(async move {
+        let (hub, _cmds) = Hub::new();
+        let mut rx = hub.subscribe();
+        let station = Station::open(cfg, hub.clone()).unwrap();
+        let spec = JobSpec { stage: Stage::Gyro, mode: None, unit: unit() };
+        let run = station.run_job(spec, CancellationToken::new(), CancellationToken::new());
+        let rr = tokio::time::timeout(Duration::from_secs(180), run).await.expect("the run hangs");
+        let mut seen = Vec::new();
+        while let Ok(m) = rx.try_recv() {
+            seen.push(m);
+        }
+        (rr, seen)
+    })
+}
+
+fn capture_frames(path: &Path) -> (u64, station_drivers::imu::DecodeCounters) {
+    let mut r = read_serial_capture(path.to_path_buf()).unwrap();
+    let mut n = 0;
+    while let Some(_s) = r.next_sample().unwrap() {
+        n += 1;
+    }
+    (n, r.counters())
+}
+
+#[test]
+fn a_table_run_over_ptys_completes_and_is_stored() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = short_config(dir.path());
+    let (rr, seen) = run_once(cfg.clone());
+    assert_eq!(rr.status, "completed", "{:?}", rr.reason);
+    let result_path = PathBuf::from(rr.result_path.as_deref().unwrap());
+    let result: station::result::CalibrationResult =
+        serde_json::from_str(&std::fs::read_to_string(&result_path).unwrap()).unwrap();
+    assert_eq!(result.imu.serial_number, "SN-E2E");
+    let g = result.gyro.expect("a gyro result");
+    assert!(g.bias_sigma_deg_h.iter().all(|s| s.is_finite() && *s > 0.0));
+    assert!(seen.iter().any(|m| matches!(m, Message::Progress(_))));
+    assert!(seen.iter().any(|m| matches!(m, Message::Estimate(_))));
+
+    let store = Store::open(&cfg.store.database).unwrap();
+    let rec = store.get(rr.run).unwrap();
+    assert_eq!(rec.status(), RunStatus::Completed);
+    assert_eq!(rec.result.unwrap()["imu"]["serial_number"], "SN-E2E");
+    let capture = rec.capture_path.unwrap();
+    let (frames, counters) = capture_frames(&capture);
+    assert!(frames > 100 * 2000, "{frames} frames");
+    assert_eq!((counters.crc_errors, counters.lost_samples), (0, 0), "{counters:?}");
+    assert!(capture.with_extension("bin.json").exists());
+    // The stored result is the replay of the capture: the same numbers again.
+    let replayed = station::daemon::replay_capture(&cfg, &capture).unwrap();
+    // As JSON: an unobservable parameter is NaN (null), which never equals itself.
+    assert_eq!(serde_json::to_string(&replayed.gyro).unwrap(), serde_json::to_string(&Some(g)).unwrap());
+}
+
+/// Forwards table lines to `upstream` and records what the station sent.
+fn logging_proxy(upstream: std::net::SocketAddr) -> (String, Arc<Mutex<Vec<String>>>) {
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap().to_string();
+    let log = Arc::new(Mutex::new(Vec::new()));
+    let l2 = log.clone();
+    std::thread::spawn(move || {
+        for conn in listener.incoming() {
+            let Ok(conn) = conn else { return };
+            let log = l2.clone();
+            std::thread::spawn(move || {
+                let mut up = TcpStream::connect(upstream).unwrap();
+                let mut up_r = BufReader::new(up.try_clone().unwrap());
+                let mut down_w = conn.try_clone().unwrap();
+                let mut lines = BufReader::new(conn);
+                let mut line = String::new();
+                while lines.read_line(&mut line).map(|n| n > 0).unwrap_or(false) {
+                    log.lock().unwrap().push(line.trim().to_string());
+                    if up.write_all(line.as_bytes()).is_err() {
+                        return;
+                    }
+                    let mut reply = String::new();
+                    if up_r.read_line(&mut reply).unwrap_or(0) == 0 || down_w.write_all(reply.as_bytes()).is_err() {
+                        return;
+                    }
+                    line.clear();
+                }
+            });
+        }
+    });
+    (addr, log)
+}
+
+/// The simulated station started by the test, the station pointed at it as
+/// at real devices: the IMU as a serial device, the table over TCP.
+fn external_sim(cfg: &mut Config) -> (SimServer, Arc<Mutex<Vec<String>>>) {
+    let server = SimServer::start(ServeConfig {
+        sim: cfg.sim.clone(),
+        site: station::simrun::site(&cfg.site),
+        nominal: station::simrun::imu_nominal(&cfg.imu),
+        geometry: station::simrun::table_geometry(&cfg.table),
+        operator: false,
+        table_address: Some("127.0.0.1:0".into()),
+        table_pty: false,
+        imu_link: None,
+        duration_s: None,
+    })
+    .unwrap();
+    let (addr, log) = logging_proxy(server.table_addr().unwrap());
+    cfg.interface.kind = InterfaceKind::Serial;
+    cfg.interface.serial.device = server.imu_path();
+    cfg.table.kind = TableKind::Tcp;
+    cfg.table.address = addr;
+    (server, log)
+}
+
+#[test]
+fn a_table_fault_mid_move_stops_the_table_and_fails_the_run_keeping_the_capture() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = short_config(dir.path());
+    // Moves: inner to 0, outer to 0, then the first half turn faults halfway.
+    cfg.sim.faults.table_fault_on_move = Some(3);
+    let (server, log) = external_sim(&mut cfg);
+    let (rr, _) = run_once(cfg.clone());
+    drop(server);
+    assert_eq!(rr.status, "failed");
+    let reason = rr.reason.unwrap();
+    assert!(reason.contains("fault"), "{reason}");
+    let log = log.lock().unwrap();
+    // The third motion command is the move that faults.
+    let third = log.iter().enumerate().filter(|(_, l)| l.starts_with(":DEM:")).nth(2).expect("three moves commanded").0;
+    assert!(!log[..third].iter().any(|l| l.starts_with(":MODE:OFF")), "{log:?}");
+    assert!(log[third..].iter().any(|l| l == ":MODE:OFF ALL"), "no :MODE:OFF ALL after the fault: {log:?}");
+    let store = Store::open(&cfg.store.database).unwrap();
+    let rec = store.get(rr.run).unwrap();
+    assert!(matches!(rec.status(), RunStatus::Failed(r) if r.contains("fault")));
+    let (frames, _) = capture_frames(&rec.capture_path.unwrap());
+    assert!(frames > 60 * 2000, "the capture is kept: {frames} frames");
+}
+
+#[test]
+fn the_imu_port_vanishing_mid_run_is_reported_and_the_run_recovers() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = short_config(dir.path());
+    // Gone for a wall second (100 s of IMU time at this speed) during the alignment dwell.
+    cfg.sim.faults.vanish_at_s = Some(30.0);
+    cfg.sim.faults.vanish_for_s = 1.0;
+    let (rr, seen) = run_once(cfg.clone());
+    let errors: Vec<&str> =
+        seen.iter().filter_map(|m| if let Message::Error(e) = m { Some(e.message.as_str()) } else { None }).collect();
+    assert!(errors.iter().any(|e| e.contains("IMU lost")), "{errors:?}");
+    assert!(errors.iter().any(|e| e.contains("IMU back")), "{errors:?}");
+    assert_eq!(rr.status, "completed", "{:?} {errors:?}", rr.reason);
+    let result = rr.result.unwrap();
+    assert!(result.run["executor"]["outages"].as_u64().unwrap() >= 1, "{:?}", result.run["executor"]);
+    assert!(result.run["executor"]["dwell_restarts"].as_u64().unwrap() >= 1);
+}
+
+#[test]
+fn an_operator_run_driven_over_the_control_socket_completes() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = short_config(dir.path());
+    cfg.table.kind = TableKind::None;
+    cfg.control.auto_confirm = Some(false);
+    cfg.path = PathConfig {
+        name: "short operator path".into(),
+        align_s: 60.0,
+        steps: vec![Step {
+            name: "1: X up, a half turn about the vertical".into(),
+            inner_deg: None,
+            outer_deg: None,
+            up: Some(BodyAxis::PlusX),
+            settle_s: 10.0,
+            turns: vec![turn(TurnAxis::Vertical, 180.0, 30.0, 10.0)],
+        }],
+    };
+    assert!(cfg.check().is_empty(), "{:?}", cfg.check());
+    let socket = cfg.control.socket.clone();
+    let rt = rt();
+    let shutdown = CancellationToken::new();
+    let daemon = rt.spawn(station::daemon::serve(cfg.clone(), shutdown.clone()));
+    let mut tries = 0;
+    let mut ctl = loop {
+        match Client::connect(&socket) {
+            Ok(c) => break c,
+            Err(_) if tries < 100 => {
+                tries += 1;
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            Err(e) => panic!("{e}"),
+        }
+    };
+    let mut watch = Client::connect(&socket).unwrap();
+    watch.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+    assert!(matches!(watch.call(&Request::Watch).unwrap(), Message::Status(_)));
+    let start = Request::Start(StartRequest { unit: None, stage: Stage::Gyro, mode: Some(RunMode::Operator) });
+    match ctl.call(&start).unwrap() {
+        Message::Status(s) => assert!(s.run.is_some() || s.state != station::control::State::Idle),
+        m => panic!("{m:?}"),
+    }
+    // A second start while running is refused; garbage does not hurt the run.
+    assert!(matches!(ctl.call(&start).unwrap(), Message::Error(_)));
+    ctl.send_raw("{\"class\":\"confirm\",\"oops\":1}\n").unwrap();
+    assert!(matches!(ctl.recv().unwrap(), Message::Error(_)));
+    let mut prompts = Vec::new();
+    let result = loop {
+        match watch.recv().unwrap() {
+            Message::Prompt(p) => {
+                prompts.push(p.text.clone());
+                // The scripted operator: confirm at once; the station waits
+                // for the (simulated) motion and the engine's "still".
+                match ctl.call(&Request::Confirm).unwrap() {
+                    Message::Status(_) => {}
+                    m => panic!("confirm: {m:?}"),
+                }
+            }
+            Message::Result(r) => break r,
+            _ => {}
+        }
+    };
+    assert_eq!(result.status, "completed", "{:?}", result.reason);
+    assert_eq!(prompts.len(), 2, "{prompts:?}");
+    assert!(prompts[0].contains("+X face up"));
+    assert!(prompts[1].contains("180 deg counter-clockwise"));
+    shutdown.cancel();
+    rt.block_on(daemon).unwrap().unwrap();
+    assert!(!socket.exists(), "the socket is removed at shutdown");
+}
+
+#[test]
+fn sigterm_mid_run_leaves_an_interrupted_run_whose_capture_replays() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = short_config(dir.path());
+    cfg.sim.speedup = 20.0;
+    let cfg_path = dir.path().join("station.toml");
+    std::fs::write(&cfg_path, cfg.to_toml()).unwrap();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_station"))
+        .args(["run", "--config"])
+        .arg(&cfg_path)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Past the alignment: the table is turning in step 1.
+    let mut out = BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    loop {
+        line.clear();
+        assert!(out.read_line(&mut line).unwrap() > 0, "the run ended before step 1");
+        if line.starts_with("step 1/1") && line.contains("table: turn") {
+            break;
+        }
+    }
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let mut rest = String::new();
+    let _ = std::io::Read::read_to_string(&mut out, &mut rest);
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130), "{rest}");
+    assert!(rest.contains("interrupted"), "{rest}");
+
+    let store = Store::open(&cfg.store.database).unwrap();
+    let runs = store.list().unwrap();
+    let rec = store.get(runs[0].id).unwrap();
+    assert_eq!(rec.status(), RunStatus::Interrupted);
+    let capture = rec.capture_path.unwrap();
+    let (frames, counters) = capture_frames(&capture);
+    assert!(frames > 60 * 2000, "{frames}");
+    assert_eq!(counters.crc_errors, 0);
+    let replayed = station::daemon::replay_capture(&cfg, &capture).unwrap();
+    assert!(replayed.gyro.is_some());
+}
