@@ -1,10 +1,58 @@
 //! `station path`: check a path before it is run.
 
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-#[derive(Debug, clap::Args)]
-pub struct Args {}
+use crate::config::Config;
+use crate::engine::{observability_of, predict_sigmas};
 
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("`station path` is not built yet")
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum Command {
+    /// Covariance-only analysis of the configured path: the filter run on
+    /// the path's ideal motion with the configured noise (imu.arw_deg_rth,
+    /// imu.vrw_ug_rthz), no data. Prints the predicted 1-sigma and the
+    /// observability per step; exits 1 if a state is left unobservable.
+    Check {
+        /// The station config whose [path], [table], [imu] and [filter] are analysed.
+        #[arg(long, default_value = "station.toml")]
+        config: PathBuf,
+        /// Write the prediction (ICD result schema, zero estimates) here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    match args.command {
+        Command::Check { config, out } => {
+            let cfg = Config::load(&config)?;
+            let p = predict_sigmas(&cfg)?;
+            println!(
+                "path \"{}\": nominal {:.0} s of motion and dwells, {} steps found in its motion",
+                cfg.path.name, p.duration_s, p.steps_found
+            );
+            println!(
+                "predicted 1-sigma (ARW {} deg/sqrt(h), VRW {} ug/sqrt(Hz)):",
+                cfg.imu.arw_deg_rth, cfg.imu.vrw_ug_rthz
+            );
+            for o in &p.observability {
+                println!("  {:8} {:>12.5} {}", o.state, o.sigma, o.unit);
+            }
+            print!("{}", observability_of(&p.result));
+            if let Some(out) = out {
+                std::fs::write(&out, p.result.to_json_pretty())?;
+            }
+            if p.observability.iter().any(|o| !o.observable) {
+                println!("the path leaves a state unobservable");
+                return Ok(ExitCode::from(1));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
 }
