@@ -28,6 +28,8 @@ pub struct ImuState {
     pub lost_samples: u64,
     /// The engine's latest stillness verdict.
     pub still: bool,
+    /// IMU time of the last "not still" verdict (negative: none yet).
+    pub last_motion_t_s: f64,
     /// Running sums of the raw counts since the start of the run (exact).
     pub gyro_sum: [i64; 3],
     pub accel_sum: [i64; 3],
@@ -53,6 +55,7 @@ pub enum ExecError {
     #[error("{0}")]
     Imu(String),
     #[error("step {step}: {reason}")]
+    /// `step` is 1-based, as the prompts say it.
     Motion { step: usize, reason: String },
     #[error("the path needs a rate table for `{0}`, but table.kind = \"none\"; use an operator path (steps with `up`, turns about \"vertical\")")]
     NoTable(String),
@@ -151,8 +154,8 @@ impl<'a> Executor<'a> {
 
     /// Run every op. On any error the table has already been stopped.
     pub async fn run(mut self) -> Result<ExecReport, ExecError> {
+        let axes = self.table_axes();
         if let Some(t) = self.table.as_deref_mut() {
-            let axes: &[Axis] = if self.cfg.table.axes >= 2 { &[Axis::Inner, Axis::Outer] } else { &[Axis::Outer] };
             t.prepare(axes).await?;
         }
         let ops = self.ops.clone();
@@ -246,7 +249,15 @@ impl<'a> Executor<'a> {
         }
         let w = self.cfg.imu.gyro_pulse_arcsec;
         let d: Vector3<f64> = Vector3::from_fn(|i, _| (b.gyro_sum[i] - a.gyro_sum[i]) as f64 * w[i] / 3600.0);
-        Some(d.dot(axis_b))
+        let along = d.dot(axis_b);
+        // About an axis fixed in the body, the integrated rate vector is the
+        // rotation itself: after a re-mount the inner axis lies along another
+        // body axis, so fall back on its length (the sign from the projection).
+        if along.abs() >= 0.95 * d.norm() {
+            Some(along)
+        } else {
+            Some(d.norm().copysign(along))
+        }
     }
 
     async fn table_turn(&mut self, axis: TurnAxis, deg: f64, rate_deg_s: f64) -> Result<(), ExecError> {
@@ -275,7 +286,10 @@ impl<'a> Executor<'a> {
                 attempts,
             });
             match measured {
-                Some(m) if (m - deg).abs() > tol => {
+                // The inner axis may lie along another body axis after a re-mount: its sign is not checked.
+                Some(m)
+                    if (if axis == TurnAxis::Inner { (m.abs() - deg.abs()).abs() } else { (m - deg).abs() }) > tol =>
+                {
                     let why = format!(
                         "the {} turn of {deg:+.1} deg measured {m:+.1} deg about the axis in the IMU data",
                         axis_name(axis)
@@ -285,14 +299,14 @@ impl<'a> Executor<'a> {
                             t.safe_stop().await;
                         }
                         return Err(ExecError::Motion {
-                            step: self.step,
+                            step: self.step + 1,
                             reason: format!(
                                 "{why}, twice; check the mounting (is the unit slipping?) and table.inner_axis_body"
                             ),
                         });
                     }
                     tracing::warn!("{why}: repeating the turn once");
-                    self.hub.publish(Message::error(format!("step {}: {why}; repeating the turn", self.step)));
+                    self.hub.publish(Message::error(format!("step {}: {why}; repeating the turn", self.step + 1)));
                 }
                 None => {
                     tracing::warn!(
@@ -343,7 +357,7 @@ impl<'a> Executor<'a> {
             }
             if attempts >= 2 {
                 return Err(ExecError::Motion {
-                    step: self.step,
+                    step: self.step + 1,
                     reason: format!("asked for a turn of {deg:+.0} deg about the vertical, the IMU measured {total_measured:+.0} deg, also after one correction"),
                 });
             }
@@ -355,13 +369,59 @@ impl<'a> Executor<'a> {
         }
     }
 
+    fn table_axes(&self) -> &'static [Axis] {
+        if self.cfg.table.axes >= 2 {
+            &[Axis::Inner, Axis::Outer]
+        } else {
+            &[Axis::Outer]
+        }
+    }
+
     async fn reorient(&mut self, up: BodyAxis) -> Result<(), ExecError> {
+        // Mixed mode: the table goes to its mount position, then servo off
+        // and interlocks open before anyone touches it.
+        let on_table = self.table.is_some();
+        if on_table {
+            self.activity = "table: to the mount position for a re-mount".into();
+            self.publish_progress(true);
+            let cancel = self.cancel.clone();
+            let axes = self.table_axes();
+            let rate = self.cfg.table.rate_limit_deg_s.min(20.0);
+            for &ax in axes {
+                let t = self.table.as_deref_mut().ok_or_else(|| ExecError::NoTable("re-mount".into()))?;
+                t.move_to(ax, 0.0, rate, &cancel).await.map_err(|e| self.table_error(e))?;
+            }
+            if let Some(t) = self.table.as_deref_mut() {
+                t.shutdown().await;
+            }
+        }
+        let r = self.reorient_prompted(up, on_table).await;
+        if on_table {
+            let axes = self.table_axes();
+            if let Some(t) = self.table.as_deref_mut() {
+                if r.is_ok() {
+                    t.prepare(axes).await?;
+                }
+            }
+        }
+        r
+    }
+
+    async fn reorient_prompted(&mut self, up: BodyAxis, on_table: bool) -> Result<(), ExecError> {
         for attempt in 1..=2 {
-            let text = format!(
-                "step {}: put the unit on the leveled base with its {} face up, then hold it still and confirm",
-                self.step + 1,
-                up.name()
-            );
+            let text = if on_table {
+                format!(
+                    "step {}: the table is off at its mount position: re-mount the unit with its {} face up, stand clear, then confirm",
+                    self.step + 1,
+                    up.name()
+                )
+            } else {
+                format!(
+                    "step {}: put the unit on the leveled base with its {} face up, then hold it still and confirm",
+                    self.step + 1,
+                    up.name()
+                )
+            };
             self.activity = format!("operator: {} face up", up.name());
             self.prompt(text, &Op::Reorient { up }, Some(up.name().to_string()), None, None).await?;
             self.wait_still().await?;
@@ -377,7 +437,7 @@ impl<'a> Executor<'a> {
             }
             let why = format!("the unit is not {} up: its up direction is {angle_deg:.0} deg away from it", up.name());
             if attempt == 2 {
-                return Err(ExecError::Motion { step: self.step, reason: why });
+                return Err(ExecError::Motion { step: self.step + 1, reason: why });
             }
             self.hub.publish(Message::error(format!("step {}: {why}; try again", self.step + 1)));
         }
@@ -408,8 +468,28 @@ impl<'a> Executor<'a> {
         if let Some(h) = self.hands {
             h.perform(op);
         }
+        let t_prompt = self.imu.borrow().t_s;
         let hub = self.hub.clone();
-        hub.prompt_and_wait(prompt, &self.cancel).await.ok_or(ExecError::Aborted)
+        hub.prompt_and_wait(prompt, &self.cancel).await.ok_or(ExecError::Aborted)?;
+        // A confirm may come before the motion is over (or even began, from a
+        // script): the step is done once the unit moved and is still again.
+        self.wait_moved_since(t_prompt).await
+    }
+
+    async fn wait_moved_since(&mut self, t_prompt: f64) -> Result<(), ExecError> {
+        let t0 = self.imu.borrow().t_s;
+        let limit = self.cfg.control.stillness_timeout_s;
+        loop {
+            let s = self.imu.borrow().clone();
+            if s.last_motion_t_s >= t_prompt {
+                return Ok(());
+            }
+            if s.t_s - t0 > limit {
+                tracing::warn!(step = self.step, "confirmed, but no motion was seen since the prompt");
+                return Ok(()); // the motion check says what is wrong
+            }
+            self.next_state().await?;
+        }
     }
 
     /// Wait for the engine's "still", then `seconds` of IMU time. A data
@@ -449,7 +529,7 @@ impl<'a> Executor<'a> {
             }
             if s.connected && s.t_s - t0 > limit {
                 return Err(ExecError::Motion {
-                    step: self.step,
+                    step: self.step + 1,
                     reason: format!("the unit did not come to rest within {limit:.0} s (control.stillness_timeout_s); is something vibrating or moving it?"),
                 });
             }

@@ -347,3 +347,16 @@ pub fn run_cmd(cfg: &Config, serial: Option<&str>) -> anyhow::Result<std::proces
     println!("raw capture: {}", run.capture.display());
     Ok(std::process::ExitCode::SUCCESS)
 }
+
+/// The same line from a stage-2 result's `run.stage1_applied`.
+pub fn applied_line_of(r: &CalibrationResult) -> String {
+    match r.run.get("stage1_applied") {
+        Some(a @ serde_json::Value::Object(_)) => format!(
+            "stage-1 compensation applied: stage-1 record {} of {} ({})",
+            a["id"].as_str().unwrap_or("?"),
+            a["date"].as_str().unwrap_or("?"),
+            a["path"].as_str().unwrap_or("?")
+        ),
+        _ => applied_line(None),
+    }
+}
