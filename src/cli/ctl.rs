@@ -100,7 +100,11 @@ fn watch(client: &mut Client, first: Message, until_done: bool, json: bool) -> a
         if tty {
             print_message(&msg, true);
         } else {
-            print!("{}", msg.to_line());
+            // A closed pipe (`| head`) ends the watch quietly.
+            let mut out = std::io::stdout().lock();
+            if out.write_all(msg.to_line().as_bytes()).and_then(|()| out.flush()).is_err() {
+                return Ok(ExitCode::SUCCESS);
+            }
         }
         let _ = std::io::stdout().flush();
         if until_done && matches!(msg, Message::Result(_)) {

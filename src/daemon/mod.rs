@@ -45,6 +45,7 @@ pub struct JobSpec {
 /// Samples per batch handed to the engine thread, and batches in flight:
 /// about 2 s of data at 2000 Hz before the source is held back.
 const BATCH: usize = 1024;
+const BATCH_AGE: Duration = Duration::from_millis(20);
 const ENGINE_QUEUE: usize = 4;
 
 /// The mode a config implies when none is asked for.
@@ -531,12 +532,33 @@ async fn sample_loop(
     let mut last_processed = 0;
     let mut link_up = true;
     let mut events_open = true;
+    // Samples go to the engine in batches of up to BATCH or BATCH_AGE old:
+    // at 2000 Hz real time a wakeup per 40 samples, not per read.
+    let mut deadline: Option<tokio::time::Instant> = None;
     loop {
+        let room = BATCH - buf.len();
+        let due = async {
+            match deadline {
+                Some(d) => tokio::time::sleep_until(d).await,
+                None => std::future::pending().await,
+            }
+        };
         tokio::select! {
-            n = samples.recv_many(&mut buf, BATCH) => {
+            n = samples.recv_many(&mut buf, room), if room > 0 => {
                 if n == 0 {
                     break;
                 }
+                deadline.get_or_insert_with(|| tokio::time::Instant::now() + BATCH_AGE);
+                if buf.len() >= BATCH {
+                    deadline = None;
+                    let batch = std::mem::replace(&mut buf, Vec::with_capacity(BATCH));
+                    if engine.send(ToEngine::Samples(batch)).await.is_err() {
+                        break;
+                    }
+                }
+            }
+            _ = due => {
+                deadline = None;
                 let batch = std::mem::replace(&mut buf, Vec::with_capacity(BATCH));
                 if engine.send(ToEngine::Samples(batch)).await.is_err() {
                     break;
@@ -576,6 +598,9 @@ async fn sample_loop(
                 last_processed = now;
             }
         }
+    }
+    if !buf.is_empty() {
+        let _ = engine.send(ToEngine::Samples(buf)).await;
     }
     if let Err(e) = capture.lock().unwrap_or_else(|e| e.into_inner()).flush() {
         tracing::error!("capture flush: {e}");
