@@ -239,6 +239,7 @@ fn table_fault(cfg: &Config, steps: &[station_drivers::sim::StepMark]) -> Option
 }
 
 /// The parameters with 1-sigma and the per-position residuals.
+#[allow(clippy::needless_range_loop)] // k indexes several parallel arrays
 pub fn outcome_text(o: &Stage1Outcome) -> String {
     let mut s = String::new();
     let r = &o.result;
