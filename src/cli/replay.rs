@@ -4,7 +4,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use station_drivers::imu::capture::{CaptureFormat, CaptureMeta, SerialCaptureReader};
+use station_drivers::imu::can::CanAssembler;
+use station_drivers::imu::capture::{CandumpReader, CaptureFormat, CaptureMeta, SerialCaptureReader};
 use station_drivers::imu::Sample;
 
 use crate::config::Config;
@@ -53,15 +54,79 @@ impl Iterator for SerialSamples {
     }
 }
 
+/// The samples of a candump capture, assembled per ICD section 2; a read
+/// error ends the stream and is kept for the caller to report.
+struct CanSamples {
+    reader: CandumpReader,
+    assembler: CanAssembler,
+    ready: std::collections::VecDeque<Sample>,
+    finished: bool,
+    error: std::rc::Rc<std::cell::RefCell<Option<String>>>,
+}
+
+impl CanSamples {
+    fn open(
+        cfg: &Config,
+        path: &std::path::Path,
+        error: std::rc::Rc<std::cell::RefCell<Option<String>>>,
+    ) -> Result<Self, station_drivers::imu::capture::CaptureError> {
+        Ok(Self {
+            reader: CandumpReader::open(path)?,
+            assembler: CanAssembler::new(cfg.interface.can.id_base, cfg.imu.sample_rate_hz),
+            ready: std::collections::VecDeque::new(),
+            finished: false,
+            error,
+        })
+    }
+}
+
+impl Iterator for CanSamples {
+    type Item = Sample;
+    fn next(&mut self) -> Option<Sample> {
+        while self.ready.is_empty() && !self.finished {
+            let ready = &mut self.ready;
+            match self.reader.next_frame() {
+                Ok(Some(f)) => self.assembler.push(&f, &mut |s| ready.push_back(s)),
+                Ok(None) => {
+                    self.assembler.finish(&mut |s| ready.push_back(s));
+                    self.finished = true;
+                }
+                Err(e) => {
+                    *self.error.borrow_mut() = Some(e.to_string());
+                    self.finished = true;
+                }
+            }
+        }
+        self.ready.pop_front()
+    }
+}
+
+/// Either kind of capture, as one sample stream.
+enum CaptureSamples {
+    Serial(SerialSamples),
+    Can(Box<CanSamples>),
+}
+
+impl Iterator for CaptureSamples {
+    type Item = Sample;
+    fn next(&mut self) -> Option<Sample> {
+        match self {
+            CaptureSamples::Serial(s) => s.next(),
+            CaptureSamples::Can(s) => s.next(),
+        }
+    }
+}
+
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let cfg = Config::load(&args.config)?;
     let meta = CaptureMeta::load_for(&args.capture).ok().flatten();
     let can = args.can || meta.as_ref().is_some_and(|m| m.format == CaptureFormat::Candump);
+    let mut cfg = cfg;
     if can {
-        anyhow::bail!(
-            "{}: replaying a candump capture needs the CAN sample assembler (station_drivers::imu::can), which is not built yet",
-            args.capture.display()
-        );
+        // A candump capture came over CAN whatever the config's live interface
+        // is: the unit stripped its dither (ICD section 2), so the default
+        // becomes no stripping unless `interface.strip_dither` says otherwise.
+        cfg.interface.kind = crate::config::InterfaceKind::Can;
     }
     let passes = args.passes.unwrap_or(cfg.filter.passes).max(1);
     let error = std::rc::Rc::new(std::cell::RefCell::new(None));
@@ -72,7 +137,14 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         &cfg,
         None,
         passes,
-        |_pass| SerialCaptureReader::open(&args.capture).map(|reader| SerialSamples { reader, error: error.clone() }),
+        |_pass| {
+            if can {
+                CanSamples::open(&cfg, &args.capture, error.clone()).map(|s| CaptureSamples::Can(Box::new(s)))
+            } else {
+                SerialCaptureReader::open(&args.capture)
+                    .map(|reader| CaptureSamples::Serial(SerialSamples { reader, error: error.clone() }))
+            }
+        },
         &mut |pass, e| match e {
             Event::Warning { t_s, message } if pass == passes => warnings.push(format!("t = {t_s:.1} s: {message}")),
             Event::Progress { lost_samples, .. } => lost_last = *lost_samples,
