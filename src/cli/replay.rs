@@ -103,7 +103,7 @@ impl Iterator for CanSamples {
 
 /// Either kind of capture, as one sample stream.
 enum CaptureSamples {
-    Serial(SerialSamples),
+    Serial(Box<SerialSamples>),
     Can(Box<CanSamples>),
 }
 
@@ -142,7 +142,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 CanSamples::open(&cfg, &args.capture, error.clone()).map(|s| CaptureSamples::Can(Box::new(s)))
             } else {
                 SerialCaptureReader::open(&args.capture)
-                    .map(|reader| CaptureSamples::Serial(SerialSamples { reader, error: error.clone() }))
+                    .map(|reader| CaptureSamples::Serial(Box::new(SerialSamples { reader, error: error.clone() })))
             }
         },
         &mut |pass, e| match e {
