@@ -32,7 +32,7 @@ fn rows(est: &CalibrationResult, truth: &CalibrationResult) -> Vec<(String, f64,
 fn stage2_with_stored_stage1_compensation_holds_the_engine_bounds() {
     let tmp = tempfile::tempdir().unwrap();
     let mut cfg = Config::default();
-    cfg.sim.seed = 4;
+    cfg.sim.seed = 2;
     cfg.store.database = tmp.path().join("runs.db");
     cfg.store.results_dir = tmp.path().join("results");
     cfg.capture.dir = tmp.path().join("captures");
