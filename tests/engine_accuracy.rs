@@ -163,6 +163,28 @@ fn a_realistic_noise_errors_within_3_sigma_and_sigmas_as_predicted() {
         }
     }
     assert_eq!(truth_like.len(), ps.len());
+    // Monte Carlo against the covariance analysis (`station path check`):
+    // the spread of the actual errors over the seeds, pooled per parameter
+    // family (10 seeds x 3 or 6 parameters), is the predicted 1-sigma to
+    // within a factor of 1.5.
+    let families: [(&str, std::ops::Range<usize>); 4] =
+        [("gyro bias", 0..3), ("gyro scale factor", 3..6), ("gyro misalignment", 6..12), ("accel bias", 12..15)];
+    for (family, range) in families {
+        let mut sum_sq = 0.0;
+        let mut n = 0.0;
+        for (_, rs) in &runs {
+            for k in range.clone() {
+                sum_sq += (rs[k].err() / ps[k]).powi(2);
+                n += 1.0;
+            }
+        }
+        let rms = (sum_sq / n).sqrt();
+        eprintln!("Monte Carlo {family}: rms(error / predicted sigma) = {rms:.3} over {n} values");
+        assert!(
+            (1.0 / 1.5..=1.5).contains(&rms),
+            "{family}: the errors' spread is {rms:.3} times the predicted 1-sigma, outside 1/1.5 to 1.5"
+        );
+    }
 }
 
 #[test]

@@ -47,6 +47,10 @@ pub struct Args {
     /// (dry runs on the simulator, whose simulated operator does the turning).
     #[arg(long)]
     pub yes: bool,
+    /// Run a path even when the covariance analysis (`station path check`)
+    /// says it leaves a parameter unobservable.
+    #[arg(long)]
+    pub allow_unobservable: bool,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -54,8 +58,30 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if matches!(args.stage, StageArg::Accel) {
         return crate::stage1::cli::run_cmd(&cfg, args.serial.as_deref());
     }
+    refuse_unobservable_path(&cfg, args.allow_unobservable)?;
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     rt.block_on(foreground(cfg, args))
+}
+
+/// Check the path before it is run (the covariance analysis of `station
+/// path check`, no data): a path that cannot observe a parameter is refused
+/// unless `allow` says to run it anyway.
+fn refuse_unobservable_path(cfg: &Config, allow: bool) -> anyhow::Result<()> {
+    let prediction = crate::engine::predict_sigmas(cfg).context("checking the path before running it")?;
+    let blind: Vec<&str> = prediction.observability.iter().filter(|o| !o.observable).map(|o| o.state).collect();
+    if blind.is_empty() {
+        return Ok(());
+    }
+    if allow {
+        tracing::warn!("the path leaves {} unobservable; running it anyway (--allow-unobservable)", blind.join(", "));
+        return Ok(());
+    }
+    anyhow::bail!(
+        "the path \"{}\" leaves {} unobservable (see `station path check`): add turns that excite them, \
+         or run it anyway with --allow-unobservable",
+        cfg.path.name,
+        blind.join(", ")
+    )
 }
 
 /// SIGTERM and SIGINT cancel `token` (the run stops safely and is marked interrupted).
