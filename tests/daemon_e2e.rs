@@ -293,7 +293,9 @@ fn sigterm_mid_run_leaves_an_interrupted_run_whose_capture_replays() {
     let cfg_path = dir.path().join("station.toml");
     std::fs::write(&cfg_path, cfg.to_toml()).unwrap();
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_station"))
-        .args(["run", "--config"])
+        // The short test path cannot observe every parameter; this test is
+        // about the signal, not the path check.
+        .args(["run", "--allow-unobservable", "--config"])
         .arg(&cfg_path)
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::null())
