@@ -78,8 +78,11 @@ async fn serial_source_sees_every_frame_and_the_injected_faults() {
     assert_eq!(got.len() as u64, c.frames);
     assert_eq!(c.crc_errors, inj.corrupted_frames);
     assert!(c.bytes_skipped >= inj.garbage_bytes);
+    // Every seq 0..8000 not received was dropped, corrupted, or produced before
+    // the source had the device open (unread): inside the received span it is a
+    // counted loss, outside it an edge.
     let edge = u64::from(got[0].seq) + (7999 - u64::from(got.last().unwrap().seq));
-    assert_eq!(c.lost_samples + edge, inj.dropped_samples + inj.corrupted_frames);
+    assert_eq!(c.lost_samples + edge, inj.dropped_samples + inj.corrupted_frames + served.unread_samples);
     assert_eq!(stats.reconnects, 0);
 }
 

@@ -77,10 +77,10 @@ fn every_frame_arrives_and_injected_faults_are_counted() {
     assert_eq!(c.crc_errors, inj.corrupted_frames, "{c:?}");
     assert_eq!(c.len_errors, 0);
     assert!(c.bytes_skipped >= inj.garbage_bytes, "{c:?}");
-    // seq gaps between good frames: the dropped and the corrupted (unless
-    // the very first or last sample was one of them).
+    // Every seq not received was dropped, corrupted, or produced before the
+    // reader had the pty open (unread): a seq gap between good frames, or an edge.
     let lost = c.lost_samples + u64::from(got[0].seq) + (5999 - u64::from(got.last().unwrap().seq));
-    assert_eq!(lost, inj.dropped_samples + inj.corrupted_frames);
+    assert_eq!(lost, inj.dropped_samples + inj.corrupted_frames + stats.unread_samples);
     // The IMU clock is in the frames: 500 us per seq step.
     for w in got.windows(2) {
         let steps = u32::from(w[1].seq.wrapping_sub(w[0].seq));

@@ -434,6 +434,9 @@ fn imu_loop(
         }
         buf.clear();
         let mut in_buf = 0u64;
+        // The wire faults of a batch nobody reads never reach a reader: they are
+        // taken back with the batch, so `injected` counts what a reader could see.
+        let faults_before = lock(&world).faults.counts;
         {
             let mut guard = lock(&world);
             let World { imu, mover, faults, sent_samples, lost_while_gone, .. } = &mut *guard;
@@ -466,6 +469,10 @@ fn imu_loop(
                         let mut w = lock(&world);
                         w.sent_samples -= in_buf;
                         w.unread_samples += in_buf;
+                        let counts = &mut w.faults.counts;
+                        counts.corrupted_frames = faults_before.corrupted_frames;
+                        counts.garbage_bursts = faults_before.garbage_bursts;
+                        counts.garbage_bytes = faults_before.garbage_bytes;
                     }
                     Written::Stopped => break,
                     Written::Failed => std::thread::sleep(Duration::from_millis(10)),
