@@ -55,10 +55,11 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let cfg = load_config(args.config.as_deref())?;
-    if matches!(args.stage, StageArg::Accel) {
-        return crate::stage1::cli::run_cmd(&cfg, args.serial.as_deref());
+    // Stage 2's path is checked for observability; stage 1's positions are
+    // checked by the station before it starts (`[stage1]`).
+    if matches!(args.stage, StageArg::Gyro) {
+        refuse_unobservable_path(&cfg, args.allow_unobservable)?;
     }
-    refuse_unobservable_path(&cfg, args.allow_unobservable)?;
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     rt.block_on(foreground(cfg, args))
 }
@@ -165,9 +166,19 @@ async fn foreground(cfg: Config, args: Args) -> anyhow::Result<ExitCode> {
     println!();
     match rr.status.as_str() {
         "completed" => {
-            if let Some(r) = &rr.result {
-                print!("{}", result_table(r));
-                println!("{}", crate::stage1::cli::applied_line_of(r));
+            match &rr.result {
+                Some(r) if r.accel_stage1.is_some() => {
+                    print!("{}", crate::stage1::cli::result_text(r));
+                    match crate::stage1::cli::stored_record(&cfg, r) {
+                        Ok(rec) => println!("stage-1 parameters stored for {}: {}", r.imu.serial_number, rec.describe()),
+                        Err(e) => println!("stage-1 parameters NOT found in the store: {e:#}"),
+                    }
+                }
+                Some(r) => {
+                    print!("{}", result_table(r));
+                    println!("{}", crate::stage1::cli::applied_line_of(r));
+                }
+                None => {}
             }
             println!("run {}: completed", rr.run);
             if let Some(p) = &rr.result_path {

@@ -27,7 +27,7 @@ use station_drivers::table::{Acutrol, ClientOptions, LineTransport, StreamLink, 
 use crate::config::{Config, InterfaceKind, TableKind};
 use crate::control::{Estimate, Hub, Message, RunMode, RunResult, Stage, State};
 use crate::engine::{Engine, Event};
-use crate::path::executor::{ExecError, Executor, ImuState, OperatorHands};
+use crate::path::executor::{ExecError, Executor, ImuState, OperatorHands, Stage1Live, Stage1Shared};
 use crate::path::Op;
 use crate::result::{CalibrationResult, UnitIdent};
 use crate::store::{NewRun, RunStatus, Store};
@@ -105,7 +105,10 @@ impl Station {
     /// and returned.
     pub async fn run_job(&self, spec: JobSpec, abort: CancellationToken, shutdown: CancellationToken) -> RunResult {
         let cfg = &self.cfg;
-        let mode = spec.mode.unwrap_or_else(|| default_mode(cfg));
+        let mode = spec.mode.unwrap_or_else(|| match spec.stage {
+            Stage::Accel => default_mode(&crate::stage1::run_config(cfg)),
+            Stage::Gyro => default_mode(cfg),
+        });
         let new = NewRun {
             model: spec.unit.model.clone(),
             serial_number: spec.unit.serial_number.clone(),
@@ -192,17 +195,28 @@ impl Station {
         capture_out: &mut Option<PathBuf>,
     ) -> Result<(CalibrationResult, PathBuf), RunError> {
         let cfg = &self.cfg;
-        if spec.stage == Stage::Accel {
-            return Err(RunError::Setup(
-                "stage 1 (accel) runs are not available from the daemon in this build; run `station run --stage gyro`"
-                    .into(),
-            ));
+        let accel = spec.stage == Stage::Accel;
+        if accel {
+            stage1_preflight(cfg, &spec.unit.serial_number)?;
         }
         // Stage 2 applies the unit's newest stored stage-1 parameters; the
-        // simulated unit then has the stage-1 errors they compensate.
-        let stage1 = crate::stage1::store::for_stage2(cfg, &spec.unit.serial_number)
-            .map_err(|e| RunError::Setup(e.to_string()))?;
-        let sim_cfg = crate::stage1::store::sim_unit_for_stage2(cfg, stage1.as_ref());
+        // simulated unit then has the stage-1 errors they compensate. Stage 1
+        // runs the `[stage1]` positions; the simulated unit is bolted rigidly
+        // to the table with its gyros off (the offline stage-1 simulation's unit).
+        let stage1 = if accel {
+            None
+        } else {
+            crate::stage1::store::for_stage2(cfg, &spec.unit.serial_number)
+                .map_err(|e| RunError::Setup(e.to_string()))?
+        };
+        let sim_cfg = if accel {
+            let mut c = cfg.clone();
+            c.imu.serial_number = spec.unit.serial_number.clone();
+            crate::stage1::cli::sim_stage1_config(&c)
+        } else {
+            crate::stage1::store::sim_unit_for_stage2(cfg, stage1.as_ref())
+        };
+        let exec_cfg = if accel { crate::stage1::run_config(cfg) } else { cfg.clone() };
         // The simulated devices, when the config asks for them.
         let sim = if cfg.interface.kind == InterfaceKind::Sim || cfg.table.kind == TableKind::Sim {
             Some(sim::SimDevices::start(&sim_cfg, cancel).await.map_err(RunError::Setup)?)
@@ -236,7 +250,12 @@ impl Station {
         let unit = UnitInfo { model: spec.unit.model.clone(), serial_number: spec.unit.serial_number.clone() };
         let mut meta = CaptureMeta::new(unit, cfg.digest(), interface);
         meta.extra.insert("run".into(), run_id.into());
-        meta.extra.insert("path".into(), cfg.path.name.clone().into());
+        meta.extra.insert("path".into(), exec_cfg.path.name.clone().into());
+        meta.extra.insert("stage".into(), spec.stage.name().into());
+        if cfg.interface.kind == InterfaceKind::Sim {
+            meta.extra.insert("simulated".into(), true.into());
+            meta.extra.insert("sim_seed".into(), sim_cfg.sim.seed.into());
+        }
         let writer = CaptureWriter::create(&capture_path, meta).map_err(|e| RunError::Setup(e.to_string()))?;
         let capture = Arc::new(Mutex::new(writer));
         *capture_out = Some(capture_path.clone());
@@ -288,14 +307,21 @@ impl Station {
         let (state_tx, state_rx) = watch::channel(ImuState { connected: true, ..Default::default() });
         let (engine_tx, engine_rx) = mpsc::channel::<ToEngine>(ENGINE_QUEUE);
         let processed = Arc::new(AtomicU64::new(0));
+        let s1_live: Option<Stage1Shared> = accel.then(|| Arc::new(Mutex::new(Stage1Live::default())));
         let engine = {
             let cfg = cfg.clone();
             let hub = self.hub.clone();
             let processed = processed.clone();
             let s1 = stage1.as_ref().map(|r| r.params().clone());
+            let live = s1_live.clone();
             std::thread::Builder::new()
                 .name("engine".into())
-                .spawn(move || engine_thread(&cfg, s1.as_ref(), engine_rx, state_tx, hub, run_id, processed))
+                .spawn(move || match live {
+                    Some(shared) => stage1_thread(&cfg, engine_rx, state_tx, processed, shared),
+                    None => engine_thread(&cfg, s1.as_ref(), engine_rx, state_tx, hub, run_id, processed)
+                        .map(|_| ())
+                        .map_err(|e| e.to_string()),
+                })
                 .map_err(|e| RunError::Setup(format!("cannot start the engine thread: {e}")))?
         };
         let sample_loop = tokio::spawn(sample_loop(
@@ -314,8 +340,19 @@ impl Station {
         let hands: Option<&dyn OperatorHands> = sim.as_ref().and_then(|s| s.hands());
         let auto_confirm = self.auto_confirm || cfg.control.auto_confirm.unwrap_or(hands.is_some());
         let auto = auto_confirm.then(|| spawn_auto_confirm(self.hub.clone(), cancel.clone()));
-        let exec =
-            Executor::new(cfg, mode, run_id, table.as_mut(), state_rx.clone(), self.hub.clone(), cancel.clone(), hands);
+        let mut exec = Executor::new(
+            &exec_cfg,
+            mode,
+            run_id,
+            table.as_mut(),
+            state_rx.clone(),
+            self.hub.clone(),
+            cancel.clone(),
+            hands,
+        );
+        if let Some(shared) = &s1_live {
+            exec = exec.with_stage1(shared.clone());
+        }
         // A source that fails to open ends the run at once, not after a timeout.
         let exec_result = tokio::select! {
             r = exec.run() => r,
@@ -333,6 +370,15 @@ impl Station {
         let source_result = source_task.await;
         let _ = sample_loop.await;
         let live = tokio::task::spawn_blocking(move || engine.join()).await;
+        // Stage 1: the table-reported positions measured so far go with the
+        // recording (also when the run failed: nothing measured is lost).
+        if let Some(shared) = &s1_live {
+            let recorded = shared.lock().unwrap_or_else(|e| e.into_inner()).recorded.clone();
+            capture
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .set_extra(crate::stage1::SIDECAR_KEY, crate::stage1::positions_to_sidecar(&recorded));
+        }
         let meta = {
             let w = Arc::try_unwrap(capture).map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()));
             match w {
@@ -352,8 +398,8 @@ impl Station {
             tracing::warn!("IMU source ended with: {e}");
         }
         match live {
-            Ok(Ok(Ok(_pass1))) => {}
-            Ok(Ok(Err(e))) => return Err(RunError::Engine(e.to_string())),
+            Ok(Ok(Ok(()))) => {}
+            Ok(Ok(Err(e))) => return Err(RunError::Engine(e)),
             _ => return Err(RunError::Engine("the engine thread stopped unexpectedly".into())),
         }
         meta?;
@@ -362,6 +408,9 @@ impl Station {
         // computation `station replay` does, so both give the same numbers.
         self.hub.update_status(|s| s.state = State::Finishing);
         self.notifier.status(&format!("run {run_id}: final pass over the capture"));
+        if accel {
+            return self.finish_stage1(run_id, mode, &capture_path, table.as_ref().map(|t| t.ident()), &report).await;
+        }
         let mut result = {
             let cfg = cfg.clone();
             let path = capture_path.clone();
@@ -384,6 +433,140 @@ impl Station {
         let path = write_result(cfg, run_id, &result).map_err(RunError::Setup)?;
         Ok((result, path))
     }
+}
+
+impl Station {
+    /// Stage 1's final pass: stage 1 over the recorded capture (what
+    /// `station replay --stage accel` computes, so both give the same
+    /// numbers), stored for the unit.
+    async fn finish_stage1(
+        &self,
+        run_id: i64,
+        mode: RunMode,
+        capture: &Path,
+        table: Option<&str>,
+        report: &crate::path::executor::ExecReport,
+    ) -> Result<(CalibrationResult, PathBuf), RunError> {
+        let cfg = &self.cfg;
+        let (c, p) = (cfg.clone(), capture.to_path_buf());
+        let (_, mut result) = tokio::task::spawn_blocking(move || crate::stage1::cli::replay_accel(&c, &p))
+            .await
+            .map_err(|e| RunError::Engine(e.to_string()))?
+            .map_err(|e| RunError::Setup(format!("{e:#}")))?;
+        result.run.insert("mode".into(), mode.name().into());
+        if let Some(t) = table {
+            result.run.insert("table".into(), t.into());
+        }
+        result.run.insert("executor".into(), serde_json::to_value(report).unwrap_or_default());
+        let record = crate::stage1::store::save(&cfg.store.results_dir, &result, &crate::store::now_rfc3339())
+            .map_err(|e| RunError::Setup(e.to_string()))?;
+        let result = record.result;
+        let path = write_result(cfg, run_id, &result).map_err(RunError::Setup)?;
+        Ok((result, path))
+    }
+}
+
+/// What stage 1 needs before anything is started: the precise table, a
+/// valid `[stage1]` path on it, a usable serial number.
+fn stage1_preflight(cfg: &Config, serial: &str) -> Result<(), RunError> {
+    if cfg.table.kind == TableKind::None {
+        return Err(RunError::Setup(
+            "stage 1 needs the precise rate table as the attitude reference (table-reported angles), but \
+             table.kind = \"none\": an operator fixture is not supported for stage 1 in this build (its attitude \
+             is not known to the arcseconds stage 1 needs); set table.kind to the table (\"tcp\", \"serial\" or \"sim\")"
+                .into(),
+        ));
+    }
+    let issues = cfg.stage1.check_path(&cfg.table);
+    if !issues.is_empty() {
+        return Err(RunError::Setup(format!(
+            "the [stage1] positions cannot run on this table:\n{}",
+            issues.iter().map(|i| format!("  - {i}")).collect::<Vec<_>>().join("\n")
+        )));
+    }
+    crate::stage1::store::unit_dir(&cfg.store.results_dir, serial).map_err(|e| RunError::Setup(e.to_string()))?;
+    Ok(())
+}
+
+/// Data this long past a dwell's end is in before its verdict is given
+/// (covers the front-end's filter delay).
+const VERDICT_MARGIN_S: f64 = 1.0;
+
+/// Stage 1's engine thread: the stage-1 accumulator (stillness with the
+/// gyros off, the per-position averages) over the live samples; positions
+/// from the executor in, verdicts out.
+fn stage1_thread(
+    cfg: &Config,
+    mut rx: mpsc::Receiver<ToEngine>,
+    state_tx: watch::Sender<ImuState>,
+    processed: Arc<AtomicU64>,
+    shared: Stage1Shared,
+) -> Result<(), String> {
+    let mut acc = crate::stage1::Stage1Accumulator::live(cfg).map_err(|e| e.to_string())?;
+    let mut st = ImuState { connected: true, last_motion_t_s: -1.0, ..Default::default() };
+    let mut clock = ImuClock::default();
+    // The accumulator's (the recording's) time of run time 0: the first sample's clock.
+    let mut t_first_s: Option<f64> = None;
+    let mut judged = 0;
+    let take_pending = |acc: &mut crate::stage1::Stage1Accumulator, t_first_s: f64| -> Result<(), String> {
+        let mut sh = shared.lock().unwrap_or_else(|e| e.into_inner());
+        for mut p in std::mem::take(&mut sh.pending) {
+            p.t_start_s += t_first_s;
+            p.t_end_s += t_first_s;
+            acc.add_position(p.clone()).map_err(|e| e.to_string())?;
+            sh.recorded.push(p);
+        }
+        Ok(())
+    };
+    while let Some(msg) = rx.blocking_recv() {
+        match msg {
+            ToEngine::Samples(batch) => {
+                let Some(first) = batch.first() else { continue };
+                let t_first = *t_first_s.get_or_insert(first.t_us as f64 * 1e-6);
+                // Positions started since the last batch, before their data.
+                take_pending(&mut acc, t_first)?;
+                for s in &batch {
+                    acc.push(s);
+                    st.t_s = clock.push(s.t_us);
+                    for i in 0..3 {
+                        st.gyro_sum[i] += s.gyro_counts[i] as i64;
+                        st.accel_sum[i] += s.accel_counts[i] as i64;
+                    }
+                }
+                st.samples += batch.len() as u64;
+                st.still = acc.is_still();
+                if !st.still {
+                    st.last_motion_t_s = st.t_s;
+                }
+                processed.fetch_add(batch.len() as u64, Ordering::Relaxed);
+                let now = t_first + st.t_s;
+                let mut sh = None;
+                while judged < acc.positions().len() && acc.positions()[judged].t_end_s + VERDICT_MARGIN_S < now {
+                    let m = acc.measurement(judged);
+                    if let Some(why) = &m.disturbed {
+                        tracing::warn!(position = %m.label, "{why}");
+                    }
+                    sh.get_or_insert_with(|| shared.lock().unwrap_or_else(|e| e.into_inner()))
+                        .verdicts
+                        .insert(m.label.clone(), m.disturbed);
+                    judged += 1;
+                }
+            }
+            ToEngine::Link { connected } => {
+                if !connected && st.connected {
+                    st.outages += 1;
+                }
+                st.connected = connected;
+            }
+            ToEngine::LostSamples(n) => st.lost_samples = n,
+        }
+        state_tx.send_replace(st.clone());
+    }
+    // A position started just before the end is still recorded.
+    if let Some(t) = t_first_s {
+        take_pending(&mut acc, t)?;
+    }
+    Ok(())
 }
 
 /// The multi-pass engine over a capture: what `station replay` computes

@@ -29,8 +29,8 @@ impl OperatorHands for SimHands {
         let on_table = self.1;
         let r = match op {
             Op::Turn { deg, rate_deg_s, .. } if !on_table => self.0.operator_turn(*deg, *rate_deg_s),
-            Op::Reorient { up } if on_table => self.0.table_remount(up.vector()),
-            Op::Reorient { up } => self.0.operator_reorient(up.vector()),
+            Op::Reorient { up, .. } if on_table => self.0.table_remount(up.vector()),
+            Op::Reorient { up, .. } => self.0.operator_reorient(up.vector()),
             _ => return,
         };
         if let Err(e) = r {

@@ -6,10 +6,11 @@
 //! clock, so an accelerated simulator and a real unit run the same path.
 //! A dwell starts when the engine says the unit is still.
 
-use std::sync::Arc;
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, Vector3};
 use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
 
@@ -18,6 +19,30 @@ use station_drivers::table::{Axis, TableClient, TableError};
 use crate::config::Config;
 use crate::control::{Hub, Message, Progress, Prompt, RunMode};
 use crate::path::{compile, BodyAxis, Op, TurnAxis};
+use crate::stage1::Stage1Position;
+
+/// Stage 1 live: what the executor and the engine thread share. The
+/// executor starts each position's dwell (`pending`, in run time:
+/// [`ImuState::t_s`]); the engine thread adds it to its stage-1 accumulator
+/// before the dwell's data arrives, records it in the recording's time base
+/// (`recorded`: the capture sidecar's `stage1_positions`) and, once the
+/// dwell's data is in, gives the data's verdict (`verdicts`: `None` still
+/// and steady, `Some(why)` the unit moved).
+#[derive(Debug, Default)]
+pub struct Stage1Live {
+    pub pending: Vec<Stage1Position>,
+    pub recorded: Vec<Stage1Position>,
+    pub verdicts: BTreeMap<String, Option<String>>,
+}
+
+pub type Stage1Shared = Arc<Mutex<Stage1Live>>;
+
+/// A stage-1 position measured again, and why.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Remeasure {
+    pub position: String,
+    pub reason: String,
+}
 
 /// What the sample loop knows, published after every batch of samples.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -67,6 +92,8 @@ pub struct ExecReport {
     pub turns: Vec<TurnCheck>,
     pub dwell_restarts: u32,
     pub outages: u64,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub remeasured: Vec<Remeasure>,
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -102,6 +129,9 @@ pub struct Executor<'a> {
     last_progress: Option<tokio::time::Instant>,
     /// IMU time when the current op started.
     op_t0_s: f64,
+    /// Stage 1: the link to the engine thread, and each position's mount
+    /// `C_0` (for the attitude the table's read-back angles imply).
+    stage1: Option<(Stage1Shared, Vec<Matrix3<f64>>)>,
 }
 
 fn op_nominal_s(op: &Op) -> f64 {
@@ -144,7 +174,30 @@ impl<'a> Executor<'a> {
             report: ExecReport::default(),
             last_progress: None,
             op_t0_s: 0.0,
+            stage1: None,
         }
+    }
+
+    /// Run the path as stage 1 (`cfg.path` is `cfg.stage1.path()`): each
+    /// position is commanded, confirmed in position, read back, dwelt at and
+    /// judged from the data; a bad one is re-measured up to
+    /// `stage1.max_remeasure` times, then refused by name.
+    pub fn with_stage1(mut self, shared: Stage1Shared) -> Self {
+        let nominal = crate::stage1::nominal_attitudes(&self.cfg.stage1, &self.cfg.table);
+        // C_0 = (Rot(Up, outer) Rot(North, inner))^T C_nominal: the mount of
+        // each position, whatever re-mounts came before it.
+        let c0s = self
+            .cfg
+            .stage1
+            .positions
+            .iter()
+            .zip(nominal)
+            .map(|(p, c)| {
+                crate::stage1::table_attitude(&Matrix3::identity(), p.inner_deg, p.outer_deg).transpose() * c
+            })
+            .collect();
+        self.stage1 = Some((shared, c0s));
+        self
     }
 
     /// The path's nominal IMU duration, s.
@@ -160,17 +213,35 @@ impl<'a> Executor<'a> {
         }
         let ops = self.ops.clone();
         let mut result = Ok(());
-        for (i, op) in ops.iter().enumerate() {
+        let mut i = 0;
+        while i < ops.len() {
+            let op = &ops[i];
             self.op_index = i;
             self.op_t0_s = self.imu.borrow().t_s;
             if self.cancel.is_cancelled() {
                 result = Err(ExecError::Aborted);
                 break;
             }
-            if let Err(e) = self.run_op(op).await {
+            let r = match op {
+                // Stage 1: a position is its moves and the dwell after them, as one.
+                Op::MoveTo { .. } if self.stage1.is_some() => {
+                    let j = i + ops[i..].iter().take_while(|o| matches!(o, Op::MoveTo { .. })).count();
+                    match ops.get(j) {
+                        Some(Op::Dwell { seconds }) => {
+                            let moves = ops[i..j].to_vec();
+                            i = j;
+                            self.stage1_position(&moves, *seconds).await
+                        }
+                        _ => self.run_op(op).await,
+                    }
+                }
+                _ => self.run_op(op).await,
+            };
+            if let Err(e) = r {
                 result = Err(e);
                 break;
             }
+            i += 1;
         }
         if let Some(t) = self.table.as_deref_mut() {
             t.shutdown().await;
@@ -210,7 +281,7 @@ impl<'a> Executor<'a> {
                 self.operator_turn(*deg, *rate_deg_s).await
             }
             Op::Turn { axis, deg, rate_deg_s } => self.table_turn(*axis, *deg, *rate_deg_s).await,
-            Op::Reorient { up } => self.reorient(*up).await,
+            Op::Reorient { up, .. } => self.reorient(*up).await,
         }
     }
 
@@ -366,6 +437,127 @@ impl<'a> Executor<'a> {
                 self.step + 1
             )));
             asked = missing;
+        }
+    }
+
+    /// Stage 1: one position, re-measured while it is bad (up to
+    /// `stage1.max_remeasure` times), then refused with the reason.
+    async fn stage1_position(&mut self, moves: &[Op], dwell_s: f64) -> Result<(), ExecError> {
+        let label0 = format!("P{:02}", self.step + 1);
+        let max = self.cfg.stage1.max_remeasure;
+        let mut why = String::new();
+        for attempt in 0..=max {
+            let label = if attempt == 0 { label0.clone() } else { format!("{label0}r{attempt}") };
+            if attempt > 0 {
+                tracing::warn!(position = %label0, attempt, "{why}: re-measuring the position");
+                self.hub.publish(Message::error(format!(
+                    "position {label0}: {why}; re-commanding and measuring it again ({attempt} of {max})"
+                )));
+                self.report.remeasured.push(Remeasure { position: label0.clone(), reason: why.clone() });
+                // A faulted axis is reset and set up again (the client stopped the table).
+                let axes = self.table_axes();
+                if let Some(t) = self.table.as_deref_mut() {
+                    t.prepare(axes).await?;
+                }
+            }
+            match self.stage1_attempt(moves, dwell_s, &label).await {
+                Ok(None) => return Ok(()),
+                Ok(Some(w)) => why = w,
+                // The table refused, faulted or stalled: worth another try; a lost link is not.
+                Err(ExecError::Table(e)) if !e.is_link_error() && !matches!(e, TableError::Aborted { .. }) => {
+                    why = e.to_string()
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        if let Some(t) = self.table.as_deref_mut() {
+            t.safe_stop().await;
+        }
+        Err(ExecError::Motion {
+            step: self.step + 1,
+            reason: format!(
+                "stage-1 position {label0} ({}) is still bad after {max} re-measurement(s) (stage1.max_remeasure): {why}; \
+                 check that the unit is bolted down and nothing touches the table, clear any table fault, then run stage 1 again \
+                 (the raw capture of the positions measured so far is kept)",
+                self.step_name
+            ),
+        })
+    }
+
+    /// Command the position, confirm it, read it back, dwell; `Some(why)`
+    /// when the table or the data says the measurement is bad.
+    async fn stage1_attempt(&mut self, moves: &[Op], dwell_s: f64, label: &str) -> Result<Option<String>, ExecError> {
+        for op in moves {
+            self.run_op(op).await?;
+        }
+        let two_axes = self.cfg.table.axes >= 2;
+        let (shared, c0, spec) = match (&self.stage1, self.cfg.stage1.positions.get(self.step)) {
+            (Some((sh, c0s)), Some(spec)) if self.step < c0s.len() => (sh.clone(), c0s[self.step], spec.clone()),
+            _ => {
+                return Err(ExecError::Motion {
+                    step: self.step + 1,
+                    reason: "the path is not the [stage1] positions".into(),
+                })
+            }
+        };
+        // The table-reported attitude: the angles read back once in position.
+        let Some(t) = self.table.as_deref_mut() else {
+            return Err(ExecError::NoTable("stage 1 (table-reported attitudes)".into()));
+        };
+        let inner = if two_axes { Some(t.position_deg(Axis::Inner).await?) } else { None };
+        let outer = t.position_deg(Axis::Outer).await?;
+        for (ax, read, asked) in [(Axis::Inner, inner, spec.inner_deg), (Axis::Outer, Some(outer), spec.outer_deg)] {
+            if let Some(r) = read {
+                let off = station_drivers::table::client::short_delta(asked, r);
+                if off.abs() > 0.01 {
+                    return Ok(Some(format!(
+                        "the rate table reports axis {ax} at {r:.4} deg, {off:+.4} deg from the commanded {asked} deg"
+                    )));
+                }
+            }
+        }
+        let c = crate::stage1::table_attitude(&c0, inner.unwrap_or(spec.inner_deg), outer);
+        self.activity = format!("{label}: dwell {dwell_s:.0} s (waiting for still)");
+        self.publish_progress(true);
+        self.wait_still().await?;
+        let t0 = self.imu.borrow().t_s;
+        let rows = [0, 1, 2].map(|r| [0, 1, 2].map(|k| c[(r, k)]));
+        let pos = Stage1Position {
+            label: label.to_string(),
+            t_start_s: t0,
+            t_end_s: t0 + dwell_s,
+            c_b_n: rows,
+            inner_deg: inner,
+            outer_deg: Some(outer),
+        };
+        shared.lock().unwrap_or_else(|e| e.into_inner()).pending.push(pos);
+        self.activity = format!("{label}: dwell {dwell_s:.0} s");
+        self.publish_progress(true);
+        match self.wait_imu_time(dwell_s).await {
+            Ok(()) => {}
+            Err(ExecError::Imu(why)) if !why.starts_with("no IMU") => return Ok(Some(why)),
+            Err(e) => return Err(e),
+        }
+        // The table held still and in position all along?
+        if let Some(t) = self.table.as_deref_mut() {
+            let axes: &[Axis] = if two_axes { &[Axis::Inner, Axis::Outer] } else { &[Axis::Outer] };
+            for &ax in axes {
+                let st = t.status(ax).await?;
+                if st.fault {
+                    t.safe_stop().await;
+                    return Ok(Some(format!("rate table axis {ax} latched a fault during the dwell")));
+                }
+                if !st.in_position {
+                    return Ok(Some(format!("rate table axis {ax} left its position during the dwell")));
+                }
+            }
+        }
+        // The data's verdict, once the engine has the whole dwell.
+        loop {
+            if let Some(v) = shared.lock().unwrap_or_else(|e| e.into_inner()).verdicts.get(label) {
+                return Ok(v.clone());
+            }
+            self.next_state().await?;
         }
     }
 

@@ -6,15 +6,16 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use station_drivers::imu::capture::{CaptureInterface, CaptureMeta, CaptureWriter, SerialCaptureReader, UnitInfo};
-use station_drivers::imu::frame::encode_sample;
+use station_drivers::imu::capture::{CaptureMeta, SerialCaptureReader};
 use station_drivers::imu::Sample;
+use tokio_util::sync::CancellationToken;
 
 use super::store::{self, Stage1Record};
-use super::{Stage1Outcome, Stage1Position};
-use crate::config::{Config, InterfaceKind, TableKind};
-use crate::result::{CalibrationResult, Misalignment};
-use crate::store::{NewRun, RunStatus, Store};
+use super::{PositionReport, Stage1Outcome};
+use crate::config::Config;
+use crate::control::{Hub, Stage};
+use crate::daemon::{JobSpec, Station};
+use crate::result::{AccelStage1Result, CalibrationResult, Misalignment, UnitIdent};
 
 /// A stage-1 run's products.
 #[derive(Debug)]
@@ -24,7 +25,6 @@ pub struct AccelRun {
     pub result: CalibrationResult,
     pub result_path: PathBuf,
     pub record: Stage1Record,
-    pub outcome: Stage1Outcome,
 }
 
 /// The samples of a serial capture; a read error ends the stream and is
@@ -78,46 +78,56 @@ pub fn replay_accel(cfg: &Config, capture: &Path) -> anyhow::Result<(Stage1Outco
     Ok((outcome, result))
 }
 
-/// `station run --stage accel`: the stage-1 path end to end, the
-/// parameters stored for the unit. On the simulated station (interface and
-/// table `sim`) the path runs offline at full speed on the simulated table
-/// (rigid mount, gyros off, the unit's stage-1 errors present) and is
-/// recorded like a live run: a raw capture whose sidecar carries the
-/// table-reported positions, then stage 1 over that capture, so that
-/// `station replay --stage accel` on it gives the same numbers.
+/// `station run --stage accel` as a library call (no terminal, no
+/// prompts answered but by the simulator's auto-confirm): the live stage-1
+/// run through the station ([`Station::run_job`]), the same code path as
+/// `station run --stage accel` and `station ctl start --stage accel`.
+/// Each position is commanded on the table, confirmed in position, read
+/// back and dwelt at; a bad one is re-measured. The recording's sidecar
+/// carries the table-reported positions, and stage 1 over that recording
+/// (what `station replay --stage accel` does) gives the stored numbers.
 pub fn run_accel(cfg: &Config, serial: &str, quiet: bool) -> anyhow::Result<AccelRun> {
-    if cfg.interface.kind != InterfaceKind::Sim || cfg.table.kind != TableKind::Sim {
-        anyhow::bail!(
-            "stage 1 on a real rate table is not wired into `station run` in this build (only the simulated station: interface.kind = \"sim\", table.kind = \"sim\"); record the multi-position test with the table's attitudes in the sidecar key `{}` and use `station replay --stage accel`",
-            super::SIDECAR_KEY
-        );
-    }
     store::unit_dir(&cfg.store.results_dir, serial)?;
-    let mut ucfg = cfg.clone();
-    ucfg.imu.serial_number = serial.to_string();
-    let scfg = sim_stage1_config(&ucfg);
-    let issues = scfg.check();
-    if !issues.is_empty() {
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    let rr = rt.block_on(async {
+        let (hub, _commands) = Hub::new();
+        let station = Station::open(cfg.clone(), hub)?;
+        let spec = JobSpec {
+            stage: Stage::Accel,
+            mode: None,
+            unit: UnitIdent { model: cfg.imu.model.clone(), serial_number: serial.to_string() },
+        };
+        anyhow::Ok(station.run_job(spec, CancellationToken::new(), CancellationToken::new()).await)
+    })?;
+    let capture = PathBuf::from(rr.capture_path.clone().unwrap_or_default());
+    if rr.status != "completed" {
         anyhow::bail!(
-            "the stage-1 run's config is invalid:\n{}",
-            issues.iter().map(|i| format!("  - {i}")).collect::<Vec<_>>().join("\n")
+            "stage 1 (run {}) {}: {}{}",
+            rr.run,
+            rr.status,
+            rr.reason.as_deref().unwrap_or("-"),
+            rr.capture_path.as_deref().map(|p| format!(" (the raw capture {p} is kept)")).unwrap_or_default()
         );
     }
-    let db = Store::open(&cfg.store.database)?;
-    let run_id = db.begin(&NewRun {
-        model: cfg.imu.model.clone(),
-        serial_number: serial.to_string(),
-        stage: "accel".into(),
-        mode: "table".into(),
-        config_toml: scfg.to_toml(),
-        config_digest: scfg.digest(),
-        capture_path: None,
-    })?;
-    let r = run_accel_inner(&scfg, &db, run_id, quiet);
-    if let Err(e) = &r {
-        let _ = db.finish(run_id, &RunStatus::Failed(format!("{e:#}")), None, None);
+    let result = *rr.result.context("the completed stage-1 run returned no result")?;
+    let record = stored_record(cfg, &result)?;
+    if !quiet {
+        print!("{}", result_text(&result));
     }
-    r
+    Ok(AccelRun {
+        run_id: rr.run,
+        capture,
+        result_path: PathBuf::from(rr.result_path.unwrap_or_default()),
+        result,
+        record,
+    })
+}
+
+/// The stage-1 record a run's result was stored as (`run.stage1_record`).
+pub fn stored_record(cfg: &Config, result: &CalibrationResult) -> anyhow::Result<Stage1Record> {
+    let id = result.run.get("stage1_record").and_then(|r| r["id"].as_str()).context("the result names no stored stage-1 record")?;
+    let path = store::unit_dir(&cfg.store.results_dir, &result.imu.serial_number)?.join(format!("{id}.json"));
+    Ok(store::load(&path)?)
 }
 
 /// The config of a stage-1 run on the simulated station: the `[stage1]`
@@ -130,123 +140,48 @@ pub fn sim_stage1_config(cfg: &Config) -> Config {
     c
 }
 
-fn run_accel_inner(scfg: &Config, db: &Store, run_id: i64, quiet: bool) -> anyhow::Result<AccelRun> {
-    let serial = scfg.imu.serial_number.clone();
-    std::fs::create_dir_all(&scfg.capture.dir)
-        .with_context(|| format!("capture.dir {}", scfg.capture.dir.display()))?;
-    let stamp: String = crate::store::now_rfc3339().chars().filter(|c| c.is_ascii_alphanumeric()).collect();
-    let capture = scfg.capture.dir.join(format!("{serial}-run{run_id}-accel-{}.bin", &stamp[..15.min(stamp.len())]));
-    db.set_capture(run_id, &capture)?;
-    let (_, dwells, steps, _) = crate::simrun::lay_out(scfg)?;
-    let positions = super::positions_from_dwells(&dwells);
-    // A latched table fault (sim.faults.table_fault_on_move = N) stops the
-    // table halfway through its N-th move: the run ends there.
-    let fault = table_fault(scfg, &steps);
-    let mut meta = CaptureMeta::new(
-        UnitInfo { model: scfg.imu.model.clone(), serial_number: serial.clone() },
-        scfg.digest(),
-        CaptureInterface::Sim {
-            description: format!("simulated station, stage 1 (rigid mount, gyros off), seed {}", scfg.sim.seed),
-        },
-    );
-    meta.extra.insert("run".into(), run_id.into());
-    meta.extra.insert("stage".into(), "accel".into());
-    meta.extra.insert("path".into(), scfg.path.name.clone().into());
-    meta.extra.insert("simulated".into(), true.into());
-    meta.extra.insert("sim_seed".into(), scfg.sim.seed.into());
-    let mut writer = CaptureWriter::create(&capture, meta)?;
-    let mut buf = Vec::with_capacity(64 * 1024);
-    let mut err = None;
-    let stop_t_s = fault.as_ref().map(|f| f.1);
-    let t_end_us = stop_t_s.map(|t| (t * 1e6) as u64);
-    let mut t_us = 0u64;
-    let mut last: Option<u32> = None;
-    let sim = crate::simrun::simulate(scfg, &mut |s| {
-        if let Some(l) = last {
-            t_us += s.t_us.wrapping_sub(l) as u64;
-        }
-        last = Some(s.t_us);
-        if t_end_us.is_some_and(|e| t_us > e) {
-            return;
-        }
-        buf.extend_from_slice(&encode_sample(s));
-        if buf.len() >= 60 * 1024 {
-            if err.is_none() {
-                err = writer.write(&buf).err();
-            }
-            buf.clear();
-        }
-    })?;
-    if let Some(e) = err {
-        return Err(e.into());
-    }
-    writer.write(&buf)?;
-    let recorded: Vec<Stage1Position> = match stop_t_s {
-        Some(t) => positions.iter().filter(|p| p.t_end_s <= t).cloned().collect(),
-        None => positions.clone(),
-    };
-    writer.set_extra(super::SIDECAR_KEY, super::positions_to_sidecar(&recorded));
-    writer.set_extra("table", format!("simulated table {}", scfg.sim.table.serial).into());
-    writer.finish()?;
-    if let Some((why, _)) = fault {
-        anyhow::bail!("{why}; stage 1 stopped with {} of {} positions measured (the raw capture {} is kept); clear the table fault and run stage 1 again", recorded.len(), positions.len(), capture.display());
-    }
-    let (outcome, mut result) = replay_accel(scfg, &capture)?;
-    result.run.insert("mode".into(), "table".into());
-    result.run.insert("sim_samples".into(), sim.samples.into());
-    let results_dir = &scfg.store.results_dir;
-    std::fs::create_dir_all(results_dir).with_context(|| format!("store.results_dir {}", results_dir.display()))?;
-    let record = store::save(results_dir, &result, &crate::store::now_rfc3339())?;
-    result = record.result.clone();
-    let result_path = results_dir.join(format!("{serial}-run{run_id}.json"));
-    std::fs::write(&result_path, result.to_json_pretty())
-        .with_context(|| format!("writing {}", result_path.display()))?;
-    db.finish(run_id, &RunStatus::Completed, Some(&result.to_json_pretty()), Some(&result_path))?;
-    if !quiet {
-        print!("{}", outcome_text(&outcome));
-    }
-    Ok(AccelRun { run_id, capture, result, result_path, record, outcome })
-}
-
-/// Where the simulated table's latched fault ends the run: the reason and
-/// the IMU time (the start of the step whose move faults).
-fn table_fault(cfg: &Config, steps: &[station_drivers::sim::StepMark]) -> Option<(String, f64)> {
-    let n = cfg.sim.faults.table_fault_on_move? as usize;
-    let ops = crate::path::compile(&cfg.path, &cfg.table);
-    let mut moves = 0;
-    let mut step = None;
-    for op in &ops {
-        match op {
-            crate::path::Op::StepStart { index, .. } => step = Some(*index),
-            crate::path::Op::MoveTo { .. } | crate::path::Op::Turn { .. } => {
-                moves += 1;
-                if moves == n {
-                    let i = step?;
-                    let t = steps.iter().find(|s| s.index == i)?.t_s;
-                    return Some((
-                        format!(
-                            "the rate table latched a fault (simulated: sim.faults.table_fault_on_move = {n}) moving to position P{:02}",
-                            i + 1
-                        ),
-                        t,
-                    ));
-                }
-            }
-            _ => {}
-        }
-    }
-    None
-}
-
 /// The parameters with 1-sigma and the per-position residuals.
-#[allow(clippy::needless_range_loop)] // k indexes several parallel arrays
 pub fn outcome_text(o: &Stage1Outcome) -> String {
+    text(&o.result, o.used, o.gravity_m_s2, o.table_sigma_arcsec, &o.positions)
+}
+
+/// The same text from a stage-1 result file (its `run` map has the positions).
+pub fn result_text(r: &CalibrationResult) -> String {
+    #[derive(serde::Deserialize)]
+    struct Pos {
+        label: String,
+        residual_m_s2: [f64; 3],
+        standardized_residual: f64,
+        used: bool,
+        #[serde(default)]
+        reason: Option<String>,
+    }
+    let Some(a) = &r.accel_stage1 else { return String::new() };
+    let f = |k: &str| r.run.get(k).and_then(|v| v.as_f64()).unwrap_or(f64::NAN);
+    let positions: Vec<PositionReport> = r
+        .run
+        .get("positions")
+        .and_then(|v| serde_json::from_value::<Vec<Pos>>(v.clone()).ok())
+        .unwrap_or_default()
+        .into_iter()
+        .map(|p| PositionReport {
+            label: p.label,
+            residual_m_s2: p.residual_m_s2,
+            standardized_residual: p.standardized_residual,
+            used: p.used,
+            reason: p.reason,
+        })
+        .collect();
+    let used = r.run.get("positions_used").and_then(|v| v.as_u64()).unwrap_or(0) as usize;
+    text(a, used, f("gravity_m_s2"), f("table_sigma_arcsec"), &positions)
+}
+
+#[allow(clippy::needless_range_loop)] // k indexes several parallel arrays
+fn text(r: &AccelStage1Result, used: usize, g: f64, table_sigma_arcsec: f64, positions: &[PositionReport]) -> String {
     let mut s = String::new();
-    let r = &o.result;
     let _ = writeln!(
         s,
-        "stage 1: {} positions used, g = {:.6} m/s^2, table attitude error seen {:.2} arcsec",
-        o.used, o.gravity_m_s2, o.table_sigma_arcsec
+        "stage 1: {used} positions used, g = {g:.6} m/s^2, table attitude error seen {table_sigma_arcsec:.2} arcsec"
     );
     let _ = writeln!(s, "{:<22} {:>14} {:>12}  unit", "parameter", "estimate", "1-sigma");
     let ax = ["x", "y", "z"];
@@ -281,7 +216,7 @@ pub fn outcome_text(o: &Stage1Outcome) -> String {
     let _ =
         writeln!(s, "{:<6} {:>11} {:>11} {:>11} {:>7}  residual (ug), |standardized|", "pos", "x", "y", "z", "z-max");
     let ug = 1e6 / 9.80665;
-    for p in &o.positions {
+    for p in positions {
         let res = p.residual_m_s2;
         let _ = writeln!(
             s,
@@ -335,17 +270,6 @@ pub fn replay_cmd(cfg: &Config, capture: &Path, out: &Path, quiet: bool) -> anyh
         println!("result written to {}", out.display());
         println!("(not stored for stage 2: `station run --stage accel` stores what it measures)");
     }
-    Ok(std::process::ExitCode::SUCCESS)
-}
-
-/// `station run --stage accel [--serial SN]`.
-pub fn run_cmd(cfg: &Config, serial: Option<&str>) -> anyhow::Result<std::process::ExitCode> {
-    let serial = serial.unwrap_or(&cfg.imu.serial_number);
-    let run = run_accel(cfg, serial, false)?;
-    println!("run {}: completed", run.run_id);
-    println!("stage-1 parameters stored for {serial}: {}", run.record.describe());
-    println!("result file: {}", run.result_path.display());
-    println!("raw capture: {}", run.capture.display());
     Ok(std::process::ExitCode::SUCCESS)
 }
 

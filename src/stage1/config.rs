@@ -43,6 +43,10 @@ pub struct Stage1Config {
     /// A dwell whose 1-s means scatter more than this many times the data
     /// sheet's VRW predicts was disturbed (the unit moved in its fixture).
     pub max_scatter_ratio: f64,
+    /// A live run re-commands and re-measures a bad position (the unit moved
+    /// in the dwell, the table faulted or is out of position) up to this many
+    /// times before it refuses stage 1 with the position named.
+    pub max_remeasure: u32,
 }
 
 impl Default for Stage1Config {
@@ -56,6 +60,7 @@ impl Default for Stage1Config {
             min_still_fraction: 0.8,
             still_accel_change_m_s2: 0.002,
             max_scatter_ratio: 3.0,
+            max_remeasure: 2,
         }
     }
 }
@@ -99,6 +104,7 @@ impl Stage1Config {
         c.range("min_still_fraction", self.min_still_fraction, 0.1, 1.0, "(fraction)");
         c.range("still_accel_change_m_s2", self.still_accel_change_m_s2, 1e-4, 1.0, "m/s^2");
         c.range("max_scatter_ratio", self.max_scatter_ratio, 1.2, 100.0, "(ratio)");
+        c.range("max_remeasure", self.max_remeasure as f64, 0.0, 10.0, "(re-measurements per position)");
     }
 
     /// The stage-1 path as a table path: one step per position (re-mount if

@@ -140,6 +140,19 @@ pub fn nominal_attitudes(s1: &Stage1Config, table: &TableConfig) -> Vec<Matrix3<
         .collect()
 }
 
+fn check_position(p: &Stage1Position) -> Result<(), Stage1Error> {
+    let c = p.c_b_n();
+    let ortho = (c * c.transpose() - Matrix3::identity()).norm();
+    let ordered = p.t_end_s > p.t_start_s;
+    if !ordered || !ortho.is_finite() || ortho > 1e-6 {
+        return Err(Stage1Error::Position {
+            label: p.label.clone(),
+            reason: "the recorded position is malformed (end before start, or an attitude that is not a rotation): re-record stage 1".into(),
+        });
+    }
+    Ok(())
+}
+
 #[derive(Debug, Clone, Default)]
 struct PosAcc {
     dv: Vector3<f64>,
@@ -172,18 +185,38 @@ impl Stage1Accumulator {
         if positions.is_empty() {
             return Err(Stage1Error::NoPositions);
         }
-        for p in &positions {
-            let c = p.c_b_n();
-            let ortho = (c * c.transpose() - Matrix3::identity()).norm();
-            let ordered = p.t_end_s > p.t_start_s;
-            if !ordered || !ortho.is_finite() || ortho > 1e-6 {
-                return Err(Stage1Error::Position {
-                    label: p.label.clone(),
-                    reason: "the recorded position is malformed (end before start, or an attitude that is not a rotation): re-record stage 1".into(),
-                });
-            }
-        }
+        positions.iter().try_for_each(check_position)?;
         positions.sort_by(|a, b| a.t_start_s.total_cmp(&b.t_start_s));
+        Self::with_positions(cfg, positions)
+    }
+
+    /// A live accumulator: the positions come one by one as the executor
+    /// measures them ([`Self::add_position`]), before their data arrives.
+    pub fn live(cfg: &Config) -> Result<Self, Stage1Error> {
+        Self::with_positions(cfg, Vec::new())
+    }
+
+    /// Add the next position (live); returns its index for [`Self::measurement`].
+    /// Positions come in time order.
+    pub fn add_position(&mut self, p: Stage1Position) -> Result<usize, Stage1Error> {
+        check_position(&p)?;
+        if self.positions.last().is_some_and(|l| l.t_start_s > p.t_start_s) {
+            return Err(Stage1Error::Position {
+                label: p.label,
+                reason: "positions must be added in time order".into(),
+            });
+        }
+        self.positions.push(p);
+        self.acc.push(PosAcc::default());
+        Ok(self.positions.len() - 1)
+    }
+
+    /// The positions so far.
+    pub fn positions(&self) -> &[Stage1Position] {
+        &self.positions
+    }
+
+    fn with_positions(cfg: &Config, positions: Vec<Stage1Position>) -> Result<Self, Stage1Error> {
         let mut fcfg = cfg.clone();
         fcfg.filter.still_accel_change_m_s2 = cfg.stage1.still_accel_change_m_s2;
         // Stage 1 wants the raw accelerometer: no stage-1 compensation here.

@@ -273,6 +273,16 @@ pub struct SimFaultConfig {
     /// The simulated table's N-th move stops short and never reaches position.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub table_stall_on_move: Option<u32>,
+    /// Live server only: the table top is knocked after the N-th position
+    /// demand (1-based): starting 8 s (IMU time) after that axis is in
+    /// position it rocks by 200 arcsec at 0.5 Hz for 20 s, so the unit moves
+    /// during the dwell there.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub knock_on_move: Option<u32>,
+    /// ... and after each following demand, this many demands in all
+    /// (absent: 1; a large number keeps knocking: a persistent disturbance).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub knock_moves: Option<u32>,
 }
 
 impl SimConfig {
@@ -329,6 +339,8 @@ impl SimConfig {
         for (key, n) in [
             ("faults.table_fault_on_move", f.table_fault_on_move),
             ("faults.table_stall_on_move", f.table_stall_on_move),
+            ("faults.knock_on_move", f.knock_on_move),
+            ("faults.knock_moves", f.knock_moves),
         ] {
             if n == Some(0) {
                 c.fail(key, "moves are counted from 1".into());

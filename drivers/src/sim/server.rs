@@ -25,10 +25,11 @@ use std::time::{Duration, Instant};
 use super::config::SimConfig;
 use super::faults::{FaultInjector, InjectedFaults};
 use super::geometry::TableGeometry;
-use super::imu::{ImuNominal, SimImu};
+use super::imu::{ImuNominal, Motion, Pose, SimImu};
 use super::table::SimTable;
 use super::timeline::OperatorTimelineBuilder;
-use super::world::Site;
+use super::world::{exp_so3, Site, ARCSEC_RAD};
+use nalgebra::Vector3;
 use crate::imu::frame::encode_sample;
 
 #[derive(Debug, thiserror::Error)]
@@ -73,9 +74,79 @@ struct World {
     imu: SimImu,
     mover: Mover,
     faults: FaultInjector,
+    knock: Knock,
     sent_samples: u64,
     unread_samples: u64,
     lost_while_gone: u64,
+}
+
+/// The injected knock (`sim.faults.knock_on_move`): which position demands
+/// are followed by one, and the knocks in time.
+#[derive(Debug, Default)]
+struct Knock {
+    first: Option<u32>,
+    count: u32,
+    demands: u32,
+    /// The axis (0 inner, 1 outer) whose in-position starts the next knock.
+    armed: Option<usize>,
+    /// Start times (IMU s) of the knocks.
+    starts: Vec<f64>,
+}
+
+/// A knock starts this long after the table is in position ...
+const KNOCK_DELAY_S: f64 = 8.0;
+/// ... and rocks the table top for this long ...
+const KNOCK_S: f64 = 20.0;
+/// ... by this much (peak, about East) at this frequency.
+const KNOCK_ARCSEC: f64 = 200.0;
+const KNOCK_HZ: f64 = 0.5;
+
+impl Knock {
+    fn new(f: &super::config::SimFaultConfig) -> Self {
+        Self { first: f.knock_on_move, count: f.knock_moves.unwrap_or(1), ..Default::default() }
+    }
+
+    /// A position demand for axis `i` was accepted.
+    fn on_demand(&mut self, i: usize) {
+        self.demands += 1;
+        if let Some(n) = self.first {
+            if self.demands >= n && self.demands - n < self.count {
+                self.armed = Some(i);
+            }
+        }
+    }
+
+    /// After a batch: a knock is due once the armed axis is in position.
+    fn update(&mut self, table: &SimTable, t_s: f64) {
+        if let Some(i) = self.armed {
+            if table.status_bits(i) & 0b110 == 0b110 {
+                self.armed = None;
+                self.starts.push(t_s + KNOCK_DELAY_S);
+            }
+        }
+        self.starts.retain(|&t0| t0 + KNOCK_S > t_s - 1.0);
+    }
+}
+
+/// The table's motion with the knocks on top (a rocking of the table top).
+struct Knocked<'a> {
+    table: &'a SimTable,
+    starts: &'a [f64],
+}
+
+impl Motion for Knocked<'_> {
+    fn pose(&self, t_s: f64) -> Pose {
+        let mut p = self.table.pose(t_s);
+        for &t0 in self.starts {
+            let dt = t_s - t0;
+            if dt > 0.0 && dt < KNOCK_S {
+                let env = (std::f64::consts::PI * dt / KNOCK_S).sin().powi(2);
+                let theta = KNOCK_ARCSEC * ARCSEC_RAD * env * (std::f64::consts::TAU * KNOCK_HZ * dt).sin();
+                p.c_m_n = exp_so3(&Vector3::new(theta, 0.0, 0.0)) * p.c_m_n;
+            }
+        }
+        p
+    }
 }
 
 impl World {
@@ -230,8 +301,16 @@ impl SimServer {
             Mover::Table(Box::new(SimTable::new(cfg.geometry.clone(), &cfg.sim)))
         };
         let faults = FaultInjector::new(&cfg.sim.faults, cfg.nominal.sample_rate_hz, cfg.sim.seed);
-        let world =
-            Arc::new(Mutex::new(World { imu, mover, faults, sent_samples: 0, unread_samples: 0, lost_while_gone: 0 }));
+        let knock = Knock::new(&cfg.sim.faults);
+        let world = Arc::new(Mutex::new(World {
+            imu,
+            mover,
+            faults,
+            knock,
+            sent_samples: 0,
+            unread_samples: 0,
+            lost_while_gone: 0,
+        }));
         let stop = Arc::new(AtomicBool::new(false));
         let mut threads = Vec::new();
 
@@ -306,8 +385,10 @@ impl SimServer {
 
     /// The table in-process: one command line, one reply line.
     pub fn table_command(&self, line: &str) -> Result<String, ServeError> {
-        let mut w = lock(&self.world);
-        w.table().map(|t| t.handle_line(line)).ok_or(ServeError::NoTable("commands"))
+        if lock(&self.world).table().is_none() {
+            return Err(ServeError::NoTable("commands"));
+        }
+        Ok(reply_to(&self.world, line.as_bytes()))
     }
 
     /// Operator mode: turn the unit by hand about the vertical, starting
@@ -439,10 +520,11 @@ fn imu_loop(
         let faults_before = lock(&world).faults.counts;
         {
             let mut guard = lock(&world);
-            let World { imu, mover, faults, sent_samples, lost_while_gone, .. } = &mut *guard;
+            let World { imu, mover, faults, knock, sent_samples, lost_while_gone, .. } = &mut *guard;
             for _ in 0..n {
                 let s = match mover {
-                    Mover::Table(t) => imu.step(t.as_ref()),
+                    Mover::Table(t) if knock.starts.is_empty() => imu.step(t.as_ref()),
+                    Mover::Table(t) => imu.step(&Knocked { table: t.as_ref(), starts: &knock.starts }),
                     Mover::Operator(o) => imu.step(o.as_ref()),
                 };
                 if faults.drop_sample() {
@@ -459,6 +541,7 @@ fn imu_loop(
             let t = imu.time_s();
             if let Mover::Table(table) = mover {
                 table.set_time(t);
+                knock.update(table, t);
             }
         }
         if let Some(m) = &dev {
@@ -525,10 +608,23 @@ fn reply_to(world: &Mutex<World>, raw: &[u8]) -> String {
     }
     let line = String::from_utf8_lossy(raw);
     let mut w = lock(world);
-    match w.table() {
+    let reply = match w.table() {
         Some(t) => t.handle_line(&line),
-        None => "ERR 16 no table".into(),
+        None => return "ERR 16 no table".into(),
+    };
+    // Count accepted position demands for the injected knock.
+    if reply.starts_with("OK") {
+        if let Some((word, args)) = line.trim().split_once(char::is_whitespace) {
+            if word.eq_ignore_ascii_case(":DEM:POS") {
+                match args.trim().split(',').next().map(str::trim) {
+                    Some("1") => w.knock.on_demand(0),
+                    Some("2") => w.knock.on_demand(1),
+                    _ => {}
+                }
+            }
+        }
     }
+    reply
 }
 
 fn serve_conn(stream: TcpStream, world: Arc<Mutex<World>>, stop: Arc<AtomicBool>) {
