@@ -476,10 +476,15 @@ impl<'a> Executor<'a> {
         Err(ExecError::Motion {
             step: self.step + 1,
             reason: format!(
-                "stage-1 position {label0} ({}) is still bad after {max} re-measurement(s) (stage1.max_remeasure): {why}; \
+                "stage-1 position {label0}{} is still bad after {max} re-measurement(s) (stage1.max_remeasure): {why}; \
                  check that the unit is bolted down and nothing touches the table, clear any table fault, then run stage 1 again \
                  (the raw capture of the positions measured so far is kept)",
-                self.step_name
+                self.cfg
+                    .stage1
+                    .positions
+                    .get(self.step)
+                    .map(|p| format!(" (inner {} deg, outer {} deg)", p.inner_deg, p.outer_deg))
+                    .unwrap_or_default()
             ),
         })
     }

@@ -275,7 +275,7 @@ pub struct SimFaultConfig {
     pub table_stall_on_move: Option<u32>,
     /// Live server only: the table top is knocked after the N-th position
     /// demand (1-based): starting 8 s (IMU time) after that axis is in
-    /// position it rocks by 200 arcsec at 0.5 Hz for 20 s, so the unit moves
+    /// position it rocks by 200 arcsec at 0.5 Hz for 30 s, so the unit moves
     /// during the dwell there.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub knock_on_move: Option<u32>,

@@ -96,7 +96,7 @@ struct Knock {
 /// A knock starts this long after the table is in position ...
 const KNOCK_DELAY_S: f64 = 8.0;
 /// ... and rocks the table top for this long ...
-const KNOCK_S: f64 = 20.0;
+const KNOCK_S: f64 = 30.0;
 /// ... by this much (peak, about East) at this frequency.
 const KNOCK_ARCSEC: f64 = 200.0;
 const KNOCK_HZ: f64 = 0.5;
