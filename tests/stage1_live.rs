@@ -1,0 +1,162 @@
+//! Stage 1 live, through the station's own machinery (`Station::run_job`,
+//! the path executor, the ICD section 6 table client talking to the
+//! simulated table on loopback TCP, the IMU read from the simulator's pty,
+//! the raw capture): each position commanded, confirmed in position, read
+//! back, dwelt at and judged from the data; a disturbed dwell re-measured;
+//! a persistent disturbance refused with the position named.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use station::config::Config;
+use station::control::{Hub, Message, RunResult, Stage};
+use station::daemon::{JobSpec, Station};
+use station::result::{AccelStage1Result, CalibrationResult, UnitIdent};
+use station::stage1::{self, store};
+use station_drivers::imu::capture::CaptureMeta;
+use tokio_util::sync::CancellationToken;
+
+const SERIAL: &str = "SN-S1";
+
+fn config(dir: &Path) -> Config {
+    let mut cfg = Config::default();
+    // 24 positions of 60 s: about 1850 s of IMU time, a few seconds here.
+    cfg.sim.speedup = 400.0;
+    cfg.capture.dir = dir.join("captures");
+    cfg.store.database = dir.join("station.db");
+    cfg.store.results_dir = dir.join("results");
+    cfg.control.socket = dir.join("station.sock");
+    cfg.control.imu_lost_timeout_s = 10.0;
+    assert!(cfg.check().is_empty(), "{:?}", cfg.check());
+    cfg
+}
+
+fn run(cfg: &Config) -> (RunResult, Vec<Message>) {
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    rt.block_on(async {
+        let (hub, _cmds) = Hub::new();
+        let mut rx = hub.subscribe();
+        let station = Station::open(cfg.clone(), hub.clone()).unwrap();
+        let spec = JobSpec {
+            stage: Stage::Accel,
+            mode: None,
+            unit: UnitIdent { model: cfg.imu.model.clone(), serial_number: SERIAL.into() },
+        };
+        let job = station.run_job(spec, CancellationToken::new(), CancellationToken::new());
+        let rr = tokio::time::timeout(Duration::from_secs(300), job).await.expect("the stage-1 run hangs");
+        let mut seen = Vec::new();
+        while let Ok(m) = rx.try_recv() {
+            seen.push(m);
+        }
+        (rr, seen)
+    })
+}
+
+/// The bounds, each also within 3 sigma, against the simulated unit's truth.
+fn assert_within_bounds(est: &AccelStage1Result, cfg: &Config) {
+    let truth = &cfg.sim.accel;
+    for k in 0..3 {
+        let e = est.bias_m_s2[k] - truth.bias_m_s2[k];
+        assert!(e.abs() < 2e-5 && e.abs() < 3.0 * est.bias_sigma_m_s2[k], "bias {k}: err {e:e}");
+        let e = est.scale_factor_ppm[k] - truth.scale_factor_ppm[k];
+        assert!(e.abs() < 5.0 && e.abs() < 3.0 * est.scale_factor_sigma_ppm[k], "sf {k}: err {e}");
+    }
+    let (m, ms, mt) =
+        (est.misalignment_arcsec.to_array(), est.misalignment_sigma_arcsec.to_array(), truth.misalignment_arcsec.to_array());
+    for k in 0..6 {
+        let e = m[k] - mt[k];
+        assert!(e.abs() < 3.0 && e.abs() < 3.0 * ms[k], "mis {k}: err {e}");
+    }
+}
+
+fn sidecar_positions(capture: &Path) -> Vec<stage1::Stage1Position> {
+    let meta = CaptureMeta::load_for(capture).unwrap().expect("a sidecar");
+    stage1::positions_from_sidecar(&meta.extra).unwrap()
+}
+
+fn completed(rr: &RunResult) -> (CalibrationResult, PathBuf) {
+    assert_eq!(rr.status, "completed", "{:?}", rr.reason);
+    let r = rr.result.as_deref().cloned().expect("a result");
+    (r, PathBuf::from(rr.capture_path.as_deref().unwrap()))
+}
+
+#[test]
+fn live_stage1_on_the_simulated_table_is_within_bounds_and_replays_bit_identical() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path());
+    let (rr, seen) = run(&cfg);
+    let (result, capture) = completed(&rr);
+    let est = result.accel_stage1.clone().expect("accel_stage1");
+    assert_eq!(result.run["positions_used"], 24);
+    assert_eq!(result.run["gyro_valid_samples"], 0, "gyros are off in stage 1");
+    assert_eq!(result.run["stage"], "accel");
+    assert!(result.run["executor"].get("remeasured").is_none(), "{}", result.run["executor"]);
+    assert_within_bounds(&est, &cfg);
+    assert!(seen.iter().any(|m| matches!(m, Message::Progress(p) if p.activity.contains("P24: dwell"))));
+
+    // The recording carries the table-reported attitudes: the read-back
+    // angles of each commanded position, and the attitude they imply.
+    let positions = sidecar_positions(&capture);
+    let nominal = stage1::nominal_attitudes(&cfg.stage1, &cfg.table);
+    assert_eq!(positions.len(), 24);
+    for ((p, spec), c) in positions.iter().zip(&cfg.stage1.positions).zip(&nominal) {
+        assert_eq!(p.inner_deg, Some(spec.inner_deg.rem_euclid(360.0)), "{}", p.label);
+        assert_eq!(p.outer_deg, Some(spec.outer_deg.rem_euclid(360.0)), "{}", p.label);
+        assert!((p.c_b_n() - c).norm() < 1e-9, "{}", p.label);
+        assert!((p.t_end_s - p.t_start_s - cfg.stage1.dwell_s).abs() < 1e-9);
+    }
+
+    // Stored for the unit, and `station replay --stage accel` on the recording
+    // gives the same numbers, bit for bit.
+    let rec = store::newest(&cfg.store.results_dir, SERIAL).unwrap().expect("a stored record");
+    assert_eq!(rec.params(), &est);
+    let (_, replayed) = stage1::cli::replay_accel(&cfg, &capture).unwrap();
+    assert_eq!(replayed.accel_stage1.as_ref(), Some(&est));
+}
+
+#[test]
+fn a_knock_in_one_dwell_is_re_measured_and_the_result_holds() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config(dir.path());
+    // The 7th position demand is P04's inner axis (two per position): the
+    // table top rocks 8 s into that dwell.
+    cfg.sim.faults.knock_on_move = Some(7);
+    let (rr, seen) = run(&cfg);
+    let (result, capture) = completed(&rr);
+    let remeasured = result.run["executor"]["remeasured"].as_array().expect("a re-measurement");
+    assert_eq!(remeasured.len(), 1, "{remeasured:?}");
+    assert_eq!(remeasured[0]["position"], "P04");
+    assert!(remeasured[0]["reason"].as_str().unwrap().contains("moved during the dwell"), "{remeasured:?}");
+    assert!(seen.iter().any(|m| matches!(m, Message::Error(e) if e.message.contains("P04") && e.message.contains("measuring it again"))));
+    // Both dwells are in the recording; the disturbed one is not used.
+    let labels: Vec<String> = sidecar_positions(&capture).into_iter().map(|p| p.label).collect();
+    assert_eq!(labels.len(), 25);
+    assert_eq!(&labels[3..5], ["P04", "P04r1"]);
+    let reports = result.run["positions"].as_array().unwrap();
+    let used = |l: &str| reports.iter().find(|p| p["label"] == l).unwrap()["used"].as_bool().unwrap();
+    assert!(!used("P04") && used("P04r1"));
+    assert_eq!(result.run["positions_used"], 24);
+    assert_within_bounds(result.accel_stage1.as_ref().unwrap(), &cfg);
+}
+
+#[test]
+fn a_persistent_disturbance_is_refused_with_the_position_named_and_the_capture_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config(dir.path());
+    cfg.sim.faults.knock_on_move = Some(7);
+    cfg.sim.faults.knock_moves = Some(1000);
+    let (rr, _) = run(&cfg);
+    assert_eq!(rr.status, "failed");
+    let why = rr.reason.as_deref().unwrap();
+    assert!(
+        why.contains("stage-1 position P04 (inner 270 deg, outer 0 deg) is still bad after 2 re-measurement(s)")
+            && why.contains("moved during the dwell")
+            && why.contains("bolted down"),
+        "{why}"
+    );
+    assert!(store::newest(&cfg.store.results_dir, SERIAL).unwrap().is_none(), "nothing stored");
+    // What was measured is kept, and its replay refuses P04 by name too.
+    let capture = PathBuf::from(rr.capture_path.as_deref().unwrap());
+    let labels: Vec<String> = sidecar_positions(&capture).into_iter().map(|p| p.label).collect();
+    assert_eq!(labels, ["P01", "P02", "P03", "P04", "P04r1", "P04r2"]);
+}
