@@ -1,9 +1,9 @@
 //! Stage 1 as a user runs it, through the `station` binary on the simulated
-//! station: `station run --stage accel` measures and stores the unit's
-//! parameters, `station replay --stage accel` reproduces them from the
-//! recording, stage 2 (`station replay`) applies the newest and says which;
-//! a bad position (table fault, unit moved in a dwell) is refused by name or
-//! re-measured.
+//! station: `station run --stage accel` measures live on the simulated table
+//! and stores the unit's parameters, `station replay --stage accel`
+//! reproduces them from the recording, stage 2 (`station replay`) applies
+//! the newest and says which; a bad position (table fault, unit moved in a
+//! dwell) is re-measured or refused by name; an operator fixture is refused.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -54,7 +54,9 @@ fn stage1_run(dir: &Path) -> (String, PathBuf) {
 fn run_stores_replay_reproduces_and_stage2_applies_the_newest() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
-    let cfg = Config::default();
+    let mut cfg = Config::default();
+    // The live run at 400x real time: seconds, not half a minute.
+    cfg.sim.speedup = 400.0;
     write_config(dir, &cfg);
 
     // Stage 1 end to end on the simulated table.
@@ -141,18 +143,29 @@ fn run_stores_replay_reproduces_and_stage2_applies_the_newest() {
 }
 
 #[test]
-fn a_table_fault_stops_stage_1_with_the_position_named_and_nothing_stored() {
+fn a_table_fault_is_re_measured_and_an_operator_fixture_refused() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     let mut cfg = Config::default();
-    cfg.stage1.dwell_s = 10.0;
+    cfg.sim.speedup = 400.0;
+    cfg.stage1.dwell_s = 30.0;
     // The 7th move: position P04's inner-axis move (each position moves both axes).
     cfg.sim.faults.table_fault_on_move = Some(7);
     write_config(dir, &cfg);
     let (ok, out, err) = station(dir, &["run", "--stage", "accel"]);
+    assert!(ok, "{out}\n{err}");
+    let line = out.lines().find(|l| l.starts_with("!!! position P04")).unwrap_or_else(|| panic!("{out}"));
+    assert!(line.contains("latched a fault") && line.contains("measuring it again (1 of 2)"), "{line}");
+    assert!(out.contains("24 positions used"), "{out}");
+    assert!(store::newest(&dir.join(&cfg.store.results_dir), "SN0001").unwrap().is_some());
+
+    // No table: stage 1 is refused before anything starts, and says why.
+    cfg.table.kind = station::config::TableKind::None;
+    cfg.path = station::path::default_operator_path();
+    write_config(dir, &cfg);
+    let (ok, out, _) = station(dir, &["run", "--stage", "accel"]);
     assert!(!ok, "{out}");
-    assert!(err.contains("latched a fault") && err.contains("P04") && err.contains("run stage 1 again"), "{err}");
-    assert!(store::newest(&dir.join(&cfg.store.results_dir), "SN0001").unwrap().is_none());
+    assert!(out.contains("stage 1 needs the precise rate table") && out.contains("table.kind"), "{out}");
     let (ok, out, _) = station(dir, &["results", "list"]);
     assert!(ok && out.contains("failed"), "{out}");
 }
@@ -162,6 +175,7 @@ fn a_table_fault_stops_stage_1_with_the_position_named_and_nothing_stored() {
 fn tilt_in_dwell(capture: &Path, pos: &Stage1Position, tilt_rad: f64, cfg: &Config) {
     let mut r = SerialCaptureReader::open(capture).unwrap();
     let mut bytes = Vec::new();
+    // The recording's time base: the IMU clock, unwrapped from the first sample.
     let (mut t_us, mut last) = (0u64, None::<u32>);
     let t_mid = 0.5 * (pos.t_start_s + pos.t_end_s);
     let g = stage1::site_gravity_m_s2(&cfg.site);
@@ -172,8 +186,9 @@ fn tilt_in_dwell(capture: &Path, pos: &Stage1Position, tilt_rad: f64, cfg: &Conf
     let df = (turned - up) * g;
     let mut carry = [0.0f64; 3];
     while let Some(mut smp) = r.next_sample().unwrap() {
-        if let Some(l) = last {
-            t_us += smp.t_us.wrapping_sub(l) as u64;
+        match last {
+            Some(l) => t_us += smp.t_us.wrapping_sub(l) as u64,
+            None => t_us = smp.t_us as u64,
         }
         last = Some(smp.t_us);
         let t = t_us as f64 * 1e-6;
@@ -195,15 +210,16 @@ fn a_unit_that_moved_in_a_dwell_is_refused_unless_re_measured() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     let mut cfg = Config::default();
+    cfg.sim.speedup = 400.0;
     cfg.stage1.dwell_s = 30.0;
     // A re-measurement of P07 at the end, on the table's own mount again.
     let p7 = cfg.stage1.positions[6].clone();
     cfg.stage1.positions.push(Stage1PositionSpec { up: Some(BodyAxis::PlusZ), ..p7 });
     write_config(dir, &cfg);
-    let (_, capture) = stage1_run(dir);
+    let (out, capture) = stage1_run(dir);
     let meta = CaptureMeta::load_for(&capture).unwrap().unwrap();
     let positions = stage1::positions_from_sidecar(&meta.extra).unwrap();
-    assert_eq!(positions.len(), 25);
+    assert_eq!(positions.len(), 25, "{out}");
     assert!((positions[6].c_b_n() - positions[24].c_b_n()).norm() < 1e-9, "P25 is P07's pose");
     // P07's dwell: the unit tilts by 30 arcsec halfway through.
     tilt_in_dwell(&capture, &positions[6], 30.0f64.to_radians() / 3600.0, &cfg);

@@ -289,6 +289,7 @@ impl Station {
         // The IMU source and the sample loop.
         let source_cancel = CancellationToken::new();
         let (sample_tx, sample_rx) = mpsc::channel::<Sample>(16 * BATCH);
+        let source_queue = sample_tx.downgrade();
         let (event_tx, event_rx) = mpsc::channel::<SourceEvent>(64);
         let source = SerialSource::new(&device, cfg.interface.serial.baud)
             .with_raw_sink(Box::new(capture.clone()))
@@ -307,6 +308,10 @@ impl Station {
         let (state_tx, state_rx) = watch::channel(ImuState { connected: true, ..Default::default() });
         let (engine_tx, engine_rx) = mpsc::channel::<ToEngine>(ENGINE_QUEUE);
         let processed = Arc::new(AtomicU64::new(0));
+        // Samples the source has handed over (read by the sample loop, or
+        // queued for it): how far the data has got, for the executor.
+        let received = Arc::new(AtomicU64::new(0));
+        let in_flight = crate::path::executor::InFlight::new(received.clone(), source_queue);
         let s1_live: Option<Stage1Shared> = accel.then(|| Arc::new(Mutex::new(Stage1Live::default())));
         let engine = {
             let cfg = cfg.clone();
@@ -333,6 +338,7 @@ impl Station {
             self.notifier.clone(),
             self.hub.clone(),
             processed,
+            received.clone(),
         ));
 
         self.hub.update_status(|s| s.state = State::Running);
@@ -351,7 +357,7 @@ impl Station {
             hands,
         );
         if let Some(shared) = &s1_live {
-            exec = exec.with_stage1(shared.clone());
+            exec = exec.with_stage1(shared.clone(), in_flight);
         }
         // A source that fails to open ends the run at once, not after a timeout.
         let exec_result = tokio::select! {
@@ -727,6 +733,7 @@ async fn sample_loop(
     notifier: Arc<Notifier>,
     hub: Arc<Hub>,
     processed: Arc<AtomicU64>,
+    received: Arc<AtomicU64>,
 ) {
     let mut flush = tokio::time::interval(flush_every);
     flush.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -752,6 +759,7 @@ async fn sample_loop(
                 if n == 0 {
                     break;
                 }
+                received.fetch_add(n as u64, Ordering::Relaxed);
                 deadline.get_or_insert_with(|| tokio::time::Instant::now() + BATCH_AGE);
                 if buf.len() >= BATCH {
                     deadline = None;

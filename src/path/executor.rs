@@ -37,6 +37,30 @@ pub struct Stage1Live {
 
 pub type Stage1Shared = Arc<Mutex<Stage1Live>>;
 
+/// How many samples the IMU source has delivered so far (read by the
+/// sample loop, or queued for it), to compare with [`ImuState::samples`]:
+/// the data the engine has judged lags the table's own report by the
+/// samples in between.
+pub struct InFlight {
+    received: Arc<std::sync::atomic::AtomicU64>,
+    source: tokio::sync::mpsc::WeakSender<station_drivers::imu::Sample>,
+}
+
+impl InFlight {
+    pub fn new(
+        received: Arc<std::sync::atomic::AtomicU64>,
+        source: tokio::sync::mpsc::WeakSender<station_drivers::imu::Sample>,
+    ) -> Self {
+        Self { received, source }
+    }
+
+    /// Samples delivered so far (an upper bound when racing the sample loop).
+    pub fn delivered(&self) -> u64 {
+        let queued = self.source.upgrade().map_or(0, |tx| tx.max_capacity() - tx.capacity());
+        self.received.load(std::sync::atomic::Ordering::Relaxed) + queued as u64
+    }
+}
+
 /// A stage-1 position measured again, and why.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Remeasure {
@@ -132,6 +156,7 @@ pub struct Executor<'a> {
     /// Stage 1: the link to the engine thread, and each position's mount
     /// `C_0` (for the attitude the table's read-back angles imply).
     stage1: Option<(Stage1Shared, Vec<Matrix3<f64>>)>,
+    in_flight: Option<InFlight>,
 }
 
 fn op_nominal_s(op: &Op) -> f64 {
@@ -175,6 +200,7 @@ impl<'a> Executor<'a> {
             last_progress: None,
             op_t0_s: 0.0,
             stage1: None,
+            in_flight: None,
         }
     }
 
@@ -182,7 +208,8 @@ impl<'a> Executor<'a> {
     /// position is commanded, confirmed in position, read back, dwelt at and
     /// judged from the data; a bad one is re-measured up to
     /// `stage1.max_remeasure` times, then refused by name.
-    pub fn with_stage1(mut self, shared: Stage1Shared) -> Self {
+    pub fn with_stage1(mut self, shared: Stage1Shared, in_flight: InFlight) -> Self {
+        self.in_flight = Some(in_flight);
         let nominal = crate::stage1::nominal_attitudes(&self.cfg.stage1, &self.cfg.table);
         // C_0 = (Rot(Up, outer) Rot(North, inner))^T C_nominal: the mount of
         // each position, whatever re-mounts came before it.
@@ -524,6 +551,14 @@ impl<'a> Executor<'a> {
         let c = crate::stage1::table_attitude(&c0, inner.unwrap_or(spec.inner_deg), outer);
         self.activity = format!("{label}: dwell {dwell_s:.0} s (waiting for still)");
         self.publish_progress(true);
+        // The table is in position now; the data the engine has judged may be
+        // from before (it is queued behind): the dwell starts on data from
+        // after the table's report.
+        if let Some(target) = self.in_flight.as_ref().map(InFlight::delivered) {
+            while self.imu.borrow().samples < target {
+                self.next_state().await?;
+            }
+        }
         self.wait_still().await?;
         let t0 = self.imu.borrow().t_s;
         let rows = [0, 1, 2].map(|r| [0, 1, 2].map(|k| c[(r, k)]));

@@ -508,8 +508,12 @@ fn imu_loop(
             std::thread::sleep(Duration::from_secs_f64(((now + dt - target) / pace.speedup).clamp(1e-4, 0.01)));
             continue;
         }
-        // Produce up to 10 ms of wall time worth of samples per lock.
-        let mut n = (((target - now) / dt) as usize).clamp(1, ((0.01 * pace.speedup / dt) as usize).max(1));
+        // Produce up to 10 ms of wall time, and at most 0.25 s of IMU time,
+        // worth of samples per lock: the table's clock runs ahead of what a
+        // reader has seen by at most that (a station that waits for its data
+        // to catch up with the table then waits for little).
+        let per_lock = (0.01 * pace.speedup).min(0.25);
+        let mut n = (((target - now) / dt) as usize).clamp(1, ((per_lock / dt) as usize).max(1));
         if let Some(d) = pace.duration_s {
             n = n.min(((d - now) / dt).round().max(1.0) as usize);
         }
