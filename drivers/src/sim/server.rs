@@ -89,25 +89,34 @@ struct Knock {
     demands: u32,
     /// The axis (0 inner, 1 outer) whose in-position starts the next knock.
     armed: Option<usize>,
-    /// Start times (IMU s) of the knocks.
-    starts: Vec<f64>,
+    /// The knocks: start and (once the next demand came) end, IMU s.
+    spans: Vec<(f64, f64)>,
 }
 
-/// A knock starts this long after the table is in position ...
+/// A knock starts this long after the table is in position, and rocks the
+/// table top until the next position demand (the operator stops touching
+/// it to re-command), by this much (peak, about East) at this frequency.
 const KNOCK_DELAY_S: f64 = 8.0;
-/// ... and rocks the table top for this long ...
-const KNOCK_S: f64 = 30.0;
-/// ... by this much (peak, about East) at this frequency.
 const KNOCK_ARCSEC: f64 = 200.0;
 const KNOCK_HZ: f64 = 0.5;
+/// The rocking grows to its full amplitude over this long.
+const KNOCK_RISE_S: f64 = 2.0;
 
 impl Knock {
     fn new(f: &super::config::SimFaultConfig) -> Self {
         Self { first: f.knock_on_move, count: f.knock_moves.unwrap_or(1), ..Default::default() }
     }
 
-    /// A position demand for axis `i` was accepted.
-    fn on_demand(&mut self, i: usize) {
+    /// A position demand for axis `i` was accepted at IMU time `t_s`: a
+    /// knock under way stops (at its next zero crossing), and this demand
+    /// may arm the next one.
+    fn on_demand(&mut self, i: usize, t_s: f64) {
+        for (t0, t1) in &mut self.spans {
+            if *t0 <= t_s && t1.is_infinite() {
+                let half = 0.5 / KNOCK_HZ;
+                *t1 = *t0 + ((t_s - *t0) / half).ceil() * half;
+            }
+        }
         self.demands += 1;
         if let Some(n) = self.first {
             if self.demands >= n && self.demands - n < self.count {
@@ -121,26 +130,26 @@ impl Knock {
         if let Some(i) = self.armed {
             if table.status_bits(i) & 0b110 == 0b110 {
                 self.armed = None;
-                self.starts.push(t_s + KNOCK_DELAY_S);
+                self.spans.push((t_s + KNOCK_DELAY_S, f64::INFINITY));
             }
         }
-        self.starts.retain(|&t0| t0 + KNOCK_S > t_s - 1.0);
+        self.spans.retain(|&(_, t1)| t1 > t_s - 1.0);
     }
 }
 
 /// The table's motion with the knocks on top (a rocking of the table top).
 struct Knocked<'a> {
     table: &'a SimTable,
-    starts: &'a [f64],
+    spans: &'a [(f64, f64)],
 }
 
 impl Motion for Knocked<'_> {
     fn pose(&self, t_s: f64) -> Pose {
         let mut p = self.table.pose(t_s);
-        for &t0 in self.starts {
+        for &(t0, t1) in self.spans {
             let dt = t_s - t0;
-            if dt > 0.0 && dt < KNOCK_S {
-                let env = (std::f64::consts::PI * dt / KNOCK_S).sin().powi(2);
+            if dt > 0.0 && t_s < t1 {
+                let env = (dt / KNOCK_RISE_S).min(1.0);
                 let theta = KNOCK_ARCSEC * ARCSEC_RAD * env * (std::f64::consts::TAU * KNOCK_HZ * dt).sin();
                 p.c_m_n = exp_so3(&Vector3::new(theta, 0.0, 0.0)) * p.c_m_n;
             }
@@ -527,8 +536,8 @@ fn imu_loop(
             let World { imu, mover, faults, knock, sent_samples, lost_while_gone, .. } = &mut *guard;
             for _ in 0..n {
                 let s = match mover {
-                    Mover::Table(t) if knock.starts.is_empty() => imu.step(t.as_ref()),
-                    Mover::Table(t) => imu.step(&Knocked { table: t.as_ref(), starts: &knock.starts }),
+                    Mover::Table(t) if knock.spans.is_empty() => imu.step(t.as_ref()),
+                    Mover::Table(t) => imu.step(&Knocked { table: t.as_ref(), spans: &knock.spans }),
                     Mover::Operator(o) => imu.step(o.as_ref()),
                 };
                 if faults.drop_sample() {
@@ -612,8 +621,8 @@ fn reply_to(world: &Mutex<World>, raw: &[u8]) -> String {
     }
     let line = String::from_utf8_lossy(raw);
     let mut w = lock(world);
-    let reply = match w.table() {
-        Some(t) => t.handle_line(&line),
+    let (reply, now) = match w.table() {
+        Some(t) => (t.handle_line(&line), t.now_s()),
         None => return "ERR 16 no table".into(),
     };
     // Count accepted position demands for the injected knock.
@@ -621,8 +630,8 @@ fn reply_to(world: &Mutex<World>, raw: &[u8]) -> String {
         if let Some((word, args)) = line.trim().split_once(char::is_whitespace) {
             if word.eq_ignore_ascii_case(":DEM:POS") {
                 match args.trim().split(',').next().map(str::trim) {
-                    Some("1") => w.knock.on_demand(0),
-                    Some("2") => w.knock.on_demand(1),
+                    Some("1") => w.knock.on_demand(0, now),
+                    Some("2") => w.knock.on_demand(1, now),
                     _ => {}
                 }
             }
