@@ -15,7 +15,7 @@ use station_drivers::sim::{
 };
 
 use crate::config::{Config, ConfigIssue, ImuConfig, SiteConfig, TableConfig, TableKind};
-use crate::path::{compile, Op, TurnAxis};
+use crate::path::{compile, BodyAxis, Op, TurnAxis};
 use crate::result::{AccelResult, AccelStage1Result, CalibrationResult, GyroResult, Misalignment, UnitIdent};
 
 #[derive(Debug, thiserror::Error)]
@@ -114,7 +114,7 @@ pub fn lay_out(cfg: &Config) -> Result<(PathMotion, Vec<StillDwell>, Vec<StepMar
             match op {
                 Op::StepStart { index, name } => b.step_start(*index, name),
                 Op::Dwell { seconds } => b.dwell(*seconds),
-                Op::Reorient { up } => b.reorient(up.vector()),
+                Op::Reorient { up, .. } => b.reorient(up.vector()),
                 Op::Turn { axis: TurnAxis::Vertical | TurnAxis::Outer, deg, rate_deg_s } => {
                     b.turn_vertical(*deg, *rate_deg_s)
                 }
@@ -140,7 +140,7 @@ pub fn lay_out(cfg: &Config) -> Result<(PathMotion, Vec<StillDwell>, Vec<StepMar
             match op {
                 Op::StepStart { index, name } => b.step_start(*index, name),
                 Op::Dwell { seconds } => b.dwell(*seconds),
-                Op::Reorient { up } => b.remount(up.vector()),
+                Op::Reorient { up, inner_axis } => b.remount(up.vector(), inner_axis.map(BodyAxis::vector)),
                 Op::Turn { axis, deg, rate_deg_s } => b.turn(axis_of(index, *axis)?, *deg, *rate_deg_s),
                 Op::MoveTo { axis, deg, rate_deg_s } => b.move_to(axis_of(index, *axis)?, *deg, *rate_deg_s),
             }

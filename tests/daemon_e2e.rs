@@ -44,6 +44,7 @@ fn short_config(dir: &Path) -> Config {
             inner_deg: Some(0.0),
             outer_deg: Some(0.0),
             up: None,
+            inner_axis: None,
             settle_s: 5.0,
             turns: vec![
                 turn(TurnAxis::Outer, 180.0, 30.0, 10.0),
@@ -228,6 +229,7 @@ fn an_operator_run_driven_over_the_control_socket_completes() {
             inner_deg: None,
             outer_deg: None,
             up: Some(BodyAxis::PlusX),
+            inner_axis: None,
             settle_s: 10.0,
             turns: vec![turn(TurnAxis::Vertical, 180.0, 30.0, 10.0)],
         }],

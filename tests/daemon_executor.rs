@@ -35,7 +35,7 @@ impl OperatorHands for Hands {
                 w.remaining_deg = deg * w.turn_factor;
                 w.rate_deg_s = *rate_deg_s;
             }
-            Op::Reorient { up } => {
+            Op::Reorient { up, .. } => {
                 w.up = up.vector();
                 w.remount_ticks = 30;
             }
@@ -85,6 +85,7 @@ fn operator_config() -> Config {
             inner_deg: None,
             outer_deg: None,
             up: Some(BodyAxis::PlusX),
+            inner_axis: None,
             settle_s: 2.0,
             turns: vec![Turn { axis: TurnAxis::Vertical, deg: 180.0, rate_deg_s: 30.0, dwell_s: 3.0 }],
         }],

@@ -23,6 +23,7 @@ fn short_path() -> PathConfig {
             inner_deg: Some(0.0),
             outer_deg: Some(0.0),
             up: None,
+            inner_axis: None,
             settle_s: 10.0,
             turns: vec![
                 t(TurnAxis::Outer, 180.0),

@@ -13,7 +13,7 @@ use station_drivers::sim::server::{ServeConfig, SimServer};
 
 use crate::config::{Config, TableKind};
 use crate::path::executor::OperatorHands;
-use crate::path::Op;
+use crate::path::{BodyAxis, Op};
 
 pub struct SimDevices {
     server: Arc<SimServer>,
@@ -29,8 +29,10 @@ impl OperatorHands for SimHands {
         let on_table = self.1;
         let r = match op {
             Op::Turn { deg, rate_deg_s, .. } if !on_table => self.0.operator_turn(*deg, *rate_deg_s),
-            Op::Reorient { up } if on_table => self.0.table_remount(up.vector()),
-            Op::Reorient { up } => self.0.operator_reorient(up.vector()),
+            Op::Reorient { up, inner_axis } if on_table => {
+                self.0.table_remount(up.vector(), inner_axis.map(BodyAxis::vector))
+            }
+            Op::Reorient { up, .. } => self.0.operator_reorient(up.vector()),
             _ => return,
         };
         if let Err(e) = r {

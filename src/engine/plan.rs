@@ -51,21 +51,9 @@ impl Motion {
 }
 
 /// The table mount `C_0` (rows: body directions of East, North, Up at zero angles).
-fn mount(inner_b: Vector3<f64>, up_b: Vector3<f64>) -> Matrix3<f64> {
-    let a = inner_b.normalize();
-    let u = (up_b - a * a.dot(&up_b)).normalize();
-    let e = a.cross(&u);
-    Matrix3::from_rows(&[e.transpose(), a.transpose(), u.transpose()])
-}
-
 fn operator_attitude(up: BodyAxis) -> Matrix3<f64> {
-    // The named face up, the next body axis (x -> y -> z -> x) north.
-    let u = Vector3::from(up.vector());
-    let k = (0..3).max_by(|&a, &b| u[a].abs().total_cmp(&u[b].abs())).unwrap_or(2);
-    let mut n = Vector3::zeros();
-    n[(k + 1) % 3] = 1.0;
-    let e = n.cross(&u);
-    Matrix3::from_rows(&[e.transpose(), n.transpose(), u.transpose()])
+    // The named face up, the next body axis (x -> y -> z -> x) north: the simulated operator's rule.
+    station_drivers::sim::timeline::face_up_attitude(up.vector())
 }
 
 /// Run the filter's covariance over the ideal motion of `cfg.path`.
@@ -100,12 +88,11 @@ pub fn ideal_increments(cfg: &Config, sink: &mut dyn FnMut(&Inc)) -> f64 {
     let dt = 1.0 / cfg.filter.nav_rate_hz;
     // The data's stillness verdict needs quiet on both sides of an increment.
     let margin_s = cfg.filter.still_margin_s + 2.0 * cfg.filter.still_subwindow_s;
-    let t = &cfg.table;
-    let inner_b0 = Vector3::from(t.inner_axis_body).normalize();
+    let geometry = crate::simrun::table_geometry(&cfg.table);
     let mut m = Motion {
         up_n: Vector3::z(),
         north_n: Vector3::y(),
-        c0: mount(inner_b0, Vector3::from(t.up_body_at_zero)),
+        c0: geometry.c0(),
         outer: 0.0,
         inner: 0.0,
         c_op: operator_attitude(BodyAxis::PlusZ),
@@ -180,18 +167,14 @@ pub fn ideal_increments(cfg: &Config, sink: &mut dyn FnMut(&Inc)) -> f64 {
                 }
                 motion_s += n as f64 * dt;
             }
-            Op::Reorient { up } => {
+            Op::Reorient { up, inner_axis } => {
                 // A hand re-mount: a smooth turn taking the current attitude
                 // to the new one over the nominal 30 s. On a table the unit
-                // is re-mounted with `up` along the table's up at zero and,
-                // when the old inner axis is too close to `up`, another body
-                // axis along the inner axis (as the simulator does).
+                // is re-mounted with `up` along the table's up at zero and
+                // the simulator's rule for the body axis along the inner axis.
                 let start = m.c_bn();
                 let target = if m.table {
-                    let u = Vector3::from(up.vector());
-                    let inner_b =
-                        if inner_b0.dot(&u).abs() < 0.5 { inner_b0 } else { operator_attitude(*up).row(1).transpose() };
-                    m.c0 = mount(inner_b, u);
+                    m.c0 = geometry.remounted(up.vector(), inner_axis.map(BodyAxis::vector)).c0();
                     m.c_bn()
                 } else {
                     operator_attitude(*up)

@@ -210,7 +210,7 @@ impl<'a> Executor<'a> {
                 self.operator_turn(*deg, *rate_deg_s).await
             }
             Op::Turn { axis, deg, rate_deg_s } => self.table_turn(*axis, *deg, *rate_deg_s).await,
-            Op::Reorient { up } => self.reorient(*up).await,
+            Op::Reorient { up, inner_axis } => self.reorient(*up, *inner_axis).await,
         }
     }
 
@@ -377,7 +377,7 @@ impl<'a> Executor<'a> {
         }
     }
 
-    async fn reorient(&mut self, up: BodyAxis) -> Result<(), ExecError> {
+    async fn reorient(&mut self, up: BodyAxis, inner_axis: Option<BodyAxis>) -> Result<(), ExecError> {
         // Mixed mode: the table goes to its mount position, then servo off
         // and interlocks open before anyone touches it.
         let on_table = self.table.is_some();
@@ -395,7 +395,7 @@ impl<'a> Executor<'a> {
                 t.shutdown().await;
             }
         }
-        let r = self.reorient_prompted(up, on_table).await;
+        let r = self.reorient_prompted(up, inner_axis, on_table).await;
         if on_table {
             let axes = self.table_axes();
             if let Some(t) = self.table.as_deref_mut() {
@@ -407,11 +407,18 @@ impl<'a> Executor<'a> {
         r
     }
 
-    async fn reorient_prompted(&mut self, up: BodyAxis, on_table: bool) -> Result<(), ExecError> {
+    async fn reorient_prompted(
+        &mut self,
+        up: BodyAxis,
+        inner_axis: Option<BodyAxis>,
+        on_table: bool,
+    ) -> Result<(), ExecError> {
         for attempt in 1..=2 {
             let text = if on_table {
+                let along =
+                    inner_axis.map(|a| format!(" and its {} axis along the inner axis", a.name())).unwrap_or_default();
                 format!(
-                    "step {}: the table is off at its mount position: re-mount the unit with its {} face up, stand clear, then confirm",
+                    "step {}: the table is off at its mount position: re-mount the unit with its {} face up{along}, stand clear, then confirm",
                     self.step + 1,
                     up.name()
                 )
@@ -423,7 +430,7 @@ impl<'a> Executor<'a> {
                 )
             };
             self.activity = format!("operator: {} face up", up.name());
-            self.prompt(text, &Op::Reorient { up }, Some(up.name().to_string()), None, None).await?;
+            self.prompt(text, &Op::Reorient { up, inner_axis }, Some(up.name().to_string()), None, None).await?;
             self.wait_still().await?;
             // Check the face from gravity over a short still window.
             let a = self.imu.borrow().clone();

@@ -97,6 +97,11 @@ pub struct Step {
     /// Operator: the IMU face to put up before the step (a re-mount).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub up: Option<BodyAxis>,
+    /// Table re-mount (with `up`): the body axis to lay along the table's
+    /// inner axis. Default: the current one if it is far from `up`, else the
+    /// next body axis after `up` (x -> y -> z -> x).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub inner_axis: Option<BodyAxis>,
     /// Still time once the orientation is reached, before the first turn.
     #[serde(default = "default_dwell_s")]
     pub settle_s: f64,
@@ -130,8 +135,13 @@ pub enum Op {
     /// Turn an axis by a signed angle (table: rate mode or profiled move;
     /// operator: a hand turn about the vertical).
     Turn { axis: TurnAxis, deg: f64, rate_deg_s: f64 },
-    /// Operator: put the unit with this face up on the leveled base.
-    Reorient { up: BodyAxis },
+    /// Operator: put the unit with this face up on the leveled base or, on a
+    /// table, on the table top with `inner_axis` along the inner axis.
+    Reorient {
+        up: BodyAxis,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        inner_axis: Option<BodyAxis>,
+    },
     /// Keep the unit still.
     Dwell { seconds: f64 },
 }
@@ -143,7 +153,7 @@ pub fn compile(path: &PathConfig, table: &TableConfig) -> Vec<Op> {
     for (index, step) in path.steps.iter().enumerate() {
         ops.push(Op::StepStart { index, name: step.name.clone() });
         if let Some(up) = step.up {
-            ops.push(Op::Reorient { up });
+            ops.push(Op::Reorient { up, inner_axis: step.inner_axis });
         }
         if let Some(deg) = step.inner_deg {
             ops.push(Op::MoveTo { axis: TurnAxis::Inner, deg, rate_deg_s: move_rate });
@@ -190,8 +200,20 @@ impl PathConfig {
                         "table angles need a table, but table.kind = \"none\": use `up` for an operator path",
                     );
                 }
-                if !operator && step.up.is_some() && table.axes >= 2 {
-                    // A re-mount on a two-axis table is allowed (mixed mode), but say why it is there.
+                if let Some(inner) = step.inner_axis {
+                    match step.up {
+                        _ if operator => c.fail("inner_axis", "an inner axis needs a table (table.kind = \"none\")"),
+                        None => c.fail("inner_axis", "an inner axis is for a re-mount: give the face `up` too"),
+                        Some(up) if dot(up.vector(), inner.vector()) != 0.0 => c.fail(
+                            "inner_axis",
+                            format!(
+                                "{} is not horizontal with {} up: the inner axis must be perpendicular to `up`",
+                                inner.name(),
+                                up.name()
+                            ),
+                        ),
+                        Some(_) => {}
+                    }
                 }
                 if table.axes < 2 && step.inner_deg.is_some() {
                     c.fail("inner_deg", "the table has one axis (table.axes = 1)");
@@ -228,16 +250,36 @@ impl PathConfig {
     }
 }
 
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
 fn turn(axis: TurnAxis, deg: f64, rate_deg_s: f64, dwell_s: f64) -> Turn {
     Turn { axis, deg, rate_deg_s, dwell_s }
 }
 
 fn table_step(name: &str, inner_deg: f64, outer_deg: f64, settle_s: f64, turns: Vec<Turn>) -> Step {
-    Step { name: name.into(), inner_deg: Some(inner_deg), outer_deg: Some(outer_deg), up: None, settle_s, turns }
+    Step {
+        name: name.into(),
+        inner_deg: Some(inner_deg),
+        outer_deg: Some(outer_deg),
+        up: None,
+        inner_axis: None,
+        settle_s,
+        turns,
+    }
 }
 
-fn remount_step(name: &str, up: BodyAxis, settle_s: f64, turns: Vec<Turn>) -> Step {
-    Step { name: name.into(), inner_deg: Some(0.0), outer_deg: Some(0.0), up: Some(up), settle_s, turns }
+fn remount_step(name: &str, up: BodyAxis, inner_axis: BodyAxis, settle_s: f64, turns: Vec<Turn>) -> Step {
+    Step {
+        name: name.into(),
+        inner_deg: Some(0.0),
+        outer_deg: Some(0.0),
+        up: Some(up),
+        inner_axis: Some(inner_axis),
+        settle_s,
+        turns,
+    }
 }
 
 /// Half turns there and back, each followed by a dwell: a half turn keeps
@@ -278,7 +320,7 @@ pub fn default_table_path() -> PathConfig {
 /// The default table path's layout with its timing as parameters (for
 /// tuning with the covariance analysis).
 pub fn table_path(dwell: f64, revs: f64, n_half: usize, align_s: f64) -> PathConfig {
-    use BodyAxis::{PlusX, PlusY};
+    use BodyAxis::{PlusX, PlusY, PlusZ};
     use TurnAxis::Outer;
     let half_turns = |axis, n, rate, dwell| half_turns(axis, n_half.max(1) * n / 2, rate, dwell);
     PathConfig {
@@ -303,6 +345,7 @@ pub fn table_path(dwell: f64, revs: f64, n_half: usize, align_s: f64) -> PathCon
             remount_step(
                 "4: re-mount X up (body y on the inner axis), half turns about the vertical X",
                 PlusX,
+                PlusY,
                 dwell,
                 half_turns(Outer, 2, 30.0, dwell),
             ),
@@ -310,6 +353,7 @@ pub fn table_path(dwell: f64, revs: f64, n_half: usize, align_s: f64) -> PathCon
             remount_step(
                 "6: re-mount Y up (body z on the inner axis), half turns about the vertical Y, then about the inner axis",
                 PlusY,
+                PlusZ,
                 dwell,
                 [half_turns(Outer, 2, 30.0, dwell), horizontal_turns(revs, dwell)].concat(),
             ),
@@ -318,7 +362,7 @@ pub fn table_path(dwell: f64, revs: f64, n_half: usize, align_s: f64) -> PathCon
 }
 
 fn operator_step(name: &str, up: BodyAxis, turns: Vec<Turn>) -> Step {
-    Step { name: name.into(), inner_deg: None, outer_deg: None, up: Some(up), settle_s: 40.0, turns }
+    Step { name: name.into(), inner_deg: None, outer_deg: None, up: Some(up), inner_axis: None, settle_s: 40.0, turns }
 }
 
 /// The field variant: an operator turns the unit by hand on a leveled base,
@@ -354,6 +398,17 @@ mod tests {
         assert!(c.issues.is_empty(), "{:?}", c.issues);
         let s = nominal_duration_s(&compile(&path, &table));
         assert!(s < 1800.0, "{s} s");
+    }
+
+    #[test]
+    fn a_remount_inner_axis_must_be_horizontal() {
+        let table = TableConfig::default();
+        let mut path = default_table_path();
+        let step = path.steps.iter_mut().find(|s| s.up.is_some()).unwrap();
+        step.inner_axis = step.up;
+        let mut c = Checker::new();
+        path.check(&mut c, &table);
+        assert!(c.issues.iter().any(|i| i.to_string().contains("inner_axis")), "{:?}", c.issues);
     }
 
     #[test]

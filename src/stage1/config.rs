@@ -114,6 +114,7 @@ impl Stage1Config {
                 inner_deg: Some(p.inner_deg),
                 outer_deg: Some(p.outer_deg),
                 up: p.up,
+                inner_axis: None,
                 settle_s: self.dwell_s,
                 turns: Vec::new(),
             })

@@ -94,24 +94,11 @@ pub fn site_gravity_m_s2(site: &SiteConfig) -> f64 {
 /// inner axis direction if it is far from `up`, else takes the next body
 /// axis after `up` (cyclically) as the inner axis. Same rule as the simulator.
 pub fn mount_c0(table: &TableConfig, up: Option<BodyAxis>) -> Matrix3<f64> {
-    let a = Vector3::from(table.inner_axis_body).normalize();
-    let (a, u) = match up {
-        None => (a, Vector3::from(table.up_body_at_zero)),
-        Some(face) => {
-            let u = Vector3::from(face.vector());
-            if a.dot(&u).abs() < 0.5 {
-                (a, u)
-            } else {
-                let k = (0..3).max_by(|&p, &q| u[p].abs().total_cmp(&u[q].abs())).unwrap_or(2);
-                let mut n = Vector3::zeros();
-                n[(k + 1) % 3] = 1.0;
-                (n, u)
-            }
-        }
-    };
-    let u = (u - a * a.dot(&u)).normalize();
-    let e = a.cross(&u);
-    Matrix3::from_rows(&[e.transpose(), a.transpose(), u.transpose()])
+    let g = crate::simrun::table_geometry(table);
+    match up {
+        None => g.c0(),
+        Some(face) => g.remounted(face.vector(), None).c0(),
+    }
 }
 
 /// The attitude a table reports at these angles with this mount:

@@ -10,6 +10,14 @@ use rand_chacha::ChaCha8Rng;
 
 use super::world::{exp_so3, rot_north, rot_up, ARCSEC_RAD, DEG_RAD};
 
+/// The unit body axis after the dominant axis of `u`, cyclically (x -> y -> z -> x).
+pub fn next_body_axis(u: &Vector3<f64>) -> Vector3<f64> {
+    let k = (0..3).max_by(|&a, &b| u[a].abs().total_cmp(&u[b].abs())).unwrap_or(2);
+    let mut n = Vector3::zeros();
+    n[(k + 1) % 3] = 1.0;
+    n
+}
+
 /// The table as the station's `[table]` section describes it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TableGeometry {
@@ -34,6 +42,23 @@ impl Default for TableGeometry {
 }
 
 impl TableGeometry {
+    /// The mount after a hand re-mount with body face `up_b` up and, when
+    /// given, body axis `inner_b` along the table's inner axis (it must be
+    /// perpendicular to `up_b`). Without one, the inner axis keeps its body
+    /// direction when that is far from `up_b` (|a.u| < 0.5), else it is the
+    /// next body axis after `up_b` (x -> y -> z -> x). The one re-mount rule
+    /// of the simulator, the covariance planner and stage 1.
+    pub fn remounted(&self, up_b: [f64; 3], inner_b: Option<[f64; 3]>) -> TableGeometry {
+        let u = Vector3::from(up_b).normalize();
+        let a = Vector3::from(self.inner_axis_body).normalize();
+        let inner = match inner_b {
+            Some(i) => Vector3::from(i).normalize(),
+            None if a.dot(&u).abs() < 0.5 => a,
+            None => next_body_axis(&u),
+        };
+        TableGeometry { inner_axis_body: inner.into(), up_body_at_zero: u.into(), ..self.clone() }
+    }
+
     /// `C_0`: body to navigation at both angles zero. `up_body_at_zero` is
     /// made exactly perpendicular to the inner axis (Gram-Schmidt).
     pub fn c0(&self) -> Matrix3<f64> {
@@ -230,6 +255,24 @@ mod tests {
         // Outer +90: the inner axis (North at zero) turns counter-clockwise to West.
         let c = g.attitude(&c0, 0.0, 90.0);
         assert!((c * a - Vector3::new(-1.0, 0.0, 0.0)).norm() < 1e-15);
+    }
+
+    #[test]
+    fn remount_puts_the_named_axes_north_and_up() {
+        let g = TableGeometry::default();
+        let (x, y, z) = (Vector3::x(), Vector3::y(), Vector3::z());
+        let (north, up) = (Vector3::new(0.0, 1.0, 0.0), Vector3::new(0.0, 0.0, 1.0));
+        // Explicit: +X up, body +Z along the inner axis (North at zero).
+        let c0 = g.remounted([1.0, 0.0, 0.0], Some([0.0, 0.0, 1.0])).c0();
+        assert!((c0 * x - up).norm() < 1e-15 && (c0 * z - north).norm() < 1e-15);
+        assert!((c0.determinant() - 1.0).abs() < 1e-14);
+        // Default rule: the diagonal inner axis is too close to x and y, so the
+        // next body axis takes it; with Z up the diagonal stays.
+        let c0 = g.remounted([1.0, 0.0, 0.0], None).c0();
+        assert!((c0 * y - north).norm() < 1e-15);
+        let c0 = g.remounted([0.0, 1.0, 0.0], None).c0();
+        assert!((c0 * z - north).norm() < 1e-15);
+        assert_eq!(g.remounted([0.0, 0.0, 1.0], None), g);
     }
 
     #[test]

@@ -340,11 +340,12 @@ impl SimServer {
     }
 
     /// Mixed mode: a hand re-mount on the table top with body face `up_b`
-    /// up, starting now (IMU time); returns the IMU time when it is done.
-    pub fn table_remount(&self, up_b: [f64; 3]) -> Result<f64, ServeError> {
+    /// up (and `inner_b` along the inner axis, or the default rule),
+    /// starting now (IMU time); returns the IMU time when it is done.
+    pub fn table_remount(&self, up_b: [f64; 3], inner_b: Option<[f64; 3]>) -> Result<f64, ServeError> {
         let mut w = lock(&self.world);
         let now = w.imu.time_s();
-        w.table().map(|t| t.remount(up_b, now)).ok_or(ServeError::NoTable("re-mount"))
+        w.table().map(|t| t.remount(up_b, inner_b, now)).ok_or(ServeError::NoTable("re-mount"))
     }
 
     /// Stop all threads and close the devices.

@@ -17,12 +17,12 @@
 //! - Error codes: 10 unknown command, 11 bad argument, 12 fault latched,
 //!   13 interlock not closed, 14 wrong mode, 15 out of limits, 16 no such axis.
 
-use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion};
 
 use super::config::SimConfig;
 use super::geometry::{short_way_deg, wrap_360, AxisMotion, TableGeometry};
 use super::imu::{Motion, Pose};
-use super::timeline::{face_up_attitude, Remount, TableKinematics};
+use super::timeline::{Remount, TableKinematics};
 
 /// The simulated table's hardware limits (what `:LIM:*` may set at most).
 pub const MAX_RATE_DEG_S: f64 = 400.0;
@@ -437,18 +437,15 @@ impl SimTable {
 }
 
 impl SimTable {
-    /// A hand re-mount with body face `up_b` up, starting at IMU time
+    /// A hand re-mount with body face `up_b` up (and `inner_b` along the
+    /// inner axis, or the default rule), starting at IMU time
     /// `t_s` (the axes at rest, as the station leaves them): the same mount
     /// rule as the offline [`super::timeline::TableTimelineBuilder::remount`].
     /// Returns the IMU time when the unit is down again.
-    pub fn remount(&mut self, up_b: [f64; 3], t_s: f64) -> f64 {
+    pub fn remount(&mut self, up_b: [f64; 3], inner_b: Option<[f64; 3]>, t_s: f64) -> f64 {
         let (i, o) = self.angles_deg(t_s);
         let c_before = self.pose(t_s).c_m_n;
-        let u = Vector3::from(up_b).normalize();
-        let a = Vector3::from(self.kin.geometry.inner_axis_body).normalize();
-        let inner_b = if a.dot(&u).abs() < 0.5 { a } else { face_up_attitude(up_b).row(1).transpose() };
-        let g = TableGeometry { inner_axis_body: inner_b.into(), up_body_at_zero: up_b, ..self.kin.geometry.clone() };
-        let c0 = g.c0();
+        let c0 = self.kin.geometry.remounted(up_b, inner_b).c0();
         let c_after = self.kin.attitude(&c0, i, o);
         let t1 = t_s + self.reorient_s;
         let r = Remount {

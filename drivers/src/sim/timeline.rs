@@ -56,9 +56,7 @@ fn to_rows(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
 /// (cyclically) points North.
 pub fn face_up_attitude(up_b: [f64; 3]) -> Matrix3<f64> {
     let u = Vector3::from(up_b).normalize();
-    let k = (0..3).max_by(|&a, &b| u[a].abs().total_cmp(&u[b].abs())).unwrap_or(2);
-    let mut n = Vector3::zeros();
-    n[(k + 1) % 3] = 1.0;
+    let n = super::geometry::next_body_axis(&u);
     let n = (n - u * u.dot(&n)).normalize();
     let e = n.cross(&u);
     Matrix3::from_rows(&[e.transpose(), n.transpose(), u.transpose()])
@@ -234,16 +232,12 @@ impl TableTimelineBuilder {
     }
 
     /// A re-mount on the table: the unit is taken off and put back with
-    /// body face `up_b` up (the inner axis then lies along another body axis).
-    pub fn remount(&mut self, up_b: [f64; 3]) {
+    /// body face `up_b` up and body axis `inner_b` (or the default rule of
+    /// [`TableGeometry::remounted`]) along the inner axis.
+    pub fn remount(&mut self, up_b: [f64; 3], inner_b: Option<[f64; 3]>) {
         let t0 = self.t_s;
         let c_before = self.tl.pose(t0).c_m_n;
-        let u = Vector3::from(up_b).normalize();
-        let a = Vector3::from(self.tl.kin.geometry.inner_axis_body).normalize();
-        let inner_b = if a.dot(&u).abs() < 0.5 { a } else { face_up_attitude(up_b).row(1).transpose() };
-        let g =
-            TableGeometry { inner_axis_body: inner_b.into(), up_body_at_zero: up_b, ..self.tl.kin.geometry.clone() };
-        let c0 = g.c0();
+        let c0 = self.tl.kin.geometry.remounted(up_b, inner_b).c0();
         let t1 = t0 + self.reorient_s * self.rng.gen_range(0.8..1.2);
         let c_after = self.tl.kin.attitude(&c0, self.inner_deg, self.outer_deg);
         self.tl.remounts.push(Remount {
