@@ -6,7 +6,10 @@ use station::engine::frontend::{FrontEnd, NavIncrement};
 use station::simrun::simulate;
 use station::stage1;
 
+/// The first two steps of the lab layout with 15 s dwells: z up and the
+/// x-y diagonal up, half turns about the vertical.
 fn short_path(cfg: &mut Config) {
+    cfg.path = station::path::table_path(15.0, 3780.0, 2, 60.0);
     cfg.path.steps.truncate(2);
 }
 

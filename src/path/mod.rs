@@ -110,12 +110,67 @@ pub struct Step {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(try_from = "PathToml")]
 pub struct PathConfig {
     pub name: String,
     /// Still time at the very start, for coarse alignment.
     pub align_s: f64,
     pub steps: Vec<Step>,
+}
+
+/// A built-in path, by name (`path.preset`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PathPreset {
+    /// The default six-step lab path, about 27 minutes.
+    Lab,
+    /// The certification-grade lab path, about 80 minutes.
+    Long,
+    /// The field path for an operator on a leveled base.
+    Field,
+}
+
+impl PathPreset {
+    pub fn path(self) -> PathConfig {
+        match self {
+            PathPreset::Lab => default_table_path(),
+            PathPreset::Long => long_table_path(),
+            PathPreset::Field => default_operator_path(),
+        }
+    }
+}
+
+/// `[path]` as written: a preset, or steps of one's own; `name` and
+/// `align_s` may adjust either.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PathToml {
+    preset: Option<PathPreset>,
+    name: Option<String>,
+    align_s: Option<f64>,
+    steps: Option<Vec<Step>>,
+}
+
+impl TryFrom<PathToml> for PathConfig {
+    type Error = String;
+
+    fn try_from(t: PathToml) -> Result<Self, String> {
+        let mut p = match (t.preset, t.steps) {
+            (Some(_), Some(_)) => {
+                return Err("path.preset and path.steps are both given: keep one (a preset is a whole path)".into())
+            }
+            (Some(preset), None) => preset.path(),
+            (None, Some(steps)) => PathConfig { name: "custom path".into(), steps, ..default_table_path() },
+            (None, None) => default_table_path(),
+        };
+        if let Some(name) = t.name {
+            p.name = name;
+        }
+        if let Some(a) = t.align_s {
+            p.align_s = a;
+        }
+        Ok(p)
+    }
 }
 
 impl Default for PathConfig {
@@ -293,8 +348,8 @@ fn half_turns(axis: TurnAxis, n: usize, rate_deg_s: f64, dwell_s: f64) -> Vec<Tu
 
 /// Half turns plus a long multi-revolution turn each way about a horizontal
 /// axis: the revolutions multiply that axis's scale-factor error into a tilt.
-fn horizontal_turns(revolutions_deg: f64, dwell_s: f64) -> Vec<Turn> {
-    let mut v = half_turns(TurnAxis::Inner, 2, 30.0, dwell_s);
+fn horizontal_turns(n_half: usize, revolutions_deg: f64, dwell_s: f64) -> Vec<Turn> {
+    let mut v = half_turns(TurnAxis::Inner, n_half, 30.0, dwell_s);
     v.push(turn(TurnAxis::Inner, revolutions_deg, 50.0, dwell_s));
     v.push(turn(TurnAxis::Inner, -revolutions_deg, 50.0, dwell_s));
     v
@@ -302,29 +357,47 @@ fn horizontal_turns(revolutions_deg: f64, dwell_s: f64) -> Vec<Turn> {
 
 /// The default path for the default two-axis table (inner axis at 45 deg
 /// between body x and y, z up at zero), after METHOD.md, tuned with the
-/// covariance analysis (`station path check`).
+/// covariance analysis (`station path check`; the variants compared are in
+/// `examples/path_tune.rs`). About 27 minutes nominal.
 ///
-/// Why two re-mounts: with the outer axis vertical and the inner axis fixed
-/// in the body (direction `a`), the gyro error `c (I - a a^T)` (equal scale
+/// Why re-mounts: with the outer axis vertical and the inner axis fixed in
+/// the body (direction `a`), the gyro error `c (I - a a^T)` (equal scale
 /// factors on the two axes across `a`, `M_xy = M_yx = -c a_x a_y`, ...) only
 /// ever shows as heading error: turns about `a` do not see it, and turns
 /// about the vertical see it along the vertical. No path of table moves
-/// alone observes it; a re-mount with another face up (another body axis
-/// along the inner axis) does. Turns are half turns (see `half_turns`), and
-/// each mount ends with multi-revolution turns about its horizontal axis.
+/// alone observes it. Three re-mounts put body x, y and z in turn on the
+/// horizontal inner axis (face X up with y along it, Y up with z, Z up with
+/// x): multi-revolution turns about each then multiply each axis's scale
+/// factor into a tilt on its own. (With the diagonal mount's inner turns
+/// instead of the third re-mount, `dk_x` only comes as the difference of
+/// the diagonal's and `dk_y`, through `M_xy + M_yx`: 1.4 ppm instead of 0.13
+/// at realistic noise.) Turns are half turns (see `half_turns`).
 pub fn default_table_path() -> PathConfig {
-    // 10.5 revolutions: ends upside down, like a half turn.
-    table_path(15.0, 3780.0, 2, 60.0)
+    // 4.5 revolutions each way: ends upside down, like a half turn.
+    table_path(25.0, 1620.0, 2, 60.0)
+}
+
+/// The certification-grade variant (`path.preset = "long"`): the same
+/// layout with fewer, longer dwells and 10.5 revolutions, about 80 minutes.
+/// Gyro bias is bounded by angle random walk over the path length; this
+/// path halves the default's bias sigma (see README for the figures).
+pub fn long_table_path() -> PathConfig {
+    let mut p = table_path(150.0, 3780.0, 1, 120.0);
+    p.name = "long six-step lab path (two-axis table, three re-mounts, certification grade)".into();
+    p
 }
 
 /// The default table path's layout with its timing as parameters (for
-/// tuning with the covariance analysis).
+/// tuning with the covariance analysis): `dwell` after every turn, `revs`
+/// degrees for the multi-revolution turns, `n_half` half turns each way per
+/// axis, `align_s` still at the start.
 pub fn table_path(dwell: f64, revs: f64, n_half: usize, align_s: f64) -> PathConfig {
     use BodyAxis::{PlusX, PlusY, PlusZ};
     use TurnAxis::Outer;
-    let half_turns = |axis, n, rate, dwell| half_turns(axis, n_half.max(1) * n / 2, rate, dwell);
+    let vertical = || half_turns(Outer, n_half.max(1), 30.0, dwell);
+    let horizontal = || horizontal_turns(n_half.max(1), revs, dwell);
     PathConfig {
-        name: "six-step lab path (two-axis table, two re-mounts)".into(),
+        name: "six-step lab path (two-axis table, three re-mounts)".into(),
         align_s,
         steps: vec![
             table_step(
@@ -332,30 +405,35 @@ pub fn table_path(dwell: f64, revs: f64, n_half: usize, align_s: f64) -> PathCon
                 0.0,
                 0.0,
                 dwell,
-                half_turns(Outer, 2, 30.0, dwell),
+                vertical(),
             ),
             table_step(
                 "2: inner at 90 deg (the x-y diagonal up), half turns about the vertical",
                 90.0,
                 0.0,
                 dwell,
-                half_turns(Outer, 2, 30.0, dwell),
+                vertical(),
             ),
-            table_step("3: Z up, turns about the horizontal inner axis", 0.0, 0.0, dwell, horizontal_turns(revs, dwell)),
             remount_step(
-                "4: re-mount X up (body y on the inner axis), half turns about the vertical X",
+                "3: re-mount X up (body y on the inner axis), half turns about the vertical X, then about y",
                 PlusX,
                 PlusY,
                 dwell,
-                half_turns(Outer, 2, 30.0, dwell),
+                [vertical(), horizontal()].concat(),
             ),
-            table_step("5: X up, turns about the horizontal inner axis (body y)", 0.0, 0.0, dwell, horizontal_turns(revs, dwell)),
             remount_step(
-                "6: re-mount Y up (body z on the inner axis), half turns about the vertical Y, then about the inner axis",
+                "4: re-mount Y up (body z on the inner axis), half turns about the vertical Y, then about z",
                 PlusY,
                 PlusZ,
                 dwell,
-                [half_turns(Outer, 2, 30.0, dwell), horizontal_turns(revs, dwell)].concat(),
+                [vertical(), horizontal()].concat(),
+            ),
+            remount_step(
+                "5: re-mount Z up (body x on the inner axis), half turns about the vertical Z, then about x",
+                PlusZ,
+                PlusX,
+                dwell,
+                [vertical(), horizontal()].concat(),
             ),
         ],
     }
@@ -398,6 +476,22 @@ mod tests {
         assert!(c.issues.is_empty(), "{:?}", c.issues);
         let s = nominal_duration_s(&compile(&path, &table));
         assert!(s < 1800.0, "{s} s");
+    }
+
+    #[test]
+    fn a_preset_names_a_whole_path_and_refuses_steps_beside_it() {
+        let cfg = |text: &str| toml::from_str::<toml::Table>(text).unwrap()["path"].clone().try_into::<PathConfig>();
+        assert_eq!(cfg("[path]\npreset = \"long\"").unwrap(), long_table_path());
+        assert_eq!(cfg("[path]\npreset = \"field\"").unwrap(), default_operator_path());
+        let p = cfg("[path]\nalign_s = 90.0").unwrap();
+        assert_eq!((p.align_s, p.steps.len()), (90.0, default_table_path().steps.len()));
+        let e = cfg("[path]\npreset = \"lab\"\n[[path.steps]]\nname = \"x\"").unwrap_err();
+        assert!(e.to_string().contains("keep one"), "{e}");
+        assert!(cfg("[path]\npreset = \"fast\"").is_err());
+        // Written out in full, the path reads back as itself.
+        let long = long_table_path();
+        let text = toml::to_string(&long).unwrap();
+        assert_eq!(toml::from_str::<PathConfig>(&text).unwrap(), long);
     }
 
     #[test]

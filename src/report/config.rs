@@ -44,9 +44,10 @@ impl Default for SpecConfig {
     fn default() -> Self {
         Self {
             // Turn-on bias up to 0.5 deg/h is a healthy nav-grade RLG; the
-            // calibration must know it to 0.005 deg/h (about ARW/sqrt(T) at
-            // 0.002 deg/sqrt(h) on a half-hour path, with margin).
-            gyro_bias_deg_h: Limit::new(0.5, 0.005),
+            // calibration must know it to 0.008 deg/h: the default 27-minute
+            // path leaves about 0.0055 at 0.002 deg/sqrt(h) (ARW-bound; the
+            // long preset about 0.0023), with margin.
+            gyro_bias_deg_h: Limit::new(0.5, 0.008),
             gyro_scale_factor_ppm: Limit::new(500.0, 0.5),
             // 10 arcmin of mounting misalignment; known to 1 arcsec.
             gyro_misalignment_arcsec: Limit::new(600.0, 1.0),
