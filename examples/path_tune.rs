@@ -21,8 +21,7 @@ fn main() -> std::process::ExitCode {
     let (dwell, revs, n_half, align) = (arg(0, 25.0), arg(1, 1620.0), arg(2, 2.0) as usize, arg(3, 60.0));
     let path = table_path(dwell, revs, n_half, align);
     for (label, arw, vrw) in [("realistic", 0.002, 10.0), ("low", 0.0003, 5.0)] {
-        let mut cfg = Config::default();
-        cfg.path = path.clone();
+        let mut cfg = Config { path: path.clone(), ..Config::default() };
         cfg.imu.arw_deg_rth = arw;
         cfg.imu.vrw_ug_rthz = vrw;
         let p = match predict_sigmas(&cfg) {
