@@ -3,7 +3,8 @@
 //! (a) realistic noise: every error within 3 sigma, every sigma within 1.3x
 //!     of the covariance analysis of the same path with the true noise;
 //! (b) low noise, on the long preset path: the paper's accuracy, every parameter;
-//! (c) an untold 5-8 cm lever arm and 120 arcsec/g absorbers: within 3 sigma.
+//! (c) an untold 5-8 cm lever arm and 120 arcsec/g absorbers: within 3 sigma;
+//! (d) the field path, turned by the simulated operator: within 3 sigma.
 //! Seeds run on two threads; each seed is a full path (the default's 27
 //! minutes, or the long preset's 80, of 2 kHz data) simulated once and
 //! calibrated with two passes.
@@ -239,5 +240,20 @@ fn c_lever_arm_and_soft_absorbers_within_3_sigma() {
     };
     let runs = run_seeds(&lever);
     print("(c) lever arm 5-8 cm, absorbers 120 arcsec/g", &runs);
+    within_3_sigma(&runs);
+}
+
+#[test]
+fn d_field_path_by_an_operator_within_3_sigma() {
+    // The field case: no table, the simulated operator turns the unit by
+    // hand on a leveled base (its timing and pace vary with the seed).
+    let field = |seed| {
+        let mut cfg = realistic(seed);
+        cfg.table.kind = station::config::TableKind::None;
+        cfg.path = station::path::PathPreset::Field.path();
+        cfg
+    };
+    let runs = run_seeds(&field);
+    print("(d) field path, operator on a leveled base", &runs);
     within_3_sigma(&runs);
 }

@@ -444,11 +444,18 @@ fn operator_step(name: &str, up: BodyAxis, turns: Vec<Turn>) -> Step {
 }
 
 /// The field variant: an operator turns the unit by hand on a leveled base,
-/// face by face, with turns about the vertical at a hand's pace.
+/// face by face, with a half turn each way about the vertical at a hand's
+/// pace. Every face goes up once and down once: each re-orientation is a
+/// quarter turn about a horizontal axis, the only horizontal rotation an
+/// operator gives, and the six faces make those about every body axis in
+/// both senses. Predicted 1-sigma (`station path check` with `table.kind =
+/// "none"`), realistic noise: scale factor 2.8-3.1 ppm, misalignment 0.20
+/// arcsec, bias 0.006-0.008 deg/h, in about 18 minutes (with faces X, Y, Z
+/// up twice instead: 3.2-3.5 ppm, 0.23 arcsec).
 pub fn default_operator_path() -> PathConfig {
-    use BodyAxis::{PlusX, PlusY, PlusZ};
+    use BodyAxis::{MinusX, MinusY, MinusZ, PlusX, PlusY, PlusZ};
     use TurnAxis::Vertical;
-    let turns = || vec![turn(Vertical, 180.0, 30.0, 40.0), turn(Vertical, 180.0, 30.0, 40.0)];
+    let turns = || vec![turn(Vertical, 180.0, 30.0, 40.0), turn(Vertical, -180.0, 30.0, 40.0)];
     PathConfig {
         name: "six-step field path (operator, leveled base)".into(),
         align_s: 120.0,
@@ -456,9 +463,9 @@ pub fn default_operator_path() -> PathConfig {
             operator_step("1: Z up, turns about the vertical", PlusZ, turns()),
             operator_step("2: X up, turns about the vertical", PlusX, turns()),
             operator_step("3: Y up, turns about the vertical", PlusY, turns()),
-            operator_step("4: Z up again", PlusZ, turns()),
-            operator_step("5: X up again", PlusX, turns()),
-            operator_step("6: Y up again", PlusY, turns()),
+            operator_step("4: Z down, turns about the vertical", MinusZ, turns()),
+            operator_step("5: X down, turns about the vertical", MinusX, turns()),
+            operator_step("6: Y down, turns about the vertical", MinusY, turns()),
         ],
     }
 }
