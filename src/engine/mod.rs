@@ -26,6 +26,7 @@ use station_drivers::imu::Sample;
 
 use crate::config::Config;
 use crate::result::{AccelStage1Result, CalibrationResult};
+use filter::model::{ConsiderVec, CONSIDER_NAMES, NC};
 use nav::{Inc, NavCore};
 
 #[derive(Debug, thiserror::Error)]
@@ -38,6 +39,31 @@ pub enum EngineError {
     NoData,
     #[error("reading samples for pass {pass}: {message}")]
     Source { pass: u32, message: String },
+    #[error("the applied stage-1 record's {0} sigma is {1}, not a finite number >= 0: stage 2 needs the record's uncertainty; run stage 1 again (or move the record aside)")]
+    Stage1Sigma(&'static str, f64),
+}
+
+/// The 1-sigma of the applied stage-1 record's accelerometer scale factor
+/// (ppm) and misalignment (arcsec), in the order of
+/// [`filter::model::CONSIDER_NAMES`]: the consider parameters of stage 2.
+pub fn stage1_consider_sigmas(r: &AccelStage1Result) -> [f64; NC] {
+    let m = r.misalignment_sigma_arcsec.to_array();
+    let s = &r.scale_factor_sigma_ppm;
+    [s[0], s[1], s[2], m[0], m[1], m[2], m[3], m[4], m[5]]
+}
+
+/// The consider variances (SI) of a stage-1 record, checked.
+fn stage1_consider_var(r: &AccelStage1Result) -> Result<ConsiderVec, EngineError> {
+    let sig = stage1_consider_sigmas(r);
+    let mut v = ConsiderVec::zeros();
+    for j in 0..NC {
+        if !(sig[j].is_finite() && sig[j] >= 0.0) {
+            return Err(EngineError::Stage1Sigma(CONSIDER_NAMES[j], sig[j]));
+        }
+        let unit = if j < 3 { units::PPM } else { units::ARCSEC };
+        v[j] = (sig[j] * unit).powi(2);
+    }
+    Ok(v)
 }
 
 /// What the engine tells its user (daemon, replay, tests), in IMU time.
@@ -111,11 +137,15 @@ impl Engine {
         if !issues.is_empty() {
             return Err(EngineError::Config(issues.iter().map(|i| i.to_string()).collect::<Vec<_>>().join("; ")));
         }
+        let mut nav = NavCore::new(cfg, comp);
+        if let Some(r) = stage1 {
+            nav.enable_consider(stage1_consider_var(r)?);
+        }
         Ok(Engine {
             cfg: cfg.clone(),
             front: frontend::FrontEnd::new(cfg, stage1).map_err(|e| EngineError::Config(e.to_string()))?,
             incs: Vec::with_capacity(64),
-            nav: NavCore::new(cfg, comp),
+            nav,
             samples: 0,
             pass,
             passes,

@@ -3,12 +3,15 @@
 //! feedback, and the step bookkeeping for observability. Pure and
 //! synchronous; the [`super::Engine`] feeds it from the front-end.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use super::align::CoarseAlign;
 use super::earth::Earth;
-use super::filter::kalman::Kalman;
-use super::filter::model::{Params, StateVec, TransitionAccum, DK, DV, EPS, MIS, N, NABLA, NN, PHI};
+use super::filter::kalman::{Consider, Kalman};
+use super::filter::model::{
+    consider_accel_matrix, ConsiderAccum, ConsiderVec, Params, PhiC, StateVec, TransitionAccum, DK, DV, EPS, MIS, N,
+    NABLA, NC, NN, PHI,
+};
 use super::strapdown::Strapdown;
 use super::units::*;
 use super::Event;
@@ -103,6 +106,13 @@ impl Tuning {
 /// Seconds of stillness before a dwell's up-axis is trusted.
 const SETTLED_STILL_S: f64 = 1.0;
 
+/// The consider analysis of an applied stage-1 record (see [`Consider`]).
+#[derive(Debug, Clone)]
+struct ConsiderState {
+    con: Consider,
+    acc: ConsiderAccum,
+}
+
 #[derive(Debug, Clone)]
 pub struct NavCore {
     earth: Earth,
@@ -117,6 +127,8 @@ pub struct NavCore {
     pub alignments: u32,
     sd: Option<Strapdown>,
     pub kf: Kalman,
+    /// Only with a stage-1 record applied: nothing is spent on it otherwise.
+    consider: Option<ConsiderState>,
     acc: TransitionAccum,
     acc_all_still: bool,
     pub steps: Vec<StepStats>,
@@ -153,6 +165,7 @@ impl NavCore {
             alignments: 0,
             sd: None,
             kf,
+            consider: None,
             acc: TransitionAccum::default(),
             acc_all_still: true,
             steps: vec![StepStats {
@@ -181,6 +194,32 @@ impl NavCore {
         };
         s.update_comp_inv();
         s
+    }
+
+    /// Carry the sensitivity to the applied stage-1 record's residual
+    /// accelerometer scale factor and misalignment (variances `var_c`, SI)
+    /// beside the filter, from the start of the pass.
+    pub fn enable_consider(&mut self, var_c: ConsiderVec) {
+        self.consider = Some(ConsiderState { con: Consider::new(var_c), acc: ConsiderAccum::default() });
+    }
+
+    /// The consider analysis, when a stage-1 record is applied.
+    pub fn consider(&self) -> Option<&Consider> {
+        self.consider.as_ref().map(|c| &c.con)
+    }
+
+    /// Each state's variance from the filter alone (`P`).
+    pub fn filter_var(&self) -> StateVec {
+        self.kf.diag()
+    }
+
+    /// Each state's variance with the stage-1 record's uncertainty:
+    /// `diag(P + S Var_c S^T)`; `P`'s alone without a record.
+    pub fn total_var(&self) -> StateVec {
+        match &self.consider {
+            None => self.kf.diag(),
+            Some(c) => self.kf.diag() + c.con.diag(),
+        }
     }
 
     pub fn prior_var(&self) -> &StateVec {
@@ -240,6 +279,9 @@ impl NavCore {
             self.align = CoarseAlign::default();
             self.align_buf.clear();
             self.acc.clear();
+            if let Some(c) = self.consider.as_mut() {
+                c.acc.clear();
+            }
             self.acc_all_still = true;
             if !inc.gyro_valid {
                 self.track_stillness(inc, false);
@@ -296,6 +338,12 @@ impl NavCore {
             nav.copy_from_slice(&self.tune.p0.as_slice()[..NN]);
             self.kf.reset_navigation(&nav);
         }
+        if self.consider.is_some() {
+            let s_nav = self.alignment_sensitivity(&q);
+            if let Some(c) = self.consider.as_mut() {
+                c.con.reset_navigation(&s_nav);
+            }
+        }
         self.alignments += 1;
         self.mode = Mode::Navigating;
         let c = q.to_rotation_matrix();
@@ -322,6 +370,35 @@ impl NavCore {
         self.align = CoarseAlign::default();
     }
 
+    /// How the coarse alignment's attitude error depends on `c`: the residual
+    /// accelerometer error tilts the gravity it levels to (and through the
+    /// level, the heading). Central differences of the alignment itself over
+    /// the dwell's increments (`dv -> (I +- h E_j) dv`); the velocity starts
+    /// at zero whatever `c` is.
+    fn alignment_sensitivity(&self, q: &UnitQuaternion<f64>) -> PhiC {
+        let h = 1e-6;
+        let mut s = PhiC::zeros();
+        let comp: Vec<Inc> = self.align_buf.iter().map(|i| self.compensate(i)).collect();
+        let solve = |m: &Matrix3<f64>| {
+            let mut a = CoarseAlign::default();
+            for c in &comp {
+                a.add(&c.dtheta_rad, &(c.dv_m_s + m * c.dv_m_s), c.dt_s);
+            }
+            a.solve().ok()
+        };
+        for j in 0..NC {
+            let mut e = ConsiderVec::zeros();
+            e[j] = h;
+            let m = consider_accel_matrix(&e);
+            if let (Some(qp), Some(qm)) = (solve(&m), solve(&-m)) {
+                // C^ = (I - [phi x]) C  =>  phi = axis-angle of C C^T.
+                let d = ((q * qp.inverse()).scaled_axis() - (q * qm.inverse()).scaled_axis()) / (2.0 * h);
+                s.fixed_view_mut::<3, 1>(PHI.start, j).copy_from(&d);
+            }
+        }
+        s
+    }
+
     fn nav_step(&mut self, c: &Inc, events: &mut Vec<Event>) {
         let sd = self.sd.as_mut().expect("navigating has a strapdown");
         if c.gap {
@@ -329,6 +406,9 @@ impl NavCore {
         }
         let info = sd.update(&c.dtheta_rad, &c.dv_m_s, c.dt_s);
         self.acc.add(&info.c_bn_mid, &c.dtheta_rad, &c.dv_m_s, c.dt_s);
+        if let Some(con) = self.consider.as_mut() {
+            con.acc.add(&info.c_bn_mid, &c.dv_m_s);
+        }
         self.acc_all_still &= c.still;
         if self.acc.count >= self.tune.kf_every {
             self.filter_step();
@@ -338,14 +418,21 @@ impl NavCore {
     }
 
     fn filter_step(&mut self) {
-        let (phi11, phi12) = self.acc.transition(&self.earth.wie_n);
+        let (phi11, phi12, g11) = self.acc.transition_and_g11(&self.earth.wie_n);
         let q = self.tune.q_rate * self.acc.dt_s;
         self.kf.predict(&phi11, &phi12, &q);
+        if let Some(c) = self.consider.as_mut() {
+            c.con.predict(&phi11, &phi12, &c.acc.transition(&g11));
+            c.acc.clear();
+        }
         self.last_zupt_residual_m_s = None;
         if self.acc_all_still {
             let sd = self.sd.as_mut().expect("navigating");
             self.last_zupt_residual_m_s = Some(sd.v_n_m_s.into());
-            if let Some(dx) = self.kf.zupt(&sd.v_n_m_s, self.tune.r_var) {
+            if let Some((dx, k)) = self.kf.zupt_with_gain(&sd.v_n_m_s, self.tune.r_var) {
+                if let Some(c) = self.consider.as_mut() {
+                    c.con.update(&k);
+                }
                 self.zupts += 1;
                 let dv = Vector3::new(dx[DV.start], dx[DV.start + 1], dx[DV.start + 2]);
                 let phi = Vector3::new(dx[PHI.start], dx[PHI.start + 1], dx[PHI.start + 2]);
@@ -455,5 +542,48 @@ impl NavCore {
 
     pub fn is_param(i: usize) -> bool {
         (NN..N).contains(&i)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A level unit, body = ENU: an accelerometer misalignment that reads
+    /// gravity on x (`Ma_xz`) makes the alignment level to a gravity tilted
+    /// east, `phi_N = +Ma_xz`; on y (`Ma_yz`), `phi_E = -Ma_yz`; the z scale
+    /// factor tilts nothing; the velocity starts at zero.
+    #[test]
+    fn alignment_sensitivity_is_the_tilt_of_the_accelerometer_error() {
+        let cfg = Config::default();
+        let mut nav = NavCore::new(&cfg, Params::default());
+        nav.enable_consider(ConsiderVec::from_element(1e-12));
+        let (wie, g) = (nav.earth().wie_n, nav.earth().g_n);
+        let dt = 1.0 / cfg.filter.nav_rate_hz;
+        let mut events = Vec::new();
+        let n = (0.5 * cfg.filter.coarse_align_s / dt) as usize;
+        for k in 0..n {
+            let inc = Inc {
+                t_s: (k + 1) as f64 * dt,
+                dt_s: dt,
+                dtheta_rad: wie * dt,
+                dv_m_s: -g * dt,
+                still: true,
+                lost_samples: 0,
+                gap: false,
+                gyro_valid: true,
+            };
+            nav.push(&inc, &mut events);
+        }
+        assert!(!nav.is_aligned());
+        let q = nav.align.solve().unwrap();
+        assert!(q.angle() < 1e-9);
+        let s = nav.alignment_sensitivity(&q);
+        let (mis_xz, mis_yz, dka_z) = (4, 6, 2);
+        assert!((s[(PHI.start + 1, mis_xz)] - 1.0).abs() < 1e-6, "{s}");
+        assert!((s[(PHI.start, mis_yz)] + 1.0).abs() < 1e-6, "{s}");
+        assert!(s[(PHI.start, mis_xz)].abs() < 1e-6 && s[(PHI.start + 1, mis_yz)].abs() < 1e-6, "{s}");
+        assert!(s.column(dka_z).norm() < 1e-6, "{s}");
+        assert_eq!(s.fixed_rows::<3>(DV.start).norm(), 0.0);
     }
 }

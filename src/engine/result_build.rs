@@ -1,10 +1,12 @@
 //! The result file (ICD section 5) from the filter: estimates, 1-sigma from
-//! `P`, and the `run` block (observability per step, lost samples, degraded
-//! steps, passes).
+//! `P` (plus, with a stage-1 record applied, that record's own uncertainty:
+//! `P + S Var_c S^T`, see `filter::kalman::Consider`), and the `run` block
+//! (observability per step, lost samples, degraded steps, passes, and
+//! `stage1_consider`: which part of each sigma came from stage 1).
 
 use serde_json::{json, Map, Value};
 
-use super::filter::model::{StateVec, DK, EPS, MIS, N, NABLA, NN, STATE_NAMES};
+use super::filter::model::{StateVec, CONSIDER_NAMES, DK, EPS, MIS, N, NABLA, NN, STATE_NAMES};
 use super::nav::NavCore;
 use super::units::*;
 use crate::config::Config;
@@ -46,10 +48,12 @@ pub struct ObservabilityRow {
     pub reduction_pct: Vec<f64>,
 }
 
-/// Per parameter state: prior and final sigma, the verdict, and what each step did.
+/// Per parameter state: prior and final sigma (the result's, stage-1 part
+/// included), the verdict, and what each step did (the filter's own
+/// variance: what the path measured).
 pub fn observability(cfg: &Config, nav: &NavCore) -> Vec<ObservabilityRow> {
     let prior = nav.prior_var();
-    let var = nav.kf.diag();
+    let var = nav.total_var();
     (NN..N)
         .map(|i| {
             let (u, unit) = unit_of(i);
@@ -76,7 +80,7 @@ pub fn observability(cfg: &Config, nav: &NavCore) -> Vec<ObservabilityRow> {
 /// (written as `null` in JSON): it is not a number the path measured.
 fn blocks(nav: &NavCore, observable: Option<&[bool]>) -> (GyroResult, AccelResult) {
     let p = nav.comp;
-    let var: StateVec = nav.kf.diag();
+    let var: StateVec = nav.total_var();
     let sig = |i: usize| var[i].max(0.0).sqrt();
     let ok = |i: usize| observable.map_or(true, |o| o[i - NN]);
     let val = |i: usize, v: f64| if ok(i) { v } else { f64::NAN };
@@ -182,8 +186,58 @@ pub fn final_result(cfg: &Config, nav: &NavCore, info: &RunInfo) -> CalibrationR
     run.insert("observability".into(), Value::Object(table));
     run.insert("unobservable".into(), Value::Array(unobservable));
     run.insert("unobservable_sigma_ratio".into(), json!(cfg.filter.unobservable_sigma_ratio));
+    if let Some(v) = stage1_consider(nav) {
+        run.insert("stage1_consider".into(), v);
+    }
     r.run = run;
     r
+}
+
+/// The 1-sigma fields of the result (gyro and accel blocks) from variances.
+fn sigma_fields(var: &StateVec) -> Value {
+    let sig = |i: usize| var[i].max(0.0).sqrt() / unit_of(i).0;
+    let v3 = |r: super::filter::model::StateRange| json!([sig(r.start), sig(r.start + 1), sig(r.start + 2)]);
+    let mut m = [0.0; 6];
+    for (k, v) in m.iter_mut().enumerate() {
+        *v = sig(MIS.start + k);
+    }
+    json!({
+        "gyro": {
+            "bias_sigma_deg_h": v3(EPS),
+            "scale_factor_sigma_ppm": v3(DK),
+            "misalignment_sigma_arcsec": Misalignment::from_array(m),
+        },
+        "accel": { "bias_sigma_m_s2": v3(NABLA) },
+    })
+}
+
+/// `run.stage1_consider`: the applied stage-1 record's uncertainty in this
+/// result's sigmas (none without a record).
+fn stage1_consider(nav: &NavCore) -> Option<Value> {
+    let con = nav.consider()?;
+    let c_unit = |j: usize| if j < 3 { (PPM, "ppm") } else { (ARCSEC, "arcsec") };
+    let mut params = Map::new();
+    for (j, name) in CONSIDER_NAMES.iter().enumerate() {
+        let (u, unit) = c_unit(j);
+        params.insert((*name).into(), json!({ "sigma": con.var_c[j].sqrt() / u, "unit": unit }));
+    }
+    let mut sens = Map::new();
+    for (i, state) in STATE_NAMES.iter().enumerate().skip(NN) {
+        let row: Map<String, Value> = CONSIDER_NAMES
+            .iter()
+            .enumerate()
+            .map(|(j, c)| (c.to_string(), json!(con.s[(i, j)] * c_unit(j).0 / unit_of(i).0)))
+            .collect();
+        sens.insert((*state).into(), Value::Object(row));
+    }
+    Some(json!({
+        "note": "the *_sigma fields include the applied stage-1 record's uncertainty in the accelerometer scale factor and misalignment, which stage 2 does not estimate (consider analysis): sigma^2 = filter^2 + stage1^2, both parts given here",
+        "parameters": Value::Object(params),
+        "filter": sigma_fields(&nav.filter_var()),
+        "stage1": sigma_fields(&con.diag()),
+        "sensitivity_note": "d(estimate)/d(applied stage-1 value): how far each stage-2 estimate (result units) moves per ppm or arcsec of the applied record; the record's own error c = truth - record puts -sensitivity * c into the estimate",
+        "sensitivity": Value::Object(sens),
+    }))
 }
 
 fn round6(x: f64) -> f64 {

@@ -56,6 +56,14 @@ impl Stage1Record {
         self.result.accel_stage1.as_ref().expect("a loaded stage-1 record has accel_stage1")
     }
 
+    /// The record's 1-sigma of the accelerometer scale factor (ppm) and
+    /// misalignment (arcsec): the parameters stage 2 applies but does not
+    /// estimate, whose uncertainty it adds to its own (consider analysis),
+    /// in the order of `engine::filter::model::CONSIDER_NAMES`.
+    pub fn consider_sigmas(&self) -> [f64; crate::engine::filter::model::NC] {
+        crate::engine::stage1_consider_sigmas(self.params())
+    }
+
     pub fn applied(&self) -> Stage1Applied {
         Stage1Applied {
             id: self.id.clone(),

@@ -39,6 +39,29 @@
 //! `integral C[:,i] w_j dt = sum C[:,i] dtheta_j`.
 //! The test `jacobian_matches_finite_differences` checks `Phi` against finite
 //! differences of the nonlinear strapdown error propagation.
+//!
+//! # Consider parameters (the applied stage-1 record's own error)
+//!
+//! The front-end compensates the accelerometers with the stage-1 record:
+//! `f_comp = A^-1 (f_meas - b^)`, `A^ = I + dKa^ + Ma^` (the stage-1 model
+//! `f_meas = b + (I + dKa + Ma) f`, `Ma` with row = the sensing axis, as the
+//! gyros' `M`). With the residuals `c = p_true - p_applied`, as for the
+//! states (`dKa = dKa^ + diag(dka)`, `Ma = Ma^ + dMa`), first order:
+//! `f_comp = f + (b - b^) + diag(f) dka + dMa f` (`A^-1 ~ I` to 1e-4 on a
+//! term already of order 1e-6). The bias residual adds to `nabla` (a state);
+//! the other 9, `c = [dka_x dka_y dka_z, dMa_xy xz yx yz zx zy]`, are not
+//! estimated ("consider" parameters) and enter like `nabla` does in (vel):
+//!
+//! ```text
+//! dV' = ... + C_b^n (diag(f_b) dka + dMa f_b)   =>   F_c[:, dka_j] = C[:,j] f_j,
+//!                                                     F_c[:, Ma_rc] = C[:,r] f_c
+//! ```
+//!
+//! (rows dV only). Over an interval `G_c = integral F_c dt` is exact from the
+//! increments: `sum C[:,i] dv_j` ([`ConsiderAccum`]), and with the
+//! augmented transition `[[Phi, Phi_c], [0, I]] = I + Ga + Ga^2/2`,
+//! `Phi_c = G_c + G11 G_c / 2`. The test
+//! `consider_jacobian_matches_finite_differences` checks it.
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
@@ -87,6 +110,83 @@ pub type StateVec = SVector<f64, N>;
 pub type Cov = SMatrix<f64, N, N>;
 pub type Phi11 = SMatrix<f64, NN, NN>;
 pub type Phi12 = SMatrix<f64, NN, NP>;
+
+/// Number of consider parameters (stage-1 accelerometer scale factor 3,
+/// misalignment 6; see the module notes).
+pub const NC: usize = 9;
+/// Consider parameter names, in order (misalignments as `MIS_PAIRS`).
+pub const CONSIDER_NAMES: [&str; NC] =
+    ["dka_x", "dka_y", "dka_z", "Ma_xy", "Ma_xz", "Ma_yx", "Ma_yz", "Ma_zx", "Ma_zy"];
+
+/// `S = d(x) / dc`, `x` the error state (`p_true - p_comp`: an estimate
+/// moves by `+S` per unit of the applied record, `c = truth - record`).
+pub type ConsiderSens = SMatrix<f64, N, NC>;
+/// The navigation rows of the consider transition (`Phi_c`).
+pub type PhiC = SMatrix<f64, NN, NC>;
+pub type ConsiderVec = SVector<f64, NC>;
+
+/// The residual specific-force error matrix `diag(dka) + dMa` of a consider vector.
+pub fn consider_accel_matrix(c: &ConsiderVec) -> Matrix3<f64> {
+    let mut m = Matrix3::from_diagonal(&Vector3::new(c[0], c[1], c[2]));
+    for (k, &(r, col)) in MIS_PAIRS.iter().enumerate() {
+        m[(r, col)] = c[3 + k];
+    }
+    m
+}
+
+/// The continuous-time `F_c` at one instant (rows `dV`; for tests).
+pub fn f_c_matrix(c_bn: &Matrix3<f64>, f_b: &Vector3<f64>) -> ConsiderSens {
+    let mut f = ConsiderSens::zeros();
+    for j in 0..3 {
+        f.fixed_view_mut::<3, 1>(DV.start, j).copy_from(&(c_bn.column(j) * f_b[j]));
+    }
+    for (k, &(r, c)) in MIS_PAIRS.iter().enumerate() {
+        f.fixed_view_mut::<3, 1>(DV.start, 3 + k).copy_from(&(c_bn.column(r) * f_b[c]));
+    }
+    f
+}
+
+/// Accumulates `G_c = integral F_c dt` over a filter interval: only kept
+/// when a stage-1 record is applied.
+#[derive(Debug, Clone, Default)]
+pub struct ConsiderAccum {
+    /// `sv[i][j] = sum C[:,i] dv_j`.
+    sv: [[Vector3<f64>; 3]; 3],
+}
+
+impl ConsiderAccum {
+    pub fn add(&mut self, c_bn_mid: &Matrix3<f64>, dv_m_s: &Vector3<f64>) {
+        for i in 0..3 {
+            let col = c_bn_mid.column(i).into_owned();
+            for j in 0..3 {
+                self.sv[i][j] += col * dv_m_s[j];
+            }
+        }
+    }
+
+    pub fn clear(&mut self) {
+        *self = Self::default();
+    }
+
+    /// `G_c` (navigation rows).
+    pub fn integral_f(&self) -> PhiC {
+        let mut g = PhiC::zeros();
+        for j in 0..3 {
+            g.fixed_view_mut::<3, 1>(DV.start, j).copy_from(&self.sv[j][j]);
+        }
+        for (k, &(r, c)) in MIS_PAIRS.iter().enumerate() {
+            g.fixed_view_mut::<3, 1>(DV.start, 3 + k).copy_from(&self.sv[r][c]);
+        }
+        g
+    }
+
+    /// `Phi_c = G_c + G11 G_c / 2`, with the interval's `G11` (from
+    /// [`TransitionAccum::transition_and_g11`]).
+    pub fn transition(&self, g11: &Phi11) -> PhiC {
+        let gc = self.integral_f();
+        gc + 0.5 * g11 * gc
+    }
+}
 
 /// The parameter part of the state as sensor-error matrices.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -190,10 +290,16 @@ impl TransitionAccum {
     /// `Phi = I + G + G^2/2` in blocks: `G = [[G11, G12], [0, 0]]` (the
     /// parameter rows are zero), so `Phi = [[Phi11, Phi12], [0, I]]`.
     pub fn transition(&self, wie_n: &Vector3<f64>) -> (Phi11, Phi12) {
+        let (phi11, phi12, _) = self.transition_and_g11(wie_n);
+        (phi11, phi12)
+    }
+
+    /// [`Self::transition`] and `G11` (for the consider transition).
+    pub fn transition_and_g11(&self, wie_n: &Vector3<f64>) -> (Phi11, Phi12, Phi11) {
         let (g11, g12) = self.integral_f(wie_n);
         let phi11 = Phi11::identity() + g11 + 0.5 * g11 * g11;
         let phi12 = g12 + 0.5 * g11 * g12;
-        (phi11, phi12)
+        (phi11, phi12, g11)
     }
 
     /// `G = integral F dt` over the interval, in blocks.
@@ -335,6 +441,76 @@ mod tests {
         }
     }
 
+    /// Propagate a computed solution whose accelerometers carry the
+    /// residual stage-1 error `c` next to the truth (no other error).
+    fn propagate_c(
+        earth: &Earth,
+        c0: UnitQuaternion<f64>,
+        incs: &[(Vector3<f64>, Vector3<f64>)],
+        dt: f64,
+        c: &ConsiderVec,
+    ) -> SVector<f64, NN> {
+        let mut truth = Strapdown::new(earth, c0);
+        let mut comp = Strapdown::new(earth, c0);
+        let a = Matrix3::identity() + consider_accel_matrix(c);
+        for (dth, dv) in incs {
+            truth.update(dth, dv, dt);
+            comp.update(dth, &(a * dv), dt);
+        }
+        error_state(&truth, &comp)
+    }
+
+    #[test]
+    fn consider_jacobian_matches_finite_differences() {
+        let earth = Earth::new(&SiteConfig::default());
+        let c0 = UnitQuaternion::from_euler_angles(-0.3, 0.7, 2.1);
+        let dt = 0.005;
+        let per = 10;
+        let intervals = 40;
+        let incs = motion(&earth, c0, per * intervals, dt);
+        // The filter's sensitivity over the same increments: S <- Phi S + Phi_c.
+        let mut sd = Strapdown::new(&earth, c0);
+        let mut s = ConsiderSens::zeros();
+        let mut acc = TransitionAccum::default();
+        let mut cacc = ConsiderAccum::default();
+        for (k, (dth, dv)) in incs.iter().enumerate() {
+            let info = sd.update(dth, dv, dt);
+            acc.add(&info.c_bn_mid, dth, dv, dt);
+            cacc.add(&info.c_bn_mid, dv);
+            if (k + 1) % per == 0 {
+                let (p11, p12, g11) = acc.transition_and_g11(&earth.wie_n);
+                let s_nav = p11 * s.fixed_rows::<NN>(0) + p12 * s.fixed_rows::<NP>(NN) + cacc.transition(&g11);
+                s.fixed_rows_mut::<NN>(0).copy_from(&s_nav);
+                acc.clear();
+                cacc.clear();
+            }
+        }
+        let h = 1e-5;
+        for j in 0..NC {
+            let mut cp = ConsiderVec::zeros();
+            cp[j] = h;
+            let col = (propagate_c(&earth, c0, &incs, dt, &cp) - propagate_c(&earth, c0, &incs, dt, &-cp)) / (2.0 * h);
+            let model = s.fixed_view::<NN, 1>(0, j).into_owned();
+            let scale = col.norm().max(model.norm());
+            // Each parameter moves the velocity by metres per second per unit.
+            assert!(scale > 1.0, "consider parameter {} has no effect ({scale})", CONSIDER_NAMES[j]);
+            let err = (col - model).norm() / scale;
+            assert!(
+                err < 2e-3,
+                "consider parameter {}: finite difference {:?} vs model {:?} (rel. error {err})",
+                CONSIDER_NAMES[j],
+                col.transpose(),
+                model.transpose()
+            );
+        }
+        // A sign flipped in F_c would fail above; so would a transposed
+        // misalignment (row = sensing axis): check one explicitly.
+        let mut swapped = ConsiderVec::zeros();
+        swapped[3] = h; // Ma_xy
+        let m = consider_accel_matrix(&swapped);
+        assert_eq!((m[(0, 1)], m[(1, 0)]), (h, 0.0));
+    }
+
     #[test]
     fn f_matrix_and_accumulator_agree_on_one_step() {
         let earth = Earth::new(&SiteConfig::default());
@@ -348,6 +524,11 @@ mod tests {
         let f = f_matrix(&c, &(c * fb), &w, &earth.wie_n);
         assert!((g11 - f.fixed_view::<NN, NN>(0, 0) * dt).norm() < 1e-12);
         assert!((g12 - f.fixed_view::<NN, NP>(0, NN) * dt).norm() < 1e-12);
+        let mut cacc = ConsiderAccum::default();
+        cacc.add(&c, &(fb * dt));
+        let fc = f_c_matrix(&c, &fb);
+        assert!((cacc.integral_f() - fc.fixed_rows::<NN>(0) * dt).norm() < 1e-12);
+        assert_eq!(fc.fixed_rows::<NP>(NN), SMatrix::<f64, NP, NC>::zeros());
         assert_eq!(STATE_NAMES.len(), LAYOUT.iter().map(|r| r.len).sum::<usize>());
         for w in LAYOUT.windows(2) {
             assert_eq!(w[0].end(), w[1].start);
