@@ -110,9 +110,9 @@ struct SeedRun {
     truth: CalibrationResult,
     with: CalibrationResult,
     without: CalibrationResult,
-    /// Seed 1 only: the record with zero sigmas, and with its Ma_zx and
-    /// dka_y moved by `SHIFT_*` (same samples).
-    extra: Option<(CalibrationResult, CalibrationResult)>,
+    /// Seed 1 only: the record with zero sigmas, with its Ma_zx and dka_y
+    /// moved by `SHIFT_*` (same samples), and `with` again.
+    extra: Option<(CalibrationResult, CalibrationResult, CalibrationResult)>,
     record: AccelStage1Result,
 }
 
@@ -153,7 +153,7 @@ fn run_seed(seed: u64) -> SeedRun {
         let mut shifted = rec.params().clone();
         shifted.misalignment_arcsec.zx += SHIFT_MIS_ARCSEC;
         shifted.scale_factor_ppm[1] += SHIFT_SF_PPM;
-        (cal(Some(&zero)), cal(Some(&shifted)))
+        (cal(Some(&zero)), cal(Some(&shifted)), cal(Some(rec.params())))
     });
     SeedRun { seed, truth: sim.truth, with, without, extra, record: rec.params().clone() }
 }
@@ -268,7 +268,9 @@ fn stage2_with_stored_stage1_compensation_holds_the_engine_bounds() {
     assert!((0.3..1.0).contains(&max_mis_part), "{max_mis_part}");
 
     let seed1 = &runs[0];
-    let (zero, shifted) = seed1.extra.as_ref().unwrap();
+    let (zero, shifted, again) = seed1.extra.as_ref().unwrap();
+    // Deterministic: the same samples and record give the same bytes.
+    assert_eq!(again.to_json_pretty(), seed1.with.to_json_pretty());
     // The consider analysis does not touch the filter: the same estimates,
     // bit for bit, whatever the record's sigmas; with zero sigmas the result's
     // sigmas are the filter's own (those the full run reports as its
