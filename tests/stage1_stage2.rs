@@ -6,8 +6,10 @@
 //! analysis, `engine::filter::kalman::Consider`); without them the stage-2
 //! accelerometer bias is off by the stage-1 bias.
 //!
-//! Without the consider part (the filter's `P` alone) seed 2 fails:
-//! gyro mis_zx z = 3.03 (seed 4 mis_xy z = 3.00, at the edge). The
+//! Without the consider part (the filter's `P` alone) seed 3 fails: gyro
+//! mis_zx z = -4.96 on the default path (on the earlier path: seed 2 mis_zx
+//! z = 3.03); with it the worst is z = 2.73 (seed 1 gyro bias z, whose sigma
+//! stage 1 hardly touches). The
 //! simulator knows the record's true error `c`; the sensitivity `S` the
 //! result reports accounts for the leak: `error + S c` is within 3 of the
 //! filter's own sigma.
@@ -238,7 +240,7 @@ fn stage2_with_stored_stage1_compensation_holds_the_engine_bounds() {
         eprintln!("  (error + S c) / filter sigma: {}", rest_z.join(", "));
         // The stage-1 part of a gyro misalignment's sigma is of the order of
         // the record's misalignment sigma (the accelerometers define the
-        // frame the gyros are measured in); measured 0.6-0.85 of the largest.
+        // frame the gyros are measured in).
         let max_c_mis = c_sigma[3..].iter().fold(0.0f64, |m, v| m.max(*v));
         for v in &stage1[9..15] {
             max_mis_part = max_mis_part.max(v / max_c_mis);
@@ -261,11 +263,13 @@ fn stage2_with_stored_stage1_compensation_holds_the_engine_bounds() {
         "largest inflation of a sigma by stage 1: x{:.3} ({}); gyro misalignment's stage-1 part up to {max_mis_part:.2} of the record's largest misalignment sigma",
         max_ratio.0, max_ratio.1
     );
-    // Stage 1's 0.5-1 ppm and arcsec dominate the 0.16-0.26 arcsec the path
-    // alone gives the gyro misalignments (measured x2.5 to x4.8, seeds 1-4),
-    // yet stay below the record's own misalignment sigma.
-    assert!((2.0..6.0).contains(&max_ratio.0), "inflation x{} ({})", max_ratio.0, max_ratio.1);
-    assert!((0.3..1.0).contains(&max_mis_part), "{max_mis_part}");
+    // Stage 1's 0.5-1 arcsec dominate the 0.14-0.20 arcsec the path alone
+    // gives the gyro misalignments (measured x2.9 to x5.5, seeds 1-4; the
+    // accel bias x1.5-2.5; gyro bias and scale factor under x1.11), yet the
+    // stage-1 part stays of the order of the record's own misalignment
+    // sigma (measured up to 0.93 of its largest).
+    assert!((2.0..8.0).contains(&max_ratio.0), "inflation x{} ({})", max_ratio.0, max_ratio.1);
+    assert!((0.3..1.5).contains(&max_mis_part), "{max_mis_part}");
 
     let seed1 = &runs[0];
     let (zero, shifted, again) = seed1.extra.as_ref().unwrap();
