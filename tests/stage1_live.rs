@@ -61,8 +61,11 @@ fn assert_within_bounds(est: &AccelStage1Result, cfg: &Config) {
         let e = est.scale_factor_ppm[k] - truth.scale_factor_ppm[k];
         assert!(e.abs() < 5.0 && e.abs() < 3.0 * est.scale_factor_sigma_ppm[k], "sf {k}: err {e}");
     }
-    let (m, ms, mt) =
-        (est.misalignment_arcsec.to_array(), est.misalignment_sigma_arcsec.to_array(), truth.misalignment_arcsec.to_array());
+    let (m, ms, mt) = (
+        est.misalignment_arcsec.to_array(),
+        est.misalignment_sigma_arcsec.to_array(),
+        truth.misalignment_arcsec.to_array(),
+    );
     for k in 0..6 {
         let e = m[k] - mt[k];
         assert!(e.abs() < 3.0 && e.abs() < 3.0 * ms[k], "mis {k}: err {e}");
@@ -127,7 +130,9 @@ fn a_knock_in_one_dwell_is_re_measured_and_the_result_holds() {
     assert_eq!(remeasured.len(), 1, "{remeasured:?}");
     assert_eq!(remeasured[0]["position"], "P04");
     assert!(remeasured[0]["reason"].as_str().unwrap().contains("moved during the dwell"), "{remeasured:?}");
-    assert!(seen.iter().any(|m| matches!(m, Message::Error(e) if e.message.contains("P04") && e.message.contains("measuring it again"))));
+    assert!(seen.iter().any(
+        |m| matches!(m, Message::Error(e) if e.message.contains("P04") && e.message.contains("measuring it again"))
+    ));
     // Both dwells are in the recording; the disturbed one is not used.
     let labels: Vec<String> = sidecar_positions(&capture).into_iter().map(|p| p.label).collect();
     assert_eq!(labels.len(), 25);

@@ -170,7 +170,9 @@ async fn foreground(cfg: Config, args: Args) -> anyhow::Result<ExitCode> {
                 Some(r) if r.accel_stage1.is_some() => {
                     print!("{}", crate::stage1::cli::result_text(r));
                     match crate::stage1::cli::stored_record(&cfg, r) {
-                        Ok(rec) => println!("stage-1 parameters stored for {}: {}", r.imu.serial_number, rec.describe()),
+                        Ok(rec) => {
+                            println!("stage-1 parameters stored for {}: {}", r.imu.serial_number, rec.describe())
+                        }
                         Err(e) => println!("stage-1 parameters NOT found in the store: {e:#}"),
                     }
                 }

@@ -13,7 +13,7 @@ use station_drivers::sim::server::{ServeConfig, SimServer};
 
 use crate::config::{Config, TableKind};
 use crate::path::executor::OperatorHands;
-use crate::path::Op;
+use crate::path::{BodyAxis, Op};
 
 pub struct SimDevices {
     server: Arc<SimServer>,
@@ -29,7 +29,9 @@ impl OperatorHands for SimHands {
         let on_table = self.1;
         let r = match op {
             Op::Turn { deg, rate_deg_s, .. } if !on_table => self.0.operator_turn(*deg, *rate_deg_s),
-            Op::Reorient { up, .. } if on_table => self.0.table_remount(up.vector()),
+            Op::Reorient { up, inner_axis } if on_table => {
+                self.0.table_remount(up.vector(), inner_axis.map(BodyAxis::vector))
+            }
             Op::Reorient { up, .. } => self.0.operator_reorient(up.vector()),
             _ => return,
         };
@@ -47,7 +49,10 @@ impl SimDevices {
         let dir =
             cfg.control.socket.parent().filter(|d| !d.as_os_str().is_empty()).map_or(PathBuf::from("."), PathBuf::from);
         std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-        let link = dir.join(format!("sim-imu-{}", std::process::id()));
+        // One per simulated station: runs in one process (tests) may overlap.
+        static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let link = dir.join(format!("sim-imu-{}-{n}", std::process::id()));
         let serve = ServeConfig {
             sim: cfg.sim.clone(),
             site: crate::simrun::site(&cfg.site),

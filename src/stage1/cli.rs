@@ -125,7 +125,11 @@ pub fn run_accel(cfg: &Config, serial: &str, quiet: bool) -> anyhow::Result<Acce
 
 /// The stage-1 record a run's result was stored as (`run.stage1_record`).
 pub fn stored_record(cfg: &Config, result: &CalibrationResult) -> anyhow::Result<Stage1Record> {
-    let id = result.run.get("stage1_record").and_then(|r| r["id"].as_str()).context("the result names no stored stage-1 record")?;
+    let id = result
+        .run
+        .get("stage1_record")
+        .and_then(|r| r["id"].as_str())
+        .context("the result names no stored stage-1 record")?;
     let path = store::unit_dir(&cfg.store.results_dir, &result.imu.serial_number)?.join(format!("{id}.json"));
     Ok(store::load(&path)?)
 }
