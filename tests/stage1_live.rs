@@ -121,9 +121,13 @@ fn live_stage1_on_the_simulated_table_is_within_bounds_and_replays_bit_identical
 fn a_knock_in_one_dwell_is_re_measured_and_the_result_holds() {
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = config(dir.path());
-    // The 7th position demand is P04's inner axis (two per position): the
-    // table top rocks 8 s into that dwell.
-    cfg.sim.faults.knock_on_move = Some(7);
+    // The 8th position demand is P04's outer axis (inner, then outer, per
+    // position): the table top rocks from 20 s into that dwell.
+    cfg.sim.faults.knock_on_move = Some(8);
+    // Slower than the others: the knock comes 20 s of IMU time after the
+    // table is read back, which must leave the station time (wall) to start
+    // its dwell also on a loaded machine.
+    cfg.sim.speedup = 200.0;
     let (rr, seen) = run(&cfg);
     let (result, capture) = completed(&rr);
     let remeasured = result.run["executor"]["remeasured"].as_array().expect("a re-measurement");
@@ -148,8 +152,9 @@ fn a_knock_in_one_dwell_is_re_measured_and_the_result_holds() {
 fn a_persistent_disturbance_is_refused_with_the_position_named_and_the_capture_kept() {
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = config(dir.path());
-    cfg.sim.faults.knock_on_move = Some(7);
+    cfg.sim.faults.knock_on_move = Some(8);
     cfg.sim.faults.knock_moves = Some(1000);
+    cfg.sim.speedup = 100.0;
     let (rr, _) = run(&cfg);
     assert_eq!(rr.status, "failed");
     let why = rr.reason.as_deref().unwrap();

@@ -557,7 +557,12 @@ impl<'a> Executor<'a> {
                 self.next_state().await?;
             }
         }
-        self.wait_still().await?;
+        // A unit that does not come to rest here is a bad position too.
+        match self.wait_still().await {
+            Ok(()) => {}
+            Err(ExecError::Motion { reason, .. }) => return Ok(Some(reason)),
+            Err(e) => return Err(e),
+        }
         let t0 = self.imu.borrow().t_s;
         let rows = [0, 1, 2].map(|r| [0, 1, 2].map(|k| c[(r, k)]));
         let pos = Stage1Position {

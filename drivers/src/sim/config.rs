@@ -274,9 +274,9 @@ pub struct SimFaultConfig {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub table_stall_on_move: Option<u32>,
     /// Live server only: the table top is knocked after the N-th position
-    /// demand (1-based): starting 8 s (IMU time) after that axis is in
-    /// position it rocks by 200 arcsec at 0.5 Hz until the next position
-    /// demand, so the unit moves during the dwell there.
+    /// demand (1-based): 20 s (IMU time) after the station reads that axis
+    /// back in position it starts to rock by 200 arcsec at 0.5 Hz, until the
+    /// next position demand, so the unit moves during the dwell there.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub knock_on_move: Option<u32>,
     /// ... and after each following demand, this many demands in all

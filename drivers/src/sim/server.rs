@@ -87,16 +87,18 @@ struct Knock {
     first: Option<u32>,
     count: u32,
     demands: u32,
-    /// The axis (0 inner, 1 outer) whose in-position starts the next knock.
+    /// The axis (0 inner, 1 outer) whose position, read back once it is in
+    /// position, starts the next knock.
     armed: Option<usize>,
     /// The knocks: start and (once the next demand came) end, IMU s.
     spans: Vec<(f64, f64)>,
 }
 
-/// A knock starts this long after the table is in position, and rocks the
-/// table top until the next position demand (the operator stops touching
-/// it to re-command), by this much (peak, about East) at this frequency.
-const KNOCK_DELAY_S: f64 = 8.0;
+/// A knock starts this long after the station read back the position
+/// (in position: the station is about to dwell), and rocks the table top
+/// until the next position demand (the re-command), by this much (peak,
+/// about East) at this frequency.
+const KNOCK_DELAY_S: f64 = 20.0;
 const KNOCK_ARCSEC: f64 = 200.0;
 const KNOCK_HZ: f64 = 0.5;
 /// The rocking grows to its full amplitude over this long.
@@ -125,14 +127,17 @@ impl Knock {
         }
     }
 
-    /// After a batch: a knock is due once the armed axis is in position.
-    fn update(&mut self, table: &SimTable, t_s: f64) {
-        if let Some(i) = self.armed {
-            if table.status_bits(i) & 0b110 == 0b110 {
-                self.armed = None;
-                self.spans.push((t_s + KNOCK_DELAY_S, f64::INFINITY));
-            }
+    /// The position of axis `i` was read at `t_s`: a knock is due if that
+    /// axis is armed and in position.
+    fn on_read(&mut self, i: usize, table: &SimTable, t_s: f64) {
+        if self.armed == Some(i) && table.status_bits(i) & 0b110 == 0b110 {
+            self.armed = None;
+            self.spans.push((t_s + KNOCK_DELAY_S, f64::INFINITY));
         }
+    }
+
+    /// After a batch: forget knocks long over.
+    fn update(&mut self, t_s: f64) {
         self.spans.retain(|&(_, t1)| t1 > t_s - 1.0);
     }
 }
@@ -555,7 +560,7 @@ fn imu_loop(
             let t = imu.time_s();
             if let Mover::Table(table) = mover {
                 table.set_time(t);
-                knock.update(table, t);
+                knock.update(t);
             }
         }
         if let Some(m) = &dev {
@@ -626,14 +631,20 @@ fn reply_to(world: &Mutex<World>, raw: &[u8]) -> String {
         Some(t) => (t.handle_line(&line), t.now_s()),
         None => return "ERR 16 no table".into(),
     };
-    // Count accepted position demands for the injected knock.
+    // Accepted position demands and read-backs, for the injected knock.
     if reply.starts_with("OK") {
         if let Some((word, args)) = line.trim().split_once(char::is_whitespace) {
-            if word.eq_ignore_ascii_case(":DEM:POS") {
-                match args.trim().split(',').next().map(str::trim) {
-                    Some("1") => w.knock.on_demand(0, now),
-                    Some("2") => w.knock.on_demand(1, now),
-                    _ => {}
+            let axis = match args.trim().split(',').next().map(str::trim) {
+                Some("1") => Some(0),
+                Some("2") => Some(1),
+                _ => None,
+            };
+            let World { mover, knock, .. } = &mut *w;
+            if let (Some(i), Mover::Table(t)) = (axis, mover) {
+                if word.eq_ignore_ascii_case(":DEM:POS") {
+                    knock.on_demand(i, now);
+                } else if word.eq_ignore_ascii_case(":READ:POS?") {
+                    knock.on_read(i, t, now);
                 }
             }
         }
