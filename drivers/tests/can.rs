@@ -2,10 +2,11 @@
 
 use proptest::prelude::*;
 use station_drivers::imu::can::{
-    carries_time, encode_can_sample, run_can_source, CanAssembler, CanCounters, CandumpTransport, MemoryTransport,
-    RxFrame,
+    carries_time, encode_can_sample, CanAssembler, CanCounters, CanError, CanSource, CandumpTransport,
+    ChannelTransport, MemoryTransport, RxFrame,
 };
 use station_drivers::imu::capture::{CaptureInterface, CaptureMeta, CaptureWriter, UnitInfo};
+use station_drivers::imu::serial::{FirstOpen, SourceEvent};
 use station_drivers::imu::{status, Sample};
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
@@ -234,16 +235,13 @@ async fn source_over_memory_and_candump_transports() {
         }
         v
     });
-    let counters = run_can_source(
-        MemoryTransport::new(frames.clone()),
-        CanAssembler::new(BASE, 500.0),
-        "can0".into(),
-        Some(Box::new(writer.clone())),
-        tx,
-        CancellationToken::new(),
-    )
-    .await
-    .unwrap();
+    let counters = CanSource::new("can0", BASE, 500.0)
+        .with_raw_sink(Box::new(writer.clone()))
+        .run_transport(MemoryTransport::new(frames.clone()), tx, CancellationToken::new())
+        .await
+        .unwrap()
+        .can
+        .unwrap();
     assert_same(&collect.await.unwrap(), &want);
     assert_eq!(counters.frames, 700);
     let writer = std::sync::Arc::try_unwrap(writer).unwrap().into_inner().unwrap();
@@ -259,12 +257,103 @@ async fn source_over_memory_and_candump_transports() {
         v
     });
     let transport = CandumpTransport::open(&path).unwrap();
-    let counters2 =
-        run_can_source(transport, CanAssembler::new(BASE, 500.0), "can0".into(), None, tx, CancellationToken::new())
-            .await
-            .unwrap();
+    let counters2 = CanSource::new("can0", BASE, 500.0)
+        .run_transport(transport, tx, CancellationToken::new())
+        .await
+        .unwrap()
+        .can
+        .unwrap();
     assert_same(&collect.await.unwrap(), &want);
     assert_eq!(counters2, counters);
+}
+
+/// A live source whose interface goes away (the transport ends, as when
+/// an adapter is unplugged) and comes back: it reports the loss, reopens
+/// with backoff after a failed attempt, and the outage is a counted `seq`
+/// gap; every frame received is in the raw capture.
+#[tokio::test]
+async fn live_source_reopens_a_lost_interface_and_counts_the_gap() {
+    // Connection 1: samples 0..400; connection 2: 450..900 (50 lost while gone).
+    let (tx1, rx1) = mpsc::channel(4096);
+    let (tx2, rx2) = mpsc::channel(4096);
+    let mut opens: Vec<Result<ChannelTransport, CanError>> = vec![
+        Ok(ChannelTransport(rx2)),
+        Err(CanError::Open { interface: "can0".into(), message: "No such device".into() }),
+        Ok(ChannelTransport(rx1)),
+    ];
+    let raw = std::sync::Arc::new(std::sync::Mutex::new(Vec::<u8>::new()));
+    let (stx, mut srx) = mpsc::channel(64);
+    let (etx, mut erx) = mpsc::channel(64);
+    let cancel = CancellationToken::new();
+    let source = CanSource::new("can0", BASE, 500.0)
+        .with_raw_sink(Box::new(raw.clone()))
+        .with_backoff(std::time::Duration::from_millis(5), std::time::Duration::from_millis(20))
+        .with_first_open(FirstOpen::FailFast);
+    let task = tokio::spawn(source.run_with(
+        move || opens.pop().unwrap_or_else(|| Err(CanError::Open { interface: "can0".into(), message: "gone".into() })),
+        stx,
+        etx,
+        cancel.clone(),
+    ));
+    let mut sent_frames = 0usize;
+    for k in 0..400 {
+        for f in sample_frames(k, 0) {
+            tx1.send(f).await.unwrap();
+            sent_frames += 1;
+        }
+    }
+    drop(tx1); // the interface goes away
+    for k in 450..900 {
+        for f in sample_frames(k, 0) {
+            tx2.send(f).await.unwrap();
+            sent_frames += 1;
+        }
+    }
+    let mut got = Vec::new();
+    while got.len() < 850 {
+        got.push(srx.recv().await.expect("samples"));
+    }
+    cancel.cancel();
+    let stats = task.await.unwrap().unwrap();
+    let want: Vec<Sample> = (0..400).chain(450..900).map(|k| sample(k, 0)).collect();
+    assert_same(&got, &want);
+    let c = stats.can.unwrap();
+    assert_eq!((c.frames, c.lost_samples, c.incomplete_samples), (850, 50, 0));
+    assert_eq!((stats.decode.frames, stats.decode.lost_samples), (850, 50));
+    assert_eq!((stats.connects, stats.reconnects), (2, 1));
+    let mut events = Vec::new();
+    while let Ok(e) = erx.try_recv() {
+        events.push(e);
+    }
+    let kinds: Vec<&str> = events
+        .iter()
+        .filter_map(|e| match e {
+            SourceEvent::Connected { .. } => Some("connected"),
+            SourceEvent::Lost { .. } => Some("lost"),
+            SourceEvent::OpenFailed { .. } => Some("open failed"),
+            SourceEvent::Reconnected { attempts: 1, .. } => Some("reconnected"),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(kinds, ["connected", "lost", "open failed", "reconnected"], "{events:?}");
+    let raw = raw.lock().unwrap();
+    assert_eq!(raw.iter().filter(|&&b| b == b'\n').count(), sent_frames);
+}
+
+/// A misnamed interface is reported at once, not retried forever.
+#[tokio::test]
+async fn live_source_fails_fast_on_a_missing_interface() {
+    let (stx, _srx) = mpsc::channel(4);
+    let (etx, _erx) = mpsc::channel(4);
+    let r = CanSource::new("can9", BASE, 500.0)
+        .run_with(
+            || Err::<MemoryTransport, _>(CanError::Open { interface: "can9".into(), message: "No such device".into() }),
+            stx,
+            etx,
+            CancellationToken::new(),
+        )
+        .await;
+    assert!(matches!(r, Err(CanError::Open { .. })), "{r:?}");
 }
 
 proptest! {

@@ -5,7 +5,7 @@
 #![cfg(feature = "vcan-tests")]
 
 use socketcan::{EmbeddedFrame, Socket, StandardId};
-use station_drivers::imu::can::{carries_time, encode_can_sample, run_can_source, CanAssembler, SocketCanTransport};
+use station_drivers::imu::can::{carries_time, encode_can_sample, CanSource, SocketCanTransport};
 use station_drivers::imu::{status, Sample};
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
@@ -16,14 +16,7 @@ async fn samples_through_a_live_vcan_interface() {
     let transport = SocketCanTransport::open(&iface).expect("vcan interface up (see the file header)");
     let (tx, mut rx) = mpsc::channel(4096);
     let cancel = CancellationToken::new();
-    let task = tokio::spawn(run_can_source(
-        transport,
-        CanAssembler::new(0x180, 500.0),
-        iface.clone(),
-        None,
-        tx,
-        cancel.clone(),
-    ));
+    let task = tokio::spawn(CanSource::new(iface.clone(), 0x180, 500.0).run_transport(transport, tx, cancel.clone()));
     let n = 1000u64;
     let want: Vec<Sample> = (0..n)
         .map(|k| Sample {
@@ -55,7 +48,7 @@ async fn samples_through_a_live_vcan_interface() {
     }
     sender.join().unwrap();
     cancel.cancel();
-    let counters = task.await.unwrap().unwrap();
+    let counters = task.await.unwrap().unwrap().can.unwrap();
     assert_eq!(counters.frames, n);
     assert_eq!(got.iter().map(|s| s.gyro_counts[0]).collect::<Vec<_>>(), (0..n as i32).collect::<Vec<_>>());
 }

@@ -10,17 +10,22 @@
 //! at the sample interval the clock itself shows.
 //!
 //! Transports ([`CanTransport`]) only receive frames: in memory, from a
-//! candump log, or from a SocketCAN socket.
+//! candump log, or from a SocketCAN socket. [`CanSource`] is the live
+//! source: it opens a transport, reopens it with backoff when it fails, and
+//! reports like the serial source ([`SourceEvent`]).
 
 use std::collections::VecDeque;
 use std::future::Future;
 use std::path::PathBuf;
+use std::time::{Duration, Instant};
 
 use serde::Serialize;
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
 
 use super::capture::{format_candump, CandumpReader, CaptureError, RawSink};
+use super::frame::DecodeCounters;
+use super::serial::{send_all, FirstOpen, SourceEvent, SourceStats};
 use super::Sample;
 
 /// One received classic CAN frame with its receive time.
@@ -526,46 +531,242 @@ impl CanTransport for SocketCanTransport {
     }
 }
 
-/// Run a CAN source until the transport ends, `cancel`, or the sample
-/// receiver goes away: frames are teed as candump lines to `sink` (the
-/// capture) and assembled into samples. Returns the final counters.
-pub async fn run_can_source<T: CanTransport>(
-    mut transport: T,
-    mut assembler: CanAssembler,
+/// How one transport's reading ended.
+enum Pump {
+    /// Cancelled, or the sample receiver went away.
+    Stopped,
+    Ended,
+    Failed(CanError),
+}
+
+/// The live CAN IMU source: like [`super::serial::SerialSource`], it runs on
+/// a task until cancelled, tees every frame (as a candump line) to the raw
+/// capture, and when the interface fails (bus-off, the adapter unplugged,
+/// the interface taken down) reports it and reopens with backoff, keeping
+/// the assembler so that the outage shows as a `seq` gap.
+pub struct CanSource {
     interface: String,
-    mut sink: Option<Box<dyn RawSink>>,
-    samples: mpsc::Sender<Sample>,
-    cancel: CancellationToken,
-) -> Result<CanCounters, CanError> {
-    let mut line = String::with_capacity(64);
-    let mut batch = Vec::with_capacity(8);
-    loop {
-        let frame = tokio::select! {
-            _ = cancel.cancelled() => break,
-            f = transport.recv() => f?,
+    assembler: CanAssembler,
+    sink: Option<Box<dyn RawSink>>,
+    backoff_initial: Duration,
+    backoff_max: Duration,
+    stats_interval: Duration,
+    first_open: FirstOpen,
+}
+
+impl CanSource {
+    pub fn new(interface: impl Into<String>, id_base: u16, sample_rate_hz: f64) -> Self {
+        Self {
+            interface: interface.into(),
+            assembler: CanAssembler::new(id_base, sample_rate_hz),
+            sink: None,
+            backoff_initial: Duration::from_millis(100),
+            backoff_max: Duration::from_secs(5),
+            stats_interval: Duration::from_secs(1),
+            first_open: FirstOpen::FailFast,
+        }
+    }
+
+    /// Tee every frame, as a candump line, to `sink` (the capture writer).
+    pub fn with_raw_sink(mut self, sink: Box<dyn RawSink>) -> Self {
+        self.sink = Some(sink);
+        self
+    }
+
+    /// Reopen delays: `initial`, doubling up to `max`.
+    pub fn with_backoff(mut self, initial: Duration, max: Duration) -> Self {
+        self.backoff_initial = initial;
+        self.backoff_max = max.max(initial);
+        self
+    }
+
+    pub fn with_stats_interval(mut self, every: Duration) -> Self {
+        self.stats_interval = every.max(Duration::from_millis(10));
+        self
+    }
+
+    pub fn with_first_open(mut self, first_open: FirstOpen) -> Self {
+        self.first_open = first_open;
+        self
+    }
+
+    /// Read the SocketCAN interface until `cancel` or the sample receiver
+    /// goes away. Needs a tokio runtime.
+    pub async fn run(
+        self,
+        samples: mpsc::Sender<Sample>,
+        events: mpsc::Sender<SourceEvent>,
+        cancel: CancellationToken,
+    ) -> Result<SourceStats, CanError> {
+        let interface = self.interface.clone();
+        self.run_with(move || SocketCanTransport::open(&interface), samples, events, cancel).await
+    }
+
+    /// [`CanSource::run`] over the transports `open` makes: each call is a
+    /// (re)connection. A transport that errors or ends is a lost interface.
+    /// Errors only when the first open fails under [`FirstOpen::FailFast`].
+    pub async fn run_with<T: CanTransport, O: FnMut() -> Result<T, CanError> + Send>(
+        mut self,
+        mut open: O,
+        samples: mpsc::Sender<Sample>,
+        events: mpsc::Sender<SourceEvent>,
+        cancel: CancellationToken,
+    ) -> Result<SourceStats, CanError> {
+        let dev = self.interface.clone();
+        let mut stats = SourceStats::default();
+        let mut backoff = self.backoff_initial;
+        let mut failed_attempts = 0u32;
+        let mut lost_at: Option<Instant> = None;
+        let mut stats_tick = tokio::time::interval(self.stats_interval);
+        stats_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let emit = |e: SourceEvent| {
+            // Status events must never stall acquisition: drop one when full.
+            if let Err(mpsc::error::TrySendError::Full(e)) = events.try_send(e) {
+                tracing::debug!(?e, "source event channel full, event dropped");
+            }
         };
-        let Some(frame) = frame else { break };
-        if let Some(s) = sink.as_mut() {
-            line.clear();
-            format_candump(&frame, &interface, &mut line);
-            if let Err(e) = s.write_raw(line.as_bytes()) {
-                tracing::error!("raw CAN capture stopped: {e}");
-                sink = None;
+        'outer: loop {
+            if cancel.is_cancelled() {
+                break;
             }
-        }
-        assembler.push(&frame, &mut |s| batch.push(s));
-        for s in batch.drain(..) {
+            let mut transport = match open() {
+                Ok(t) => t,
+                Err(e) => {
+                    if stats.connects == 0 && self.first_open == FirstOpen::FailFast {
+                        return Err(e);
+                    }
+                    failed_attempts += 1;
+                    tracing::warn!("{e}; retrying in {:.1} s", backoff.as_secs_f64());
+                    emit(SourceEvent::OpenFailed {
+                        device: dev.clone(),
+                        reason: e.to_string(),
+                        retry_in_s: backoff.as_secs_f64(),
+                    });
+                    tokio::select! {
+                        _ = cancel.cancelled() => break 'outer,
+                        _ = tokio::time::sleep(backoff) => {}
+                    }
+                    backoff = (backoff * 2).min(self.backoff_max);
+                    continue;
+                }
+            };
+            stats.connects += 1;
+            stats.connected = true;
+            if stats.connects == 1 {
+                tracing::info!("CAN interface {dev} open");
+                emit(SourceEvent::Connected { device: dev.clone() });
+            } else {
+                stats.reconnects += 1;
+                let outage_s = lost_at.map_or(0.0, |t| t.elapsed().as_secs_f64());
+                tracing::info!("CAN interface {dev} back after {outage_s:.2} s ({failed_attempts} failed attempts)");
+                emit(SourceEvent::Reconnected { device: dev.clone(), attempts: failed_attempts, outage_s });
+            }
+            failed_attempts = 0;
+            backoff = self.backoff_initial;
+            let reason = match self.pump(&mut transport, &samples, &cancel, &mut stats_tick, &stats, &emit).await {
+                Pump::Stopped => break 'outer,
+                Pump::Ended => {
+                    format!("CAN interface {dev}: the transport ended (interface down or adapter unplugged)")
+                }
+                Pump::Failed(e) => e.to_string(),
+            };
+            stats.connected = false;
+            lost_at = Some(Instant::now());
+            tracing::warn!("{reason}; reopening");
+            emit(SourceEvent::Lost { device: dev.clone(), reason });
             tokio::select! {
-                _ = cancel.cancelled() => return Ok(assembler.counters()),
-                r = samples.send(s) => if r.is_err() { return Ok(assembler.counters()) },
+                _ = cancel.cancelled() => break 'outer,
+                _ = tokio::time::sleep(backoff) => {}
+            }
+        }
+        stats.connected = false;
+        Ok(self.finish(&samples, &stats, &emit))
+    }
+
+    /// Read one finite transport (a candump log, frames in memory) to its
+    /// end, `cancel`, or until the sample receiver goes away; no reopening.
+    pub async fn run_transport<T: CanTransport>(
+        mut self,
+        mut transport: T,
+        samples: mpsc::Sender<Sample>,
+        cancel: CancellationToken,
+    ) -> Result<SourceStats, CanError> {
+        let mut tick = tokio::time::interval(Duration::from_secs(3600));
+        tick.tick().await;
+        let stats = SourceStats { connects: 1, ..SourceStats::default() };
+        let none = |_: SourceEvent| {};
+        if let Pump::Failed(e) = self.pump(&mut transport, &samples, &cancel, &mut tick, &stats, &none).await {
+            return Err(e);
+        }
+        Ok(self.finish(&samples, &stats, &none))
+    }
+
+    /// Frames to samples until the transport ends or fails, `cancel`, or
+    /// the receiver goes away; counters every `tick`.
+    async fn pump<T: CanTransport>(
+        &mut self,
+        transport: &mut T,
+        samples: &mpsc::Sender<Sample>,
+        cancel: &CancellationToken,
+        tick: &mut tokio::time::Interval,
+        stats: &SourceStats,
+        emit: &impl Fn(SourceEvent),
+    ) -> Pump {
+        let mut line = String::with_capacity(64);
+        let mut batch = Vec::with_capacity(8);
+        loop {
+            tokio::select! {
+                biased;
+                _ = cancel.cancelled() => return Pump::Stopped,
+                _ = tick.tick() => emit(SourceEvent::Stats(self.stats(stats))),
+                f = transport.recv() => match f {
+                    Ok(Some(frame)) => {
+                        self.tee(&frame, &mut line, emit);
+                        self.assembler.push(&frame, &mut |s| batch.push(s));
+                        if !send_all(samples, std::mem::take(&mut batch), cancel).await {
+                            return Pump::Stopped;
+                        }
+                    }
+                    Ok(None) => return Pump::Ended,
+                    Err(e) => return Pump::Failed(e),
+                }
             }
         }
     }
-    assembler.finish(&mut |s| batch.push(s));
-    for s in batch.drain(..) {
-        if samples.try_send(s).is_err() {
-            break;
+
+    /// The held samples out (best effort: the receiver may be gone at
+    /// shutdown) and the final counters, also as a last `Stats` event.
+    fn finish(&mut self, samples: &mpsc::Sender<Sample>, s: &SourceStats, emit: &impl Fn(SourceEvent)) -> SourceStats {
+        let mut batch = Vec::new();
+        self.assembler.finish(&mut |s| batch.push(s));
+        for x in batch {
+            if samples.try_send(x).is_err() {
+                break;
+            }
+        }
+        let stats = self.stats(s);
+        emit(SourceEvent::Stats(stats));
+        stats
+    }
+
+    fn stats(&self, s: &SourceStats) -> SourceStats {
+        let c = self.assembler.counters();
+        SourceStats {
+            decode: DecodeCounters { frames: c.frames, lost_samples: c.lost_samples, ..DecodeCounters::default() },
+            can: Some(c),
+            ..*s
         }
     }
-    Ok(assembler.counters())
+
+    fn tee(&mut self, frame: &RxFrame, line: &mut String, emit: &impl Fn(SourceEvent)) {
+        if let Some(sink) = self.sink.as_mut() {
+            line.clear();
+            format_candump(frame, &self.interface, line);
+            if let Err(e) = sink.write_raw(line.as_bytes()) {
+                tracing::error!("raw CAN capture stopped: {e}");
+                emit(SourceEvent::CaptureFailed { reason: e.to_string() });
+                self.sink = None;
+            }
+        }
+    }
 }

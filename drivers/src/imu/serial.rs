@@ -84,7 +84,11 @@ pub enum SourceEvent {
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct SourceStats {
+    /// The frame counters (for a CAN source: complete samples as `frames`
+    /// and its `lost_samples`; the full ICD 2 counters are in `can`).
     pub decode: DecodeCounters,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub can: Option<super::can::CanCounters>,
     pub bytes: u64,
     pub connects: u64,
     pub reconnects: u64,
@@ -336,7 +340,7 @@ impl SerialSource {
 }
 
 /// Send in order; false when the receiver is gone or on cancellation.
-async fn send_all(tx: &mpsc::Sender<Sample>, samples: Vec<Sample>, cancel: &CancellationToken) -> bool {
+pub(crate) async fn send_all(tx: &mpsc::Sender<Sample>, samples: Vec<Sample>, cancel: &CancellationToken) -> bool {
     for s in samples {
         match tx.try_send(s) {
             Ok(()) => {}
