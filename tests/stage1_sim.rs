@@ -83,6 +83,8 @@ fn ten_seeds_recover_bias_scale_factor_and_misalignment() {
     });
     let mut worst = [0.0f64; 3];
     let mut worst_z = 0.0f64;
+    // Sums of (error / sigma)^2 and counts per family: bias, sf, misalignment.
+    let mut z2 = [(0.0f64, 0usize); 3];
     for (seed, cfg, out) in &results {
         let a = &cfg.sim.accel;
         let r = &out.result;
@@ -93,11 +95,13 @@ fn ten_seeds_recover_bias_scale_factor_and_misalignment() {
             assert!(e.abs() < 2e-5 && e.abs() < 3.0 * s, "seed {seed} bias {j}: err {e:e} sigma {s:e}");
             worst[0] = worst[0].max(e.abs());
             worst_z = worst_z.max(e.abs() / s);
+            z2[0] = (z2[0].0 + (e / s).powi(2), z2[0].1 + 1);
             let e = r.scale_factor_ppm[j] - a.scale_factor_ppm[j];
             let s = r.scale_factor_sigma_ppm[j];
             assert!(e.abs() < 5.0 && e.abs() < 3.0 * s, "seed {seed} sf {j}: err {e} sigma {s}");
             worst[1] = worst[1].max(e.abs());
             worst_z = worst_z.max(e.abs() / s);
+            z2[1] = (z2[1].0 + (e / s).powi(2), z2[1].1 + 1);
         }
         let est = r.misalignment_arcsec.to_array();
         let sig = r.misalignment_sigma_arcsec.to_array();
@@ -112,6 +116,7 @@ fn ten_seeds_recover_bias_scale_factor_and_misalignment() {
             );
             worst[2] = worst[2].max(e.abs());
             worst_z = worst_z.max(e.abs() / sig[k]);
+            z2[2] = (z2[2].0 + (e / sig[k]).powi(2), z2[2].1 + 1);
         }
         // The fit sees the table's own error in its residuals.
         assert!(
@@ -124,6 +129,16 @@ fn ten_seeds_recover_bias_scale_factor_and_misalignment() {
         "stage 1, 10 seeds: worst |error| bias {:.2e} m/s^2, sf {:.2} ppm, misalignment {:.2} arcsec; worst |error|/sigma {:.2}",
         worst[0], worst[1], worst[2], worst_z
     );
+    // The sigmas are not optimistic. (They are conservative for the
+    // misalignment, rms about 0.5: the simulated table's attitude error is a
+    // smooth function of the angles, which the up/down, four-heading design
+    // largely cancels, while the fit treats each position's tilt as
+    // independent, since a real table's error structure is not known.)
+    for (name, (sum, n)) in ["bias", "scale factor", "misalignment"].iter().zip(z2) {
+        let rms = (sum / n as f64).sqrt();
+        eprintln!("  Monte Carlo {name}: rms(error / sigma) = {rms:.2} over {n} values");
+        assert!(rms < 1.5, "{name}: the errors are {rms:.2} times the reported sigmas (rms over {n} values)");
+    }
 }
 
 #[test]
