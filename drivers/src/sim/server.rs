@@ -706,3 +706,45 @@ fn serve_table_pty(master: OwnedFd, world: Arc<Mutex<World>>, stop: Arc<AtomicBo
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Matrix3;
+
+    fn table() -> SimTable {
+        let mut t = SimTable::new(TableGeometry::default(), &SimConfig::default());
+        for l in [":INTERLOCK:CLOSE ALL", ":MODE:POS ALL"] {
+            assert_eq!(t.handle_line(l), "OK");
+        }
+        t
+    }
+
+    #[test]
+    fn a_knock_follows_the_read_back_of_its_demand_and_stops_at_the_next_demand() {
+        let faults = super::super::config::SimFaultConfig { knock_on_move: Some(2), ..Default::default() };
+        let mut k = Knock::new(&faults);
+        let mut t = table();
+        // Demand 1: not armed; its read-back starts nothing.
+        t.handle_line(":DEM:POS 1,0");
+        k.on_demand(0, 0.0);
+        k.on_read(0, &t, 0.0);
+        assert!(k.spans.is_empty());
+        // Demand 2 (outer, a zero move: in position at once) is armed; the
+        // read-back in position starts a knock 20 s later.
+        t.handle_line(":DEM:POS 2,0");
+        k.on_demand(1, 1.0);
+        k.on_read(1, &t, 1.5);
+        assert_eq!(k.spans, vec![(21.5, f64::INFINITY)]);
+        let still = t.pose(30.0).c_m_n;
+        let rocked = Knocked { table: &t, spans: &k.spans }.pose(30.25).c_m_n;
+        let angle_arcsec = (rocked * still.transpose() - Matrix3::identity()).norm() / ARCSEC_RAD / 2f64.sqrt();
+        assert!(angle_arcsec > 100.0 && angle_arcsec <= KNOCK_ARCSEC + 1e-6, "{angle_arcsec}");
+        // The next demand stops it at its next zero crossing; not re-armed (one knock).
+        k.on_demand(0, 40.2);
+        assert_eq!(k.spans, vec![(21.5, 40.5)]);
+        assert_eq!(Knocked { table: &t, spans: &k.spans }.pose(42.0).c_m_n, t.pose(42.0).c_m_n);
+        k.on_read(0, &t, 41.0);
+        assert_eq!(k.spans.len(), 1);
+    }
+}
