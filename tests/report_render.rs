@@ -145,3 +145,19 @@ fn readme_spec_section_is_the_default_and_partial_limits_name_the_key() {
     .to_string();
     assert!(err.contains("spec.gyro_bias_deg_h.max_abs"), "{err}");
 }
+
+#[test]
+fn the_certificate_names_the_stage1_record_stage2_applied() {
+    let mut r = synthetic_run(1);
+    r.run.insert("stage1_applied".into(), serde_json::json!(false));
+    let rep = render(&r, &SpecConfig::default(), &RunMeta::default()).unwrap();
+    assert!(rep.markdown.contains("| Stage-1 compensation applied | none |"), "{}", rep.markdown);
+    r.run.insert(
+        "stage1_applied".into(),
+        serde_json::json!({"id": "3", "date": "2026-12-13", "path": "var/results/stage1/SN0001/3.json", "serial_number": "SN0001"}),
+    );
+    let rep = render(&r, &SpecConfig::default(), &RunMeta::default()).unwrap();
+    let row = "| Stage-1 compensation applied | record 3 of 2026-12-13 (var/results/stage1/SN0001/3.json) |";
+    assert!(rep.markdown.contains(row), "{}", rep.markdown);
+    assert!(rep.html.contains("record 3 of 2026-12-13"));
+}

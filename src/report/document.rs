@@ -212,7 +212,18 @@ fn ident_table(result: &CalibrationResult, meta: &RunMeta) -> Table {
         if shown.contains(&label.to_lowercase()) {
             continue;
         }
-        match result.run.get(key).and_then(json_scalar) {
+        let value = match (key, result.run.get(key)) {
+            // The stage-1 record stage 2 applied (an object), or false.
+            ("stage1_applied", Some(Value::Object(o))) => Some(format!(
+                "record {} of {} ({})",
+                o.get("id").and_then(json_scalar).unwrap_or_default(),
+                o.get("date").and_then(json_scalar).unwrap_or_default(),
+                o.get("path").and_then(json_scalar).unwrap_or_default()
+            )),
+            ("stage1_applied", Some(Value::Bool(false))) => Some("none".into()),
+            (_, v) => v.and_then(json_scalar),
+        };
+        match value {
             Some(v) => {
                 t.row(vec![label.into(), if v.is_empty() { "none".into() } else { v }], "");
                 shown.push(label.to_lowercase());
