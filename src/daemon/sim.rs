@@ -49,7 +49,10 @@ impl SimDevices {
         let dir =
             cfg.control.socket.parent().filter(|d| !d.as_os_str().is_empty()).map_or(PathBuf::from("."), PathBuf::from);
         std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-        let link = dir.join(format!("sim-imu-{}", std::process::id()));
+        // One per simulated station: runs in one process (tests) may overlap.
+        static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let link = dir.join(format!("sim-imu-{}-{n}", std::process::id()));
         let serve = ServeConfig {
             sim: cfg.sim.clone(),
             site: crate::simrun::site(&cfg.site),

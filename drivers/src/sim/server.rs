@@ -25,11 +25,12 @@ use std::time::{Duration, Instant};
 use super::config::SimConfig;
 use super::faults::{FaultInjector, InjectedFaults};
 use super::geometry::TableGeometry;
-use super::imu::{ImuNominal, SimImu};
+use super::imu::{ImuNominal, Motion, Pose, SimImu};
 use super::table::SimTable;
 use super::timeline::OperatorTimelineBuilder;
-use super::world::Site;
+use super::world::{exp_so3, Site, ARCSEC_RAD};
 use crate::imu::frame::encode_sample;
+use nalgebra::Vector3;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
@@ -73,9 +74,93 @@ struct World {
     imu: SimImu,
     mover: Mover,
     faults: FaultInjector,
+    knock: Knock,
     sent_samples: u64,
     unread_samples: u64,
     lost_while_gone: u64,
+}
+
+/// The injected knock (`sim.faults.knock_on_move`): which position demands
+/// are followed by one, and the knocks in time.
+#[derive(Debug, Default)]
+struct Knock {
+    first: Option<u32>,
+    count: u32,
+    demands: u32,
+    /// The axis (0 inner, 1 outer) whose position, read back once it is in
+    /// position, starts the next knock.
+    armed: Option<usize>,
+    /// The knocks: start and (once the next demand came) end, IMU s.
+    spans: Vec<(f64, f64)>,
+}
+
+/// A knock starts this long after the station read back the position
+/// (in position: the station is about to dwell), and rocks the table top
+/// until the next position demand (the re-command), by this much (peak,
+/// about East) at this frequency.
+const KNOCK_DELAY_S: f64 = 20.0;
+const KNOCK_ARCSEC: f64 = 200.0;
+const KNOCK_HZ: f64 = 0.5;
+/// The rocking grows to its full amplitude over this long.
+const KNOCK_RISE_S: f64 = 2.0;
+
+impl Knock {
+    fn new(f: &super::config::SimFaultConfig) -> Self {
+        Self { first: f.knock_on_move, count: f.knock_moves.unwrap_or(1), ..Default::default() }
+    }
+
+    /// A position demand for axis `i` was accepted at IMU time `t_s`: a
+    /// knock under way stops (at its next zero crossing), and this demand
+    /// may arm the next one.
+    fn on_demand(&mut self, i: usize, t_s: f64) {
+        for (t0, t1) in &mut self.spans {
+            if *t0 <= t_s && t1.is_infinite() {
+                let half = 0.5 / KNOCK_HZ;
+                *t1 = *t0 + ((t_s - *t0) / half).ceil() * half;
+            }
+        }
+        self.demands += 1;
+        if let Some(n) = self.first {
+            if self.demands >= n && self.demands - n < self.count {
+                self.armed = Some(i);
+            }
+        }
+    }
+
+    /// The position of axis `i` was read at `t_s`: a knock is due if that
+    /// axis is armed and in position.
+    fn on_read(&mut self, i: usize, table: &SimTable, t_s: f64) {
+        if self.armed == Some(i) && table.status_bits(i) & 0b110 == 0b110 {
+            self.armed = None;
+            self.spans.push((t_s + KNOCK_DELAY_S, f64::INFINITY));
+        }
+    }
+
+    /// After a batch: forget knocks long over.
+    fn update(&mut self, t_s: f64) {
+        self.spans.retain(|&(_, t1)| t1 > t_s - 1.0);
+    }
+}
+
+/// The table's motion with the knocks on top (a rocking of the table top).
+struct Knocked<'a> {
+    table: &'a SimTable,
+    spans: &'a [(f64, f64)],
+}
+
+impl Motion for Knocked<'_> {
+    fn pose(&self, t_s: f64) -> Pose {
+        let mut p = self.table.pose(t_s);
+        for &(t0, t1) in self.spans {
+            let dt = t_s - t0;
+            if dt > 0.0 && t_s < t1 {
+                let env = (dt / KNOCK_RISE_S).min(1.0);
+                let theta = KNOCK_ARCSEC * ARCSEC_RAD * env * (std::f64::consts::TAU * KNOCK_HZ * dt).sin();
+                p.c_m_n = exp_so3(&Vector3::new(theta, 0.0, 0.0)) * p.c_m_n;
+            }
+        }
+        p
+    }
 }
 
 impl World {
@@ -230,8 +315,16 @@ impl SimServer {
             Mover::Table(Box::new(SimTable::new(cfg.geometry.clone(), &cfg.sim)))
         };
         let faults = FaultInjector::new(&cfg.sim.faults, cfg.nominal.sample_rate_hz, cfg.sim.seed);
-        let world =
-            Arc::new(Mutex::new(World { imu, mover, faults, sent_samples: 0, unread_samples: 0, lost_while_gone: 0 }));
+        let knock = Knock::new(&cfg.sim.faults);
+        let world = Arc::new(Mutex::new(World {
+            imu,
+            mover,
+            faults,
+            knock,
+            sent_samples: 0,
+            unread_samples: 0,
+            lost_while_gone: 0,
+        }));
         let stop = Arc::new(AtomicBool::new(false));
         let mut threads = Vec::new();
 
@@ -306,8 +399,10 @@ impl SimServer {
 
     /// The table in-process: one command line, one reply line.
     pub fn table_command(&self, line: &str) -> Result<String, ServeError> {
-        let mut w = lock(&self.world);
-        w.table().map(|t| t.handle_line(line)).ok_or(ServeError::NoTable("commands"))
+        if lock(&self.world).table().is_none() {
+            return Err(ServeError::NoTable("commands"));
+        }
+        Ok(reply_to(&self.world, line.as_bytes()))
     }
 
     /// Operator mode: turn the unit by hand about the vertical, starting
@@ -428,8 +523,12 @@ fn imu_loop(
             std::thread::sleep(Duration::from_secs_f64(((now + dt - target) / pace.speedup).clamp(1e-4, 0.01)));
             continue;
         }
-        // Produce up to 10 ms of wall time worth of samples per lock.
-        let mut n = (((target - now) / dt) as usize).clamp(1, ((0.01 * pace.speedup / dt) as usize).max(1));
+        // Produce up to 10 ms of wall time, and at most 0.25 s of IMU time,
+        // worth of samples per lock: the table's clock runs ahead of what a
+        // reader has seen by at most that (a station that waits for its data
+        // to catch up with the table then waits for little).
+        let per_lock = (0.01 * pace.speedup).min(0.25);
+        let mut n = (((target - now) / dt) as usize).clamp(1, ((per_lock / dt) as usize).max(1));
         if let Some(d) = pace.duration_s {
             n = n.min(((d - now) / dt).round().max(1.0) as usize);
         }
@@ -440,10 +539,11 @@ fn imu_loop(
         let faults_before = lock(&world).faults.counts;
         {
             let mut guard = lock(&world);
-            let World { imu, mover, faults, sent_samples, lost_while_gone, .. } = &mut *guard;
+            let World { imu, mover, faults, knock, sent_samples, lost_while_gone, .. } = &mut *guard;
             for _ in 0..n {
                 let s = match mover {
-                    Mover::Table(t) => imu.step(t.as_ref()),
+                    Mover::Table(t) if knock.spans.is_empty() => imu.step(t.as_ref()),
+                    Mover::Table(t) => imu.step(&Knocked { table: t.as_ref(), spans: &knock.spans }),
                     Mover::Operator(o) => imu.step(o.as_ref()),
                 };
                 if faults.drop_sample() {
@@ -460,6 +560,7 @@ fn imu_loop(
             let t = imu.time_s();
             if let Mover::Table(table) = mover {
                 table.set_time(t);
+                knock.update(t);
             }
         }
         if let Some(m) = &dev {
@@ -526,10 +627,29 @@ fn reply_to(world: &Mutex<World>, raw: &[u8]) -> String {
     }
     let line = String::from_utf8_lossy(raw);
     let mut w = lock(world);
-    match w.table() {
-        Some(t) => t.handle_line(&line),
-        None => "ERR 16 no table".into(),
+    let (reply, now) = match w.table() {
+        Some(t) => (t.handle_line(&line), t.now_s()),
+        None => return "ERR 16 no table".into(),
+    };
+    // Accepted position demands and read-backs, for the injected knock.
+    if reply.starts_with("OK") {
+        if let Some((word, args)) = line.trim().split_once(char::is_whitespace) {
+            let axis = match args.trim().split(',').next().map(str::trim) {
+                Some("1") => Some(0),
+                Some("2") => Some(1),
+                _ => None,
+            };
+            let World { mover, knock, .. } = &mut *w;
+            if let (Some(i), Mover::Table(t)) = (axis, mover) {
+                if word.eq_ignore_ascii_case(":DEM:POS") {
+                    knock.on_demand(i, now);
+                } else if word.eq_ignore_ascii_case(":READ:POS?") {
+                    knock.on_read(i, t, now);
+                }
+            }
+        }
     }
+    reply
 }
 
 fn serve_conn(stream: TcpStream, world: Arc<Mutex<World>>, stop: Arc<AtomicBool>) {
