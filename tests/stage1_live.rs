@@ -9,7 +9,8 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use station::config::Config;
-use station::control::{Hub, Message, RunResult, Stage};
+use station::control::client::Client;
+use station::control::{Hub, Message, Request, RunResult, Stage, StartRequest};
 use station::daemon::{JobSpec, Station};
 use station::result::{AccelStage1Result, CalibrationResult, UnitIdent};
 use station::stage1::{self, store};
@@ -169,4 +170,57 @@ fn a_persistent_disturbance_is_refused_with_the_position_named_and_the_capture_k
     let capture = PathBuf::from(rr.capture_path.as_deref().unwrap());
     let labels: Vec<String> = sidecar_positions(&capture).into_iter().map(|p| p.label).collect();
     assert_eq!(labels, ["P01", "P02", "P03", "P04", "P04r1", "P04r2"]);
+}
+
+#[test]
+fn ctl_start_stage_accel_runs_stage1_in_the_daemon_with_the_re_mount_confirmed_over_the_socket() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config(dir.path());
+    // The re-mount prompt is confirmed by the client below, as an operator would.
+    cfg.control.auto_confirm = Some(false);
+    let socket = cfg.control.socket.clone();
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let shutdown = CancellationToken::new();
+    let daemon = rt.spawn(station::daemon::serve(cfg.clone(), shutdown.clone()));
+    let mut tries = 0;
+    let mut ctl = loop {
+        match Client::connect(&socket) {
+            Ok(c) => break c,
+            Err(_) if tries < 100 => {
+                tries += 1;
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            Err(e) => panic!("{e}"),
+        }
+    };
+    let mut watch = Client::connect(&socket).unwrap();
+    watch.set_read_timeout(Some(Duration::from_secs(120))).unwrap();
+    assert!(matches!(watch.call(&Request::Watch).unwrap(), Message::Status(_)));
+    let unit = station::control::UnitRequest { model: None, serial_number: Some(SERIAL.into()) };
+    let start = Request::Start(StartRequest { unit: Some(unit), stage: Stage::Accel, mode: None });
+    match ctl.call(&start).unwrap() {
+        Message::Status(s) => assert!(s.run.is_some() || s.state != station::control::State::Idle),
+        m => panic!("{m:?}"),
+    }
+    let mut prompts = Vec::new();
+    let result = loop {
+        match watch.recv().unwrap() {
+            Message::Prompt(p) => {
+                prompts.push(p.text.clone());
+                assert!(matches!(ctl.call(&Request::Confirm).unwrap(), Message::Status(_)));
+            }
+            Message::Result(r) => break r,
+            _ => {}
+        }
+    };
+    assert_eq!(result.status, "completed", "{:?}", result.reason);
+    assert_eq!(prompts.len(), 1, "{prompts:?}");
+    assert!(prompts[0].contains("re-mount the unit with its +Y face up"), "{prompts:?}");
+    let r = result.result.expect("a result");
+    assert_eq!(r.run["positions_used"], 24);
+    assert_within_bounds(r.accel_stage1.as_ref().unwrap(), &cfg);
+    let rec = store::newest(&cfg.store.results_dir, SERIAL).unwrap().expect("stored for the unit");
+    assert_eq!(Some(rec.params()), r.accel_stage1.as_ref());
+    shutdown.cancel();
+    rt.block_on(daemon).unwrap().unwrap();
 }
