@@ -4,6 +4,7 @@
 //! (pure calibration engine), `result` (the ICD result file). Drivers and
 //! the simulator are in the `station-drivers` crate.
 
+pub mod capture_samples;
 pub mod cli;
 pub mod config;
 pub mod control;

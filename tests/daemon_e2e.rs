@@ -332,3 +332,25 @@ fn sigterm_mid_run_leaves_an_interrupted_run_whose_capture_replays() {
     let replayed = station::daemon::replay_capture(&cfg, &capture).unwrap();
     assert!(replayed.gyro.is_some());
 }
+
+/// A CAN station whose interface is not there (this kernel has no SocketCAN
+/// at all) fails the run at once with what to check, and keeps the capture,
+/// a candump log with its sidecar.
+#[test]
+fn a_can_run_without_the_interface_fails_at_once_saying_what_to_check() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = short_config(dir.path());
+    cfg.interface.kind = InterfaceKind::Can;
+    cfg.interface.can.interface = "can7".into();
+    cfg.imu.sample_rate_hz = 500.0;
+    cfg.filter.nav_rate_hz = 100.0;
+    assert!(cfg.check().is_empty(), "{:?}", cfg.check());
+    let (rr, _) = run_once(cfg.clone());
+    assert_eq!(rr.status, "failed");
+    let reason = rr.reason.unwrap();
+    assert!(reason.contains("CAN interface can7") && reason.contains("ip link show can7"), "{reason}");
+    let capture = PathBuf::from(rr.capture_path.expect("a capture path"));
+    assert_eq!(capture.extension().and_then(|e| e.to_str()), Some("log"));
+    let meta = station_drivers::imu::capture::CaptureMeta::load_for(&capture).unwrap().expect("the sidecar");
+    assert_eq!(meta.format, station_drivers::imu::capture::CaptureFormat::Candump);
+}

@@ -131,6 +131,8 @@ fn run_seed(seed: u64) -> SeedRun {
     // The engine is told the true noise (as in tests/engine_accuracy.rs).
     cfg.imu.arw_deg_rth = cfg.sim.gyro.arw_deg_rth;
     cfg.imu.vrw_ug_rthz = cfg.sim.accel.vrw_ug_rthz;
+    // Stage 1 runs live on the simulated table: faster than the default 50x.
+    cfg.sim.speedup = 200.0;
 
     // Stage 1 on the simulated table, stored for the unit.
     let run = cli::run_accel(&cfg, "SN0001", true).expect("stage 1");

@@ -4,10 +4,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use station_drivers::imu::can::CanAssembler;
-use station_drivers::imu::capture::{CandumpReader, CaptureFormat, CaptureMeta, SerialCaptureReader};
-use station_drivers::imu::Sample;
+use station_drivers::imu::capture::{CaptureFormat, CaptureMeta};
 
+use crate::capture_samples::CaptureSamples;
 use crate::config::Config;
 use crate::engine::{observability_of, Event};
 use crate::result::CalibrationResult;
@@ -39,89 +38,6 @@ pub struct Args {
     pub stage: crate::stage1::cli::StageArg,
 }
 
-/// The samples of a serial capture; a read error ends the stream and is
-/// kept for the caller to report.
-struct SerialSamples {
-    reader: SerialCaptureReader,
-    error: std::rc::Rc<std::cell::RefCell<Option<String>>>,
-}
-
-impl Iterator for SerialSamples {
-    type Item = Sample;
-    fn next(&mut self) -> Option<Sample> {
-        match self.reader.next_sample() {
-            Ok(s) => s,
-            Err(e) => {
-                *self.error.borrow_mut() = Some(e.to_string());
-                None
-            }
-        }
-    }
-}
-
-/// The samples of a candump capture, assembled per ICD section 2; a read
-/// error ends the stream and is kept for the caller to report.
-struct CanSamples {
-    reader: CandumpReader,
-    assembler: CanAssembler,
-    ready: std::collections::VecDeque<Sample>,
-    finished: bool,
-    error: std::rc::Rc<std::cell::RefCell<Option<String>>>,
-}
-
-impl CanSamples {
-    fn open(
-        cfg: &Config,
-        path: &std::path::Path,
-        error: std::rc::Rc<std::cell::RefCell<Option<String>>>,
-    ) -> Result<Self, station_drivers::imu::capture::CaptureError> {
-        Ok(Self {
-            reader: CandumpReader::open(path)?,
-            assembler: CanAssembler::new(cfg.interface.can.id_base, cfg.imu.sample_rate_hz),
-            ready: std::collections::VecDeque::new(),
-            finished: false,
-            error,
-        })
-    }
-}
-
-impl Iterator for CanSamples {
-    type Item = Sample;
-    fn next(&mut self) -> Option<Sample> {
-        while self.ready.is_empty() && !self.finished {
-            let ready = &mut self.ready;
-            match self.reader.next_frame() {
-                Ok(Some(f)) => self.assembler.push(&f, &mut |s| ready.push_back(s)),
-                Ok(None) => {
-                    self.assembler.finish(&mut |s| ready.push_back(s));
-                    self.finished = true;
-                }
-                Err(e) => {
-                    *self.error.borrow_mut() = Some(e.to_string());
-                    self.finished = true;
-                }
-            }
-        }
-        self.ready.pop_front()
-    }
-}
-
-/// Either kind of capture, as one sample stream.
-enum CaptureSamples {
-    Serial(Box<SerialSamples>),
-    Can(Box<CanSamples>),
-}
-
-impl Iterator for CaptureSamples {
-    type Item = Sample;
-    fn next(&mut self) -> Option<Sample> {
-        match self {
-            CaptureSamples::Serial(s) => s.next(),
-            CaptureSamples::Can(s) => s.next(),
-        }
-    }
-}
-
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let cfg = Config::load(&args.config)?;
     if args.stage == crate::stage1::cli::StageArg::Accel {
@@ -149,12 +65,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         stage1.as_ref().map(|r| r.params()),
         passes,
         |_pass| {
-            if can {
-                CanSamples::open(&cfg, &args.capture, error.clone()).map(|s| CaptureSamples::Can(Box::new(s)))
-            } else {
-                SerialCaptureReader::open(&args.capture)
-                    .map(|reader| CaptureSamples::Serial(Box::new(SerialSamples { reader, error: error.clone() })))
-            }
+            let can = can.then_some((cfg.interface.can.id_base, cfg.imu.sample_rate_hz));
+            CaptureSamples::open(&args.capture, can, error.clone())
         },
         &mut |pass, e| match e {
             Event::Warning { t_s, message } if pass == passes => warnings.push(format!("t = {t_s:.1} s: {message}")),

@@ -19,8 +19,9 @@ use std::time::{Duration, Instant};
 use tokio::sync::{mpsc, watch};
 use tokio_util::sync::CancellationToken;
 
+use station_drivers::imu::can::CanSource;
 use station_drivers::imu::capture::{CaptureInterface, CaptureMeta, CaptureWriter, UnitInfo};
-use station_drivers::imu::serial::{FirstOpen, SerialSource, SourceEvent};
+use station_drivers::imu::serial::{FirstOpen, SerialSource, SourceEvent, SourceStats};
 use station_drivers::imu::Sample;
 use station_drivers::table::{Acutrol, ClientOptions, LineTransport, StreamLink, TableClient};
 
@@ -226,12 +227,7 @@ impl Station {
         let device = match (&sim, cfg.interface.kind) {
             (Some(s), InterfaceKind::Sim) => s.imu_device(),
             (_, InterfaceKind::Serial) => cfg.interface.serial.device.clone(),
-            (_, InterfaceKind::Can) => {
-                return Err(RunError::Setup(
-                    "live CAN runs are not wired into the daemon yet: record with candump and use `station replay`"
-                        .into(),
-                ))
-            }
+            (_, InterfaceKind::Can) => PathBuf::from(&cfg.interface.can.interface),
             (None, InterfaceKind::Sim) => unreachable!("the simulator starts for interface.kind = sim"),
         };
 
@@ -239,13 +235,25 @@ impl Station {
         std::fs::create_dir_all(&cfg.capture.dir)
             .map_err(|e| RunError::Setup(format!("capture.dir {}: {e}", cfg.capture.dir.display())))?;
         let stamp = crate::store::now_rfc3339().replace([':', '-'], "").replace('.', "_");
-        let capture_path =
-            cfg.capture.dir.join(format!("{}-run{run_id}-{}.bin", spec.unit.serial_number, &stamp[..15]));
+        // A CAN capture is a candump log (ICD section 3).
+        let can = cfg.interface.kind == InterfaceKind::Can;
+        let capture_path = cfg.capture.dir.join(format!(
+            "{}-run{run_id}-{}.{}",
+            spec.unit.serial_number,
+            &stamp[..15],
+            if can { "log" } else { "bin" }
+        ));
         let interface = match cfg.interface.kind {
             InterfaceKind::Sim => {
                 CaptureInterface::Sim { description: format!("simulated IMU on {}", device.display()) }
             }
-            _ => CaptureInterface::Serial { device: device.display().to_string(), baud: cfg.interface.serial.baud },
+            InterfaceKind::Can => CaptureInterface::Can {
+                interface: cfg.interface.can.interface.clone(),
+                id_base: cfg.interface.can.id_base,
+            },
+            InterfaceKind::Serial => {
+                CaptureInterface::Serial { device: device.display().to_string(), baud: cfg.interface.serial.baud }
+            }
         };
         let unit = UnitInfo { model: spec.unit.model.clone(), serial_number: spec.unit.serial_number.clone() };
         let mut meta = CaptureMeta::new(unit, cfg.digest(), interface);
@@ -291,16 +299,27 @@ impl Station {
         let (sample_tx, sample_rx) = mpsc::channel::<Sample>(16 * BATCH);
         let source_queue = sample_tx.downgrade();
         let (event_tx, event_rx) = mpsc::channel::<SourceEvent>(64);
-        let source = SerialSource::new(&device, cfg.interface.serial.baud)
-            .with_raw_sink(Box::new(capture.clone()))
-            .with_first_open(FirstOpen::FailFast);
         let (fail_tx, mut fail_rx) = tokio::sync::oneshot::channel::<String>();
         let source_task = {
             let c = source_cancel.clone();
+            let sink = Box::new(capture.clone());
+            let run = if can {
+                let source =
+                    CanSource::new(&cfg.interface.can.interface, cfg.interface.can.id_base, cfg.imu.sample_rate_hz)
+                        .with_raw_sink(sink)
+                        .with_first_open(FirstOpen::FailFast);
+                Box::pin(async move { source.run(sample_tx, event_tx, c).await.map_err(|e| e.to_string()) })
+                    as std::pin::Pin<Box<dyn std::future::Future<Output = Result<SourceStats, String>> + Send>>
+            } else {
+                let source = SerialSource::new(&device, cfg.interface.serial.baud)
+                    .with_raw_sink(sink)
+                    .with_first_open(FirstOpen::FailFast);
+                Box::pin(async move { source.run(sample_tx, event_tx, c).await.map_err(|e| e.to_string()) })
+            };
             tokio::spawn(async move {
-                let r = source.run(sample_tx, event_tx, c).await;
+                let r = run.await;
                 if let Err(e) = &r {
-                    let _ = fail_tx.send(e.to_string());
+                    let _ = fail_tx.send(e.clone());
                 }
                 r
             })
@@ -355,9 +374,10 @@ impl Station {
             self.hub.clone(),
             cancel.clone(),
             hands,
-        );
+        )
+        .with_in_flight(in_flight);
         if let Some(shared) = &s1_live {
-            exec = exec.with_stage1(shared.clone(), in_flight);
+            exec = exec.with_stage1(shared.clone());
         }
         // A source that fails to open ends the run at once, not after a timeout.
         let exec_result = tokio::select! {
@@ -587,19 +607,16 @@ pub fn replay_capture_with(
     capture: &Path,
     stage1: Option<&crate::result::AccelStage1Result>,
 ) -> Result<CalibrationResult, RunError> {
-    let open = |_pass: u32| {
-        station_drivers::imu::capture::read_serial_capture(capture.to_path_buf()).map(|mut r| {
-            std::iter::from_fn(move || match r.next_sample() {
-                Ok(s) => s,
-                Err(e) => {
-                    tracing::error!("reading {}: {e}", capture.display());
-                    None
-                }
-            })
-        })
-    };
-    crate::report::calibrate_recorded(cfg, stage1, cfg.filter.passes, open, &mut |_, _| {})
-        .map_err(|e| RunError::Engine(e.to_string()))
+    // A CAN run's capture is a candump log.
+    let can = (cfg.interface.kind == InterfaceKind::Can).then_some((cfg.interface.can.id_base, cfg.imu.sample_rate_hz));
+    let error = std::rc::Rc::new(std::cell::RefCell::new(None::<String>));
+    let open = |_pass: u32| crate::capture_samples::CaptureSamples::open(capture, can, error.clone());
+    let r = crate::report::calibrate_recorded(cfg, stage1, cfg.filter.passes, open, &mut |_, _| {})
+        .map_err(|e| RunError::Engine(e.to_string()));
+    if let Some(e) = error.borrow().as_ref() {
+        return Err(RunError::Engine(format!("reading {}: {e}", capture.display())));
+    }
+    r
 }
 
 fn write_result(cfg: &Config, run_id: i64, result: &CalibrationResult) -> Result<PathBuf, String> {

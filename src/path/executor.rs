@@ -208,8 +208,15 @@ impl<'a> Executor<'a> {
     /// position is commanded, confirmed in position, read back, dwelt at and
     /// judged from the data; a bad one is re-measured up to
     /// `stage1.max_remeasure` times, then refused by name.
-    pub fn with_stage1(mut self, shared: Stage1Shared, in_flight: InFlight) -> Self {
+    /// Tell the executor how far the IMU data has got, so that a dwell
+    /// after a move starts on data from after the move (at a high
+    /// simulator speedup the engine's verdicts lag the table's report).
+    pub fn with_in_flight(mut self, in_flight: InFlight) -> Self {
         self.in_flight = Some(in_flight);
+        self
+    }
+
+    pub fn with_stage1(mut self, shared: Stage1Shared) -> Self {
         let nominal = crate::stage1::nominal_attitudes(&self.cfg.stage1, &self.cfg.table);
         // C_0 = (Rot(Up, outer) Rot(North, inner))^T C_nominal: the mount of
         // each position, whatever re-mounts came before it.
@@ -549,14 +556,7 @@ impl<'a> Executor<'a> {
         let c = crate::stage1::table_attitude(&c0, inner.unwrap_or(spec.inner_deg), outer);
         self.activity = format!("{label}: dwell {dwell_s:.0} s (waiting for still)");
         self.publish_progress(true);
-        // The table is in position now; the data the engine has judged may be
-        // from before (it is queued behind): the dwell starts on data from
-        // after the table's report.
-        if let Some(target) = self.in_flight.as_ref().map(InFlight::delivered) {
-            while self.imu.borrow().samples < target {
-                self.next_state().await?;
-            }
-        }
+        self.catch_up().await?;
         // A unit that does not come to rest here is a bad position too.
         match self.wait_still().await {
             Ok(()) => {}
@@ -737,6 +737,7 @@ impl<'a> Executor<'a> {
     /// Wait for the engine's "still", then `seconds` of IMU time. A data
     /// gap restarts the dwell (the engine re-aligns on it).
     async fn dwell(&mut self, seconds: f64) -> Result<(), ExecError> {
+        self.catch_up().await?;
         loop {
             self.activity = format!("dwell {seconds:.0} s (waiting for still)");
             self.wait_still().await?;
@@ -758,6 +759,18 @@ impl<'a> Executor<'a> {
                 Err(e) => return Err(e),
             }
         }
+    }
+
+    /// The move is done now, by the table's (or the operator's) word; the
+    /// data the engine has judged may be from before it (queued behind):
+    /// wait until it has seen what the source had delivered by now.
+    async fn catch_up(&mut self) -> Result<(), ExecError> {
+        if let Some(target) = self.in_flight.as_ref().map(InFlight::delivered) {
+            while self.imu.borrow().samples < target {
+                self.next_state().await?;
+            }
+        }
+        Ok(())
     }
 
     /// Until the engine says still (IMU-time timeout), riding out outages.

@@ -529,8 +529,12 @@ fn imu_loop(
         // to catch up with the table then waits for little).
         let per_lock = (0.01 * pace.speedup).min(0.25);
         let mut n = (((target - now) / dt) as usize).clamp(1, ((per_lock / dt) as usize).max(1));
-        if let Some(d) = pace.duration_s {
-            n = n.min(((d - now) / dt).round().max(1.0) as usize);
+        // A batch ends at the end of production and where the device vanishes,
+        // so that exactly the samples before those instants are written.
+        for end_s in [pace.duration_s, vanish_at].into_iter().flatten() {
+            if end_s > now {
+                n = n.min(((end_s - now) / dt).round().max(1.0) as usize);
+            }
         }
         buf.clear();
         let mut in_buf = 0u64;
