@@ -6,7 +6,7 @@ use station_drivers::imu::can::{
     ChannelTransport, MemoryTransport, RxFrame,
 };
 use station_drivers::imu::capture::{CaptureInterface, CaptureMeta, CaptureWriter, UnitInfo};
-use station_drivers::imu::serial::{FirstOpen, SourceEvent};
+use station_drivers::imu::serial::{FirstOpen, SourceBuilder, SourceEvent};
 use station_drivers::imu::{status, Sample};
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;

@@ -10,7 +10,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use station_drivers::imu::frame::encode_sample;
-use station_drivers::imu::serial::{FirstOpen, SerialError, SerialSource, SourceEvent, SourceStats};
+use station_drivers::imu::serial::{FirstOpen, SerialError, SerialSource, SourceBuilder, SourceEvent, SourceStats};
 use station_drivers::imu::{status, Sample};
 use tokio::io::AsyncWriteExt;
 use tokio::sync::mpsc;

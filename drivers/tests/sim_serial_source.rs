@@ -6,7 +6,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use station_drivers::imu::serial::{FirstOpen, SerialSource, SourceEvent, SourceStats};
+use station_drivers::imu::serial::{FirstOpen, SerialSource, SourceBuilder, SourceEvent, SourceStats};
 use station_drivers::imu::Sample;
 use station_drivers::sim::{ImuNominal, ServeConfig, SimConfig, SimServer, Site, TableGeometry};
 use tokio::sync::mpsc;

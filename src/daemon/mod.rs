@@ -21,7 +21,7 @@ use tokio_util::sync::CancellationToken;
 
 use station_drivers::imu::can::CanSource;
 use station_drivers::imu::capture::{CaptureInterface, CaptureMeta, CaptureWriter, UnitInfo};
-use station_drivers::imu::serial::{FirstOpen, SerialSource, SourceEvent, SourceStats};
+use station_drivers::imu::serial::{FirstOpen, SerialSource, SourceBuilder, SourceEvent, SourceStats};
 use station_drivers::imu::Sample;
 use station_drivers::table::{Acutrol, ClientOptions, LineTransport, StreamLink, TableClient};
 

@@ -17,15 +17,16 @@
 use std::collections::VecDeque;
 use std::future::Future;
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use serde::Serialize;
 use tokio::sync::mpsc;
+use tokio::time::Instant;
 use tokio_util::sync::CancellationToken;
 
-use super::capture::{format_candump, CandumpReader, CaptureError, RawSink};
+use super::capture::{format_candump, CandumpReader, CaptureError};
 use super::frame::DecodeCounters;
-use super::serial::{send_all, FirstOpen, SourceEvent, SourceStats};
+use super::serial::{report_connected, retry_after, send_all, SourceBuilder, SourceEvent, SourceOptions, SourceStats};
 use super::Sample;
 
 /// One received classic CAN frame with its receive time.
@@ -547,11 +548,13 @@ enum Pump {
 pub struct CanSource {
     interface: String,
     assembler: CanAssembler,
-    sink: Option<Box<dyn RawSink>>,
-    backoff_initial: Duration,
-    backoff_max: Duration,
-    stats_interval: Duration,
-    first_open: FirstOpen,
+    opts: SourceOptions,
+}
+
+impl SourceBuilder for CanSource {
+    fn options(&mut self) -> &mut SourceOptions {
+        &mut self.opts
+    }
 }
 
 impl CanSource {
@@ -559,35 +562,8 @@ impl CanSource {
         Self {
             interface: interface.into(),
             assembler: CanAssembler::new(id_base, sample_rate_hz),
-            sink: None,
-            backoff_initial: Duration::from_millis(100),
-            backoff_max: Duration::from_secs(5),
-            stats_interval: Duration::from_secs(1),
-            first_open: FirstOpen::FailFast,
+            opts: SourceOptions::default(),
         }
-    }
-
-    /// Tee every frame, as a candump line, to `sink` (the capture writer).
-    pub fn with_raw_sink(mut self, sink: Box<dyn RawSink>) -> Self {
-        self.sink = Some(sink);
-        self
-    }
-
-    /// Reopen delays: `initial`, doubling up to `max`.
-    pub fn with_backoff(mut self, initial: Duration, max: Duration) -> Self {
-        self.backoff_initial = initial;
-        self.backoff_max = max.max(initial);
-        self
-    }
-
-    pub fn with_stats_interval(mut self, every: Duration) -> Self {
-        self.stats_interval = every.max(Duration::from_millis(10));
-        self
-    }
-
-    pub fn with_first_open(mut self, first_open: FirstOpen) -> Self {
-        self.first_open = first_open;
-        self
     }
 
     /// Read the SocketCAN interface until `cancel` or the sample receiver
@@ -614,10 +590,10 @@ impl CanSource {
     ) -> Result<SourceStats, CanError> {
         let dev = self.interface.clone();
         let mut stats = SourceStats::default();
-        let mut backoff = self.backoff_initial;
+        let mut backoff = self.opts.backoff_initial();
         let mut failed_attempts = 0u32;
         let mut lost_at: Option<Instant> = None;
-        let mut stats_tick = tokio::time::interval(self.stats_interval);
+        let mut stats_tick = tokio::time::interval(self.opts.stats_interval());
         stats_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         let emit = |e: SourceEvent| {
             // Status events must never stall acquisition: drop one when full.
@@ -632,37 +608,20 @@ impl CanSource {
             let mut transport = match open() {
                 Ok(t) => t,
                 Err(e) => {
-                    if stats.connects == 0 && self.first_open == FirstOpen::FailFast {
+                    if self.opts.fails_fast(&stats) {
                         return Err(e);
                     }
                     failed_attempts += 1;
-                    tracing::warn!("{e}; retrying in {:.1} s", backoff.as_secs_f64());
-                    emit(SourceEvent::OpenFailed {
-                        device: dev.clone(),
-                        reason: e.to_string(),
-                        retry_in_s: backoff.as_secs_f64(),
-                    });
-                    tokio::select! {
-                        _ = cancel.cancelled() => break 'outer,
-                        _ = tokio::time::sleep(backoff) => {}
+                    let max = self.opts.backoff_max();
+                    if !retry_after(&dev, e.to_string(), &mut backoff, max, &emit, &cancel).await {
+                        break 'outer;
                     }
-                    backoff = (backoff * 2).min(self.backoff_max);
                     continue;
                 }
             };
-            stats.connects += 1;
-            stats.connected = true;
-            if stats.connects == 1 {
-                tracing::info!("CAN interface {dev} open");
-                emit(SourceEvent::Connected { device: dev.clone() });
-            } else {
-                stats.reconnects += 1;
-                let outage_s = lost_at.map_or(0.0, |t| t.elapsed().as_secs_f64());
-                tracing::info!("CAN interface {dev} back after {outage_s:.2} s ({failed_attempts} failed attempts)");
-                emit(SourceEvent::Reconnected { device: dev.clone(), attempts: failed_attempts, outage_s });
-            }
+            report_connected(&mut stats, &dev, failed_attempts, lost_at, &emit);
             failed_attempts = 0;
-            backoff = self.backoff_initial;
+            backoff = self.opts.backoff_initial();
             let reason = match self.pump(&mut transport, &samples, &cancel, &mut stats_tick, &stats, &emit).await {
                 Pump::Stopped => break 'outer,
                 Pump::Ended => {
@@ -759,14 +718,8 @@ impl CanSource {
     }
 
     fn tee(&mut self, frame: &RxFrame, line: &mut String, emit: &impl Fn(SourceEvent)) {
-        if let Some(sink) = self.sink.as_mut() {
-            line.clear();
-            format_candump(frame, &self.interface, line);
-            if let Err(e) = sink.write_raw(line.as_bytes()) {
-                tracing::error!("raw CAN capture stopped: {e}");
-                emit(SourceEvent::CaptureFailed { reason: e.to_string() });
-                self.sink = None;
-            }
-        }
+        line.clear();
+        format_candump(frame, &self.interface, line);
+        self.opts.tee(line.as_bytes(), emit);
     }
 }

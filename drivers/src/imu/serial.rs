@@ -150,10 +150,9 @@ pub enum FirstOpen {
     Retry,
 }
 
-/// The serial IMU source. Build it, then `run` it on a task.
-pub struct SerialSource {
-    device: PathBuf,
-    baud: u32,
+/// What the serial and the CAN source share: the raw tee, the reconnect
+/// backoff, the stats cadence and what a failed first open does.
+pub struct SourceOptions {
     sink: Option<Box<dyn RawSink>>,
     backoff_initial: Duration,
     backoff_max: Duration,
@@ -161,11 +160,9 @@ pub struct SerialSource {
     first_open: FirstOpen,
 }
 
-impl SerialSource {
-    pub fn new(device: impl Into<PathBuf>, baud: u32) -> Self {
+impl Default for SourceOptions {
+    fn default() -> Self {
         Self {
-            device: device.into(),
-            baud,
             sink: None,
             backoff_initial: Duration::from_millis(100),
             backoff_max: Duration::from_secs(5),
@@ -173,28 +170,125 @@ impl SerialSource {
             first_open: FirstOpen::FailFast,
         }
     }
+}
 
-    /// Tee every raw byte read to `sink` (the capture writer).
-    pub fn with_raw_sink(mut self, sink: Box<dyn RawSink>) -> Self {
-        self.sink = Some(sink);
+impl SourceOptions {
+    pub(crate) fn backoff_initial(&self) -> Duration {
+        self.backoff_initial
+    }
+
+    pub(crate) fn stats_interval(&self) -> Duration {
+        self.stats_interval
+    }
+
+    /// Whether a failed open ends `run` (the very first, under `FailFast`).
+    pub(crate) fn fails_fast(&self, stats: &SourceStats) -> bool {
+        stats.connects == 0 && self.first_open == FirstOpen::FailFast
+    }
+
+    pub(crate) fn backoff_max(&self) -> Duration {
+        self.backoff_max
+    }
+
+    /// Tee `raw` to the capture; a write error stops the tee, said once.
+    pub(crate) fn tee(&mut self, raw: &[u8], emit: &impl Fn(SourceEvent)) {
+        if let Some(sink) = self.sink.as_mut() {
+            if let Err(e) = sink.write_raw(raw) {
+                tracing::error!("raw capture stopped: {e}");
+                emit(SourceEvent::CaptureFailed { reason: e.to_string() });
+                self.sink = None;
+            }
+        }
+    }
+}
+
+/// An open failed: say so, wait out the backoff (doubling it, up to
+/// `backoff_max`, for the next time). False when cancelled meanwhile.
+pub(crate) async fn retry_after(
+    dev: &str,
+    reason: String,
+    backoff: &mut Duration,
+    backoff_max: Duration,
+    emit: &impl Fn(SourceEvent),
+    cancel: &CancellationToken,
+) -> bool {
+    tracing::warn!("{reason}; retrying in {:.1} s", backoff.as_secs_f64());
+    emit(SourceEvent::OpenFailed { device: dev.to_string(), reason, retry_in_s: backoff.as_secs_f64() });
+    let cancelled = tokio::select! {
+        _ = cancel.cancelled() => true,
+        _ = tokio::time::sleep(*backoff) => false,
+    };
+    *backoff = (*backoff * 2).min(backoff_max);
+    !cancelled
+}
+
+/// A (re)connection: count it and say which it was.
+pub(crate) fn report_connected(
+    stats: &mut SourceStats,
+    dev: &str,
+    failed_attempts: u32,
+    lost_at: Option<Instant>,
+    emit: &impl Fn(SourceEvent),
+) {
+    stats.connects += 1;
+    stats.connected = true;
+    if stats.connects == 1 {
+        tracing::info!("IMU source {dev} connected");
+        emit(SourceEvent::Connected { device: dev.to_string() });
+    } else {
+        stats.reconnects += 1;
+        let outage_s = lost_at.map_or(0.0, |t| t.elapsed().as_secs_f64());
+        tracing::info!("IMU source {dev} back after {outage_s:.2} s ({failed_attempts} failed attempts)");
+        emit(SourceEvent::Reconnected { device: dev.to_string(), attempts: failed_attempts, outage_s });
+    }
+}
+
+/// The builder options of both IMU sources.
+pub trait SourceBuilder: Sized {
+    fn options(&mut self) -> &mut SourceOptions;
+
+    /// Tee every raw byte (serial) or frame as a candump line (CAN) to
+    /// `sink` (the capture writer).
+    fn with_raw_sink(mut self, sink: Box<dyn RawSink>) -> Self {
+        self.options().sink = Some(sink);
         self
     }
 
     /// Reconnect delays: `initial`, doubling up to `max`.
-    pub fn with_backoff(mut self, initial: Duration, max: Duration) -> Self {
-        self.backoff_initial = initial;
-        self.backoff_max = max.max(initial);
+    fn with_backoff(mut self, initial: Duration, max: Duration) -> Self {
+        let o = self.options();
+        o.backoff_initial = initial;
+        o.backoff_max = max.max(initial);
         self
     }
 
-    pub fn with_stats_interval(mut self, every: Duration) -> Self {
-        self.stats_interval = every.max(Duration::from_millis(10));
+    fn with_stats_interval(mut self, every: Duration) -> Self {
+        self.options().stats_interval = every.max(Duration::from_millis(10));
         self
     }
 
-    pub fn with_first_open(mut self, first_open: FirstOpen) -> Self {
-        self.first_open = first_open;
+    fn with_first_open(mut self, first_open: FirstOpen) -> Self {
+        self.options().first_open = first_open;
         self
+    }
+}
+
+/// The serial IMU source. Build it, then `run` it on a task.
+pub struct SerialSource {
+    device: PathBuf,
+    baud: u32,
+    opts: SourceOptions,
+}
+
+impl SourceBuilder for SerialSource {
+    fn options(&mut self) -> &mut SourceOptions {
+        &mut self.opts
+    }
+}
+
+impl SerialSource {
+    pub fn new(device: impl Into<PathBuf>, baud: u32) -> Self {
+        Self { device: device.into(), baud, opts: SourceOptions::default() }
     }
 
     fn open(&self) -> Result<tokio_serial::SerialStream, SerialError> {
@@ -219,10 +313,10 @@ impl SerialSource {
         let dev = self.device.display().to_string();
         let mut codec = Some(FrameCodec::new());
         let mut stats = SourceStats::default();
-        let mut backoff = self.backoff_initial;
+        let mut backoff = self.opts.backoff_initial();
         let mut failed_attempts = 0u32;
         let mut lost_at: Option<Instant> = None;
-        let mut stats_tick = tokio::time::interval(self.stats_interval);
+        let mut stats_tick = tokio::time::interval(self.opts.stats_interval());
         stats_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         let emit = |e: SourceEvent| {
             // Status events must never stall acquisition: drop one when full.
@@ -238,39 +332,20 @@ impl SerialSource {
             let port = match self.open() {
                 Ok(p) => p,
                 Err(e) => {
-                    if stats.connects == 0 && self.first_open == FirstOpen::FailFast {
+                    if self.opts.fails_fast(&stats) {
                         return Err(e);
                     }
                     failed_attempts += 1;
-                    tracing::warn!("{e}; retrying in {:.1} s", backoff.as_secs_f64());
-                    emit(SourceEvent::OpenFailed {
-                        device: dev.clone(),
-                        reason: e.to_string(),
-                        retry_in_s: backoff.as_secs_f64(),
-                    });
-                    tokio::select! {
-                        _ = cancel.cancelled() => break 'outer,
-                        _ = tokio::time::sleep(backoff) => {}
+                    let max = self.opts.backoff_max();
+                    if !retry_after(&dev, e.to_string(), &mut backoff, max, &emit, &cancel).await {
+                        break 'outer;
                     }
-                    backoff = (backoff * 2).min(self.backoff_max);
                     continue;
                 }
             };
-            stats.connects += 1;
-            stats.connected = true;
-            if stats.connects == 1 {
-                tracing::info!("serial device {dev} connected at {} baud", self.baud);
-                emit(SourceEvent::Connected { device: dev.clone() });
-            } else {
-                stats.reconnects += 1;
-                let outage_s = lost_at.map_or(0.0, |t| t.elapsed().as_secs_f64());
-                tracing::info!(
-                    "serial device {dev} reconnected after {outage_s:.2} s ({failed_attempts} failed attempts)"
-                );
-                emit(SourceEvent::Reconnected { device: dev.clone(), attempts: failed_attempts, outage_s });
-            }
+            report_connected(&mut stats, &dev, failed_attempts, lost_at, &emit);
             failed_attempts = 0;
-            backoff = self.backoff_initial;
+            backoff = self.opts.backoff_initial();
 
             let mut framed = FramedRead::with_capacity(port, codec.take().unwrap_or_default(), 16 * 1024);
             let reason = loop {
@@ -287,7 +362,7 @@ impl SerialSource {
                     item = framed.next() => match item {
                         Some(Ok(chunk)) => {
                             stats.bytes += chunk.raw.len() as u64;
-                            self.tee(&chunk.raw, &emit);
+                            self.opts.tee(&chunk.raw, &emit);
                             if !send_all(&samples, chunk.samples, &cancel).await {
                                 codec = Some(framed.into_parts().codec);
                                 break 'outer;
@@ -326,16 +401,6 @@ impl SerialSource {
         stats.connected = false;
         emit(SourceEvent::Stats(stats));
         Ok(stats)
-    }
-
-    fn tee(&mut self, raw: &[u8], emit: &impl Fn(SourceEvent)) {
-        if let Some(sink) = self.sink.as_mut() {
-            if let Err(e) = sink.write_raw(raw) {
-                tracing::error!("raw capture stopped: {e}");
-                emit(SourceEvent::CaptureFailed { reason: e.to_string() });
-                self.sink = None;
-            }
-        }
     }
 }
 
