@@ -60,7 +60,7 @@ fn replay_twice_gives_identical_result_files() {
             .unwrap();
         let stdout = String::from_utf8_lossy(&o.stdout);
         assert!(o.status.success(), "replay failed: {stdout}\n{}", String::from_utf8_lossy(&o.stderr));
-        assert!(stdout.contains("gyro bias x") && stdout.contains("observability"), "{stdout}");
+        assert!(stdout.contains("bias x (deg/h)") && stdout.contains("observability"), "{stdout}");
         outs.push(std::fs::read(&out).unwrap());
     }
     assert_eq!(outs[0], outs[1], "two replays of one capture differ");

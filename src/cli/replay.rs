@@ -97,56 +97,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn num(v: f64, width: usize, prec: usize) -> String {
-    if v.is_finite() {
-        format!("{v:>width$.prec$}")
-    } else {
-        format!("{:>width$}", "unobservable")
-    }
-}
-
-/// The human summary: parameters with 1-sigma, then the observability table.
-#[allow(clippy::needless_range_loop)] // k indexes several parallel arrays
+/// The human summary: the result table of `station run`, then the
+/// observability table.
 pub fn summary(r: &CalibrationResult) -> String {
-    use std::fmt::Write;
-    let mut s = String::new();
-    let (Some(g), Some(a)) = (r.gyro.as_ref(), r.accel.as_ref()) else {
-        return "no stage-2 result\n".into();
-    };
-    let _ = writeln!(s, "{:<14} {:>14} {:>12}  unit", "parameter", "estimate", "1-sigma");
-    let axes = ["x", "y", "z"];
-    for k in 0..3 {
-        let _ = writeln!(
-            s,
-            "{:<14} {} {}  deg/h",
-            format!("gyro bias {}", axes[k]),
-            num(g.bias_deg_h[k], 14, 5),
-            num(g.bias_sigma_deg_h[k], 12, 5)
-        );
-    }
-    for k in 0..3 {
-        let _ = writeln!(
-            s,
-            "{:<14} {} {}  ppm",
-            format!("gyro sf {}", axes[k]),
-            num(g.scale_factor_ppm[k], 14, 3),
-            num(g.scale_factor_sigma_ppm[k], 12, 3)
-        );
-    }
-    let (m, ms) = (g.misalignment_arcsec.to_array(), g.misalignment_sigma_arcsec.to_array());
-    for k in 0..6 {
-        let key = crate::result::Misalignment::KEYS[k];
-        let _ = writeln!(s, "{:<14} {} {}  arcsec", format!("gyro mis {key}"), num(m[k], 14, 3), num(ms[k], 12, 3));
-    }
-    for k in 0..3 {
-        let _ = writeln!(
-            s,
-            "{:<14} {} {}  m/s^2",
-            format!("accel bias {}", axes[k]),
-            num(a.bias_m_s2[k], 14, 7),
-            num(a.bias_sigma_m_s2[k], 12, 7)
-        );
-    }
+    let mut s = super::run::result_table(r);
     s.push_str(&observability_of(r));
     s
 }

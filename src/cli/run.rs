@@ -316,65 +316,80 @@ pub fn load_config(path: Option<&Path>) -> anyhow::Result<Config> {
     }
 }
 
-/// The result as a text table with 1-sigma, in the paper's units.
+/// The result table of `station run`, `station replay` and `station
+/// results show`: every parameter with its 1-sigma in the paper's units; a
+/// parameter the path left unobservable says so instead of a number.
 pub fn result_table(r: &CalibrationResult) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "{} {}", r.imu.model, r.imu.serial_number);
+    let axes = ["x", "y", "z"];
+    let triad = |s: &mut String, what: &str, unit: &str, v: &[f64; 3], sd: &[f64; 3], fmt: CellFormat| {
+        for (i, ax) in axes.iter().enumerate() {
+            row(s, &format!("{what} {ax} ({unit})"), v[i], sd[i], fmt);
+        }
+    };
     if let Some(g) = &r.gyro {
         let _ = writeln!(s, "  {:<28} {:>12} {:>12}", "gyro", "estimate", "1-sigma");
-        for (i, ax) in ["x", "y", "z"].iter().enumerate() {
-            let _ = writeln!(
-                s,
-                "  {:<28} {:>12.5} {:>12.5}",
-                format!("bias {ax} (deg/h)"),
-                g.bias_deg_h[i],
-                g.bias_sigma_deg_h[i]
-            );
-        }
-        for (i, ax) in ["x", "y", "z"].iter().enumerate() {
-            let _ = writeln!(
-                s,
-                "  {:<28} {:>12.3} {:>12.3}",
-                format!("scale factor {ax} (ppm)"),
-                g.scale_factor_ppm[i],
-                g.scale_factor_sigma_ppm[i]
-            );
-        }
+        triad(&mut s, "bias", "deg/h", &g.bias_deg_h, &g.bias_sigma_deg_h, CellFormat::Fixed(5));
+        triad(&mut s, "scale factor", "ppm", &g.scale_factor_ppm, &g.scale_factor_sigma_ppm, CellFormat::Fixed(3));
         let (m, ms) = (g.misalignment_arcsec.to_array(), g.misalignment_sigma_arcsec.to_array());
         for (i, k) in crate::result::Misalignment::KEYS.iter().enumerate() {
-            let _ = writeln!(s, "  {:<28} {:>12.3} {:>12.3}", format!("misalignment {k} (arcsec)"), m[i], ms[i]);
+            row(&mut s, &format!("misalignment {k} (arcsec)"), m[i], ms[i], CellFormat::Fixed(3));
         }
     }
     if let Some(a) = &r.accel {
-        for (i, ax) in ["x", "y", "z"].iter().enumerate() {
-            let _ = writeln!(
-                s,
-                "  {:<28} {:>12.3e} {:>12.3e}",
-                format!("accel bias {ax} (m/s^2)"),
-                a.bias_m_s2[i],
-                a.bias_sigma_m_s2[i]
-            );
-        }
+        triad(&mut s, "accel bias", "m/s^2", &a.bias_m_s2, &a.bias_sigma_m_s2, CellFormat::Exp(3));
     }
     if let Some(a) = &r.accel_stage1 {
-        for (i, ax) in ["x", "y", "z"].iter().enumerate() {
-            let _ = writeln!(
-                s,
-                "  {:<28} {:>12.3e} {:>12.3e}",
-                format!("accel bias {ax} (m/s^2)"),
-                a.bias_m_s2[i],
-                a.bias_sigma_m_s2[i]
-            );
-        }
-        for (i, ax) in ["x", "y", "z"].iter().enumerate() {
-            let _ = writeln!(
-                s,
-                "  {:<28} {:>12.3} {:>12.3}",
-                format!("accel scale factor {ax} (ppm)"),
-                a.scale_factor_ppm[i],
-                a.scale_factor_sigma_ppm[i]
-            );
-        }
+        triad(&mut s, "accel bias", "m/s^2", &a.bias_m_s2, &a.bias_sigma_m_s2, CellFormat::Exp(3));
+        triad(
+            &mut s,
+            "accel scale factor",
+            "ppm",
+            &a.scale_factor_ppm,
+            &a.scale_factor_sigma_ppm,
+            CellFormat::Fixed(3),
+        );
     }
     s
+}
+
+#[derive(Clone, Copy)]
+enum CellFormat {
+    Fixed(usize),
+    Exp(usize),
+}
+
+/// One parameter: label, estimate, 1-sigma (NaN: unobservable, per the result file's null).
+fn row(s: &mut String, label: &str, value: f64, sigma: f64, fmt: CellFormat) {
+    let cell = |v: f64| match fmt {
+        _ if !v.is_finite() => String::new(),
+        CellFormat::Fixed(p) => format!("{v:.p$}"),
+        CellFormat::Exp(p) => format!("{v:.p$e}"),
+    };
+    if value.is_finite() {
+        let _ = writeln!(s, "  {label:<28} {:>12} {:>12}", cell(value), cell(sigma));
+    } else {
+        let _ = writeln!(s, "  {label:<28} {:>12}", "unobservable");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::result::GyroResult;
+
+    #[test]
+    fn the_result_table_says_unobservable_instead_of_a_number() {
+        let mut r = CalibrationResult::new(UnitIdent { model: "RLG-IMU".into(), serial_number: "SN1".into() });
+        let mut g =
+            GyroResult { bias_deg_h: [0.05, 0.05, 0.05], bias_sigma_deg_h: [0.005; 3], ..GyroResult::default() };
+        g.scale_factor_ppm = [100.0, f64::NAN, 100.0];
+        g.scale_factor_sigma_ppm = [0.13, f64::NAN, 0.13];
+        r.gyro = Some(g);
+        let t = result_table(&r);
+        assert!(t.contains("  bias x (deg/h)                    0.05000      0.00500\n"), "{t}");
+        assert!(t.contains(&format!("  {:<28} {:>12}\n", "scale factor y (ppm)", "unobservable")), "{t}");
+        assert!(!t.contains("NaN"), "{t}");
+    }
 }
