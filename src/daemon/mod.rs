@@ -518,6 +518,25 @@ fn stage1_preflight(cfg: &Config, serial: &str) -> Result<(), RunError> {
 /// (covers the front-end's filter delay).
 const VERDICT_MARGIN_S: f64 = 1.0;
 
+/// What the executor sees of a batch the engine (or the stage-1
+/// accumulator) has just taken: IMU time, the sample count, the count sums
+/// its turn checks use, and the stillness verdict.
+fn note_batch(st: &mut ImuState, clock: &mut ImuClock, batch: &[Sample], still: bool, processed: &AtomicU64) {
+    for s in batch {
+        st.t_s = clock.push(s.t_us);
+        for i in 0..3 {
+            st.gyro_sum[i] += s.gyro_counts[i] as i64;
+            st.accel_sum[i] += s.accel_counts[i] as i64;
+        }
+    }
+    st.samples += batch.len() as u64;
+    st.still = still;
+    if !still {
+        st.last_motion_t_s = st.t_s;
+    }
+    processed.fetch_add(batch.len() as u64, Ordering::Relaxed);
+}
+
 /// Stage 1's engine thread: the stage-1 accumulator (stillness with the
 /// gyros off, the per-position averages) over the live samples; positions
 /// from the executor in, verdicts out.
@@ -553,18 +572,8 @@ fn stage1_thread(
                 take_pending(&mut acc, t_first)?;
                 for s in &batch {
                     acc.push(s);
-                    st.t_s = clock.push(s.t_us);
-                    for i in 0..3 {
-                        st.gyro_sum[i] += s.gyro_counts[i] as i64;
-                        st.accel_sum[i] += s.accel_counts[i] as i64;
-                    }
                 }
-                st.samples += batch.len() as u64;
-                st.still = acc.is_still();
-                if !st.still {
-                    st.last_motion_t_s = st.t_s;
-                }
-                processed.fetch_add(batch.len() as u64, Ordering::Relaxed);
+                note_batch(&mut st, &mut clock, &batch, acc.is_still(), &processed);
                 let now = t_first + st.t_s;
                 let mut sh = None;
                 while judged < acc.positions().len() && acc.positions()[judged].t_end_s + VERDICT_MARGIN_S < now {
@@ -669,18 +678,8 @@ fn engine_thread(
             ToEngine::Samples(batch) => {
                 for s in &batch {
                     engine.push(s, &mut events);
-                    st.t_s = clock.push(s.t_us);
-                    for i in 0..3 {
-                        st.gyro_sum[i] += s.gyro_counts[i] as i64;
-                        st.accel_sum[i] += s.accel_counts[i] as i64;
-                    }
                 }
-                st.samples += batch.len() as u64;
-                st.still = engine.is_still();
-                if !st.still {
-                    st.last_motion_t_s = st.t_s;
-                }
-                processed.fetch_add(batch.len() as u64, Ordering::Relaxed);
+                note_batch(&mut st, &mut clock, &batch, engine.is_still(), &processed);
                 for e in events.drain(..) {
                     forward_event(&hub, run_id, e, &mut last_estimate);
                 }
