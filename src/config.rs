@@ -208,6 +208,12 @@ pub struct ImuConfig {
     pub arw_deg_rth: f64,
     /// Accelerometer velocity random walk, ug/sqrt(Hz).
     pub vrw_ug_rthz: f64,
+    /// The largest angular rate the gyro counters can report, dither
+    /// included, deg/s: a sample whose counts exceed it is corrupt (treated
+    /// as lost and bridged), whatever its CRC says.
+    pub gyro_range_deg_s: f64,
+    /// The largest specific force the accelerometer counters can report, m/s^2.
+    pub accel_range_m_s2: f64,
 }
 
 impl Default for ImuConfig {
@@ -220,6 +226,8 @@ impl Default for ImuConfig {
             accel_pulse_m_s: [1.0e-5; 3],
             arw_deg_rth: 0.002,
             vrw_ug_rthz: 10.0,
+            gyro_range_deg_s: 1000.0,
+            accel_range_m_s2: 200.0,
         }
     }
 }
@@ -236,6 +244,8 @@ impl ImuConfig {
         c.range3("accel_pulse_m_s", self.accel_pulse_m_s, 1e-8, 1e-2, "m/s per pulse");
         c.range("arw_deg_rth", self.arw_deg_rth, 1e-6, 1.0, "deg/sqrt(h)");
         c.range("vrw_ug_rthz", self.vrw_ug_rthz, 0.01, 10000.0, "ug/sqrt(Hz)");
+        c.range("gyro_range_deg_s", self.gyro_range_deg_s, 1.0, 1.0e5, "deg/s");
+        c.range("accel_range_m_s2", self.accel_range_m_s2, 1.0, 1.0e5, "m/s^2");
     }
 }
 

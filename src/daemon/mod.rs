@@ -706,7 +706,7 @@ fn forward_event(hub: &Hub, run_id: i64, e: Event, last_estimate: &mut Option<In
         Event::Estimate { t_s, estimate } => {
             // Watchers want a live view, not every estimate of a 50x run.
             let now = Instant::now();
-            if last_estimate.map_or(true, |t| now.duration_since(t) >= Duration::from_millis(500)) {
+            if last_estimate.is_none_or(|t| now.duration_since(t) >= Duration::from_millis(500)) {
                 *last_estimate = Some(now);
                 hub.publish(Message::Estimate(Estimate { run: run_id, t_s, estimate }));
             }

@@ -18,9 +18,13 @@ pub struct FilterConfig {
     /// Design rejection of the FIR in the stopband (verified on the final
     /// integer taps when the front-end is built).
     pub fir_rejection_db: f64,
-    /// Lost samples up to this many in a row are bridged (no motion change
-    /// assumed); a longer gap makes the engine re-align.
+    /// Lost samples up to this many in a row are bridged from a model of
+    /// the motion (and dither) fitted to the samples around the gap; a
+    /// longer gap restarts the navigation (re-aligned at the next dwell,
+    /// parameter estimates kept).
     pub max_bridge_samples: u32,
+    /// The band the dither frequencies lie in, Hz (the bridge searches it).
+    pub dither_band_hz: [f64; 2],
     /// Stillness: sub-window over which mean rate and specific force are taken.
     pub still_subwindow_s: f64,
     /// Stillness: an increment is still only if every sub-window this far
@@ -77,7 +81,8 @@ impl Default for FilterConfig {
             fir_passband_hz: 60.0,
             fir_stopband_hz: 300.0,
             fir_rejection_db: 90.0,
-            max_bridge_samples: 5,
+            max_bridge_samples: 200,
+            dither_band_hz: [300.0, 600.0],
             still_subwindow_s: 0.2,
             still_margin_s: 0.4,
             still_rate_deg_s: 0.05,
@@ -115,7 +120,15 @@ impl FilterConfig {
             c.fail("fir_stopband_hz", "must be above fir_passband_hz");
         }
         c.range("fir_rejection_db", self.fir_rejection_db, 40.0, 150.0, "dB");
-        c.range("max_bridge_samples", self.max_bridge_samples as f64, 0.0, 100.0, "samples");
+        c.range("max_bridge_samples", self.max_bridge_samples as f64, 0.0, 2000.0, "samples");
+        c.range("dither_band_hz", self.dither_band_hz[0], 1.0, 5000.0, "Hz");
+        c.range(
+            "dither_band_hz",
+            self.dither_band_hz[1],
+            self.dither_band_hz[0] + 1.0,
+            5000.0,
+            "Hz (above the band's low end)",
+        );
         c.range("still_subwindow_s", self.still_subwindow_s, 0.02, 5.0, "s");
         c.range("still_margin_s", self.still_margin_s, 0.0, 10.0, "s");
         c.range("still_rate_deg_s", self.still_rate_deg_s, 0.005, 10.0, "deg/s");

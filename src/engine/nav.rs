@@ -31,8 +31,33 @@ pub struct StepStats {
     pub var_start: StateVec,
     pub var_end: StateVec,
     pub lost_samples: u64,
+    /// What bridged gaps put into the attitude and velocity errors: the
+    /// sum of the injected variances (all three axes), rad^2 and (m/s)^2.
+    pub injected: Injected,
     pub still_s: f64,
     pub moving_s: f64,
+}
+
+/// Variance injected by bridged gaps, and gaps that restarted the navigation.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Injected {
+    pub attitude_var_rad2: f64,
+    pub velocity_var_m2_s2: f64,
+    pub restarts: u64,
+}
+
+impl Injected {
+    fn add(&mut self, o: &Injected) {
+        self.attitude_var_rad2 += o.attitude_var_rad2;
+        self.velocity_var_m2_s2 += o.velocity_var_m2_s2;
+        self.restarts += o.restarts;
+    }
+
+    fn sub(&mut self, o: &Injected) {
+        self.attitude_var_rad2 = (self.attitude_var_rad2 - o.attitude_var_rad2).max(0.0);
+        self.velocity_var_m2_s2 = (self.velocity_var_m2_s2 - o.velocity_var_m2_s2).max(0.0);
+        self.restarts = self.restarts.saturating_sub(o.restarts);
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -40,6 +65,7 @@ struct MotionStart {
     t_s: f64,
     var: StateVec,
     lost_samples: u64,
+    injected: Injected,
     still_s: f64,
     moving_s: f64,
 }
@@ -142,6 +168,10 @@ pub struct NavCore {
     /// residual. `None` after a filter step without one (moving).
     pub last_zupt_residual_m_s: Option<[f64; 3]>,
     pub lost_samples: u64,
+    /// Over the whole pass.
+    pub injected: Injected,
+    /// Injected noise waiting for the next filter step (nav frame).
+    pending_noise: (Matrix3<f64>, Matrix3<f64>),
     next_estimate_t_s: f64,
     /// Emit an `Estimate` at the next opportunity.
     pub estimate_due: bool,
@@ -176,6 +206,7 @@ impl NavCore {
                 var_start: tune.p0,
                 var_end: tune.p0,
                 lost_samples: 0,
+                injected: Injected::default(),
                 still_s: 0.0,
                 moving_s: 0.0,
             }],
@@ -188,6 +219,8 @@ impl NavCore {
             zupts: 0,
             last_zupt_residual_m_s: None,
             lost_samples: 0,
+            injected: Injected::default(),
+            pending_noise: (Matrix3::zeros(), Matrix3::zeros()),
             next_estimate_t_s: f64::NAN,
             estimate_due: false,
             pending_boundary: None,
@@ -265,6 +298,9 @@ impl NavCore {
         if inc.still != self.was_still {
             events.push(Event::Stillness { t_s: inc.t_s, still: inc.still });
         }
+        if inc.gap {
+            self.record_injected(Injected { restarts: 1, ..Default::default() });
+        }
         if inc.gap || !inc.gyro_valid {
             if self.is_aligned() {
                 let why = if inc.gap { "a gap too long to bridge" } else { "gyro data marked invalid" };
@@ -279,6 +315,7 @@ impl NavCore {
             self.align = CoarseAlign::default();
             self.align_buf.clear();
             self.acc.clear();
+            self.pending_noise = (Matrix3::zeros(), Matrix3::zeros());
             if let Some(c) = self.consider.as_mut() {
                 c.acc.clear();
             }
@@ -399,11 +436,33 @@ impl NavCore {
         s
     }
 
+    fn record_injected(&mut self, i: Injected) {
+        self.injected.add(&i);
+        self.steps.last_mut().expect("one step").injected.add(&i);
+        if let Some(m) = self.motion_start.as_mut() {
+            m.injected.add(&i);
+        }
+    }
+
     fn nav_step(&mut self, c: &Inc, events: &mut Vec<Event>) {
         let sd = self.sd.as_mut().expect("navigating has a strapdown");
         if c.gap {
             sd.break_history();
         }
+        if c.lost_samples > 0 {
+            // A bridged gap: its uncertainty, body axes, into the nav frame.
+            let cbn = sd.c_bn();
+            let phi = cbn * Matrix3::from_diagonal(&c.lost_dtheta_var_rad2) * cbn.transpose();
+            let dv = cbn * Matrix3::from_diagonal(&c.lost_dv_var_m2_s2) * cbn.transpose();
+            self.pending_noise.0 += phi;
+            self.pending_noise.1 += dv;
+            self.record_injected(Injected {
+                attitude_var_rad2: c.lost_dtheta_var_rad2.sum(),
+                velocity_var_m2_s2: c.lost_dv_var_m2_s2.sum(),
+                restarts: 0,
+            });
+        }
+        let sd = self.sd.as_mut().expect("navigating has a strapdown");
         let info = sd.update(&c.dtheta_rad, &c.dv_m_s, c.dt_s);
         self.acc.add(&info.c_bn_mid, &c.dtheta_rad, &c.dv_m_s, c.dt_s);
         if let Some(con) = self.consider.as_mut() {
@@ -421,6 +480,8 @@ impl NavCore {
         let (phi11, phi12, g11) = self.acc.transition_and_g11(&self.earth.wie_n);
         let q = self.tune.q_rate * self.acc.dt_s;
         self.kf.predict(&phi11, &phi12, &q);
+        let (phi_noise, dv_noise) = std::mem::replace(&mut self.pending_noise, (Matrix3::zeros(), Matrix3::zeros()));
+        self.kf.add_navigation_noise(&phi_noise, &dv_noise);
         if let Some(c) = self.consider.as_mut() {
             c.con.predict(&phi11, &phi12, &c.acc.transition(&g11));
             c.acc.clear();
@@ -475,6 +536,7 @@ impl NavCore {
                     t_s: inc.t_s - dt,
                     var: self.kf.diag(),
                     lost_samples: inc.lost_samples as u64,
+                    injected: Injected::default(),
                     still_s: 0.0,
                     moving_s: dt,
                 });
@@ -496,6 +558,7 @@ impl NavCore {
                     cur.t_end_s = m.t_s;
                     cur.var_end = m.var;
                     cur.lost_samples = cur.lost_samples.saturating_sub(m.lost_samples);
+                    cur.injected.sub(&m.injected);
                     cur.still_s -= m.still_s;
                     cur.moving_s -= m.moving_s;
                     let index = cur.index + 1;
@@ -507,6 +570,7 @@ impl NavCore {
                         var_start: m.var,
                         var_end: m.var,
                         lost_samples: m.lost_samples,
+                        injected: m.injected,
                         still_s: m.still_s,
                         moving_s: m.moving_s,
                     });
@@ -572,6 +636,8 @@ mod tests {
                 lost_samples: 0,
                 gap: false,
                 gyro_valid: true,
+                lost_dtheta_var_rad2: Vector3::zeros(),
+                lost_dv_var_m2_s2: Vector3::zeros(),
             };
             nav.push(&inc, &mut events);
         }

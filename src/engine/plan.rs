@@ -119,6 +119,8 @@ pub fn ideal_increments(cfg: &Config, sink: &mut dyn FnMut(&Inc)) -> f64 {
             lost_samples: 0,
             gap: false,
             gyro_valid: true,
+            lost_dtheta_var_rad2: Vector3::zeros(),
+            lost_dv_var_m2_s2: Vector3::zeros(),
         };
         sink(&inc);
     };

@@ -82,7 +82,7 @@ fn blocks(nav: &NavCore, observable: Option<&[bool]>) -> (GyroResult, AccelResul
     let p = nav.comp;
     let var: StateVec = nav.total_var();
     let sig = |i: usize| var[i].max(0.0).sqrt();
-    let ok = |i: usize| observable.map_or(true, |o| o[i - NN]);
+    let ok = |i: usize| observable.is_none_or(|o| o[i - NN]);
     let val = |i: usize, v: f64| if ok(i) { v } else { f64::NAN };
     let mut g = GyroResult::default();
     let mut a = AccelResult::default();

@@ -207,7 +207,7 @@ impl Stage1Accumulator {
         let mut fcfg = cfg.clone();
         fcfg.filter.still_accel_change_m_s2 = cfg.stage1.still_accel_change_m_s2;
         // Stage 1 wants the raw accelerometer: no stage-1 compensation here.
-        let fe = FrontEnd::new(&fcfg, None)?;
+        let fe = FrontEnd::new(&fcfg, None)?.gyros_required(false);
         Ok(Self {
             fe,
             s1: cfg.stage1.clone(),

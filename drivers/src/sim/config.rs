@@ -255,6 +255,11 @@ impl Default for SimTemperatureConfig {
 pub struct SimFaultConfig {
     /// Probability that a sample is lost (its `seq` is skipped).
     pub drop_probability: f64,
+    /// Bursts of consecutive lost samples, per minute of IMU time (a link
+    /// that stalls: a USB adapter's latency spike, a CAN bus-off).
+    pub drop_bursts_per_min: f64,
+    /// Samples lost in each burst.
+    pub drop_burst_samples: u32,
     /// Probability that a frame has one byte corrupted (serial output only).
     pub corrupt_probability: f64,
     /// Bursts of random bytes between frames, per minute of IMU time.
@@ -329,6 +334,8 @@ impl SimConfig {
         c.range("temperature.time_constant_s", t.time_constant_s, 1.0, 1.0e6, "s");
         let f = &self.faults;
         c.range("faults.drop_probability", f.drop_probability, 0.0, 0.5, "(probability)");
+        c.range("faults.drop_bursts_per_min", f.drop_bursts_per_min, 0.0, 6000.0, "per minute");
+        c.range("faults.drop_burst_samples", f.drop_burst_samples as f64, 0.0, 1.0e6, "samples");
         c.range("faults.corrupt_probability", f.corrupt_probability, 0.0, 0.5, "(probability)");
         c.range("faults.garbage_bursts_per_min", f.garbage_bursts_per_min, 0.0, 6000.0, "per minute");
         c.range("faults.garbage_burst_bytes", f.garbage_burst_bytes as f64, 0.0, 100_000.0, "bytes");

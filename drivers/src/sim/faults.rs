@@ -23,6 +23,8 @@ pub struct FaultInjector {
     cfg: SimFaultConfig,
     sample_rate_hz: f64,
     rng: ChaCha8Rng,
+    /// Samples still to drop in the current burst.
+    burst_left: u32,
     pub counts: InjectedFaults,
 }
 
@@ -32,12 +34,25 @@ impl FaultInjector {
             cfg: cfg.clone(),
             sample_rate_hz,
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0xfa17_0000_0000_0005),
+            burst_left: 0,
             counts: InjectedFaults::default(),
         }
     }
 
     /// Should this sample be lost? (Its `seq` is then missing downstream.)
     pub fn drop_sample(&mut self) -> bool {
+        if self.burst_left > 0 {
+            self.burst_left -= 1;
+            self.counts.dropped_samples += 1;
+            return true;
+        }
+        // No draw when bursts are off: seeded runs without them are unchanged.
+        let per_sample = self.cfg.drop_bursts_per_min / 60.0 / self.sample_rate_hz;
+        if per_sample > 0.0 && self.cfg.drop_burst_samples > 0 && self.rng.gen::<f64>() < per_sample {
+            self.burst_left = self.cfg.drop_burst_samples - 1;
+            self.counts.dropped_samples += 1;
+            return true;
+        }
         let p = self.cfg.drop_probability;
         if p > 0.0 && self.rng.gen::<f64>() < p {
             self.counts.dropped_samples += 1;

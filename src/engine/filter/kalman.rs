@@ -6,7 +6,7 @@
 
 use nalgebra::{Matrix3, SMatrix, Vector3};
 
-use super::model::{ConsiderSens, ConsiderVec, Cov, Phi11, Phi12, PhiC, StateVec, DV, N, NC, NN, NP};
+use super::model::{ConsiderSens, ConsiderVec, Cov, Phi11, Phi12, PhiC, StateVec, DV, N, NC, NN, NP, PHI};
 
 /// The Kalman gain of a zero-velocity update (`N x 3`).
 pub type Gain = SMatrix<f64, N, 3>;
@@ -62,6 +62,15 @@ impl Kalman {
         let p_new = l - lh * k.transpose() + (k * k.transpose()) * r_var;
         self.p = 0.5 * (p_new + p_new.transpose());
         Some((dx, k))
+    }
+
+    /// Process noise of a moment: what a bridged data gap may have put into
+    /// the attitude (`phi`, nav frame, rad^2) and velocity ((m/s)^2) errors.
+    pub fn add_navigation_noise(&mut self, phi: &Matrix3<f64>, dv: &Matrix3<f64>) {
+        let mut a = self.p.fixed_view_mut::<3, 3>(PHI.start, PHI.start);
+        a += phi;
+        let mut b = self.p.fixed_view_mut::<3, 3>(DV.start, DV.start);
+        b += dv;
     }
 
     pub fn sigma(&self, i: usize) -> f64 {

@@ -16,27 +16,36 @@
 //! `dv = (I + dKa + Ma)^-1 (dv_meas - bias dt)`.
 //!
 //! Lost samples: a seq gap (cross-checked against `t_us`) of up to
-//! `filter.max_bridge_samples` is bridged with the current dither-free rate
-//! (the last output increment), in whole counts, so the motion during the
-//! gap is recovered as long as it did not change. What bridging *cannot*
-//! recover: each lost 2 kHz frame took its dither increment with it (up to
-//! hundreds of arcsec at the dither's peak velocity), and the dither is an
-//! oscillation whose phase is not known, so the dither displacement across
-//! the gap (bounded by twice the dither amplitude per gap) becomes a
-//! permanent angle error. The engine counts lost samples per step and marks
-//! a step degraded when there are too many. A longer gap ends the segment:
-//! the filter is flushed (zero-padded so no received angle is lost), reset,
-//! and the next increment carries `gap = true` so the engine re-aligns.
+//! `filter.max_bridge_samples` is bridged from the data ([`bridge`]): the
+//! gap is held open until the samples after it arrive, a local model of the
+//! motion (and of each gyro's dither) is fitted to both sides, and the
+//! missing counts are its prediction, in whole counts. The bridge's own
+//! uncertainty (from the fit's residual scatter) leaves with the increment
+//! that carries the gap (`lost_dtheta_var_rad2`, `lost_dv_var_m2_s2`): the
+//! filter adds it to its attitude and velocity error, so a lost frame costs
+//! information, never correctness. A longer gap, or one the data cannot
+//! bridge, ends the segment: the filter is flushed (zero-padded so no
+//! received angle is lost), reset, and the next increment carries
+//! `gap = true` so the navigation restarts.
+//!
+//! Every other way a sample can be missing or wrong takes the same road: a
+//! sample whose status marks a required channel invalid, or whose counts no
+//! unit can produce (`imu.gyro_range_deg_s`, `imu.accel_range_m_s2`), is
+//! dropped and bridged like a lost one; a repeated `seq` is dropped; `t_us`
+//! stepping backwards is a clock fault (seq is trusted), never a wrap.
 //!
 //! Start-up: the delay line starts at zero, so the first `L / D` increments
 //! of a segment are a filter transient; they fall in the stillness
 //! detector's first sub-window and are never called still.
 
+pub mod bridge;
 mod fir;
 mod still;
 
 #[cfg(test)]
 mod tests;
+
+use std::collections::VecDeque;
 
 use nalgebra::{Matrix3, Vector3};
 use station_drivers::imu::{status, Sample};
@@ -77,6 +86,10 @@ pub struct NavIncrement {
     pub gap: bool,
     /// Every sample in the interval had the three gyro-valid bits set.
     pub gyro_valid: bool,
+    /// Variance of the angle (rad^2, body axes) and velocity ((m/s)^2) that
+    /// the bridged samples before this increment may be wrong by.
+    pub lost_dtheta_var_rad2: Vector3<f64>,
+    pub lost_dv_var_m2_s2: Vector3<f64>,
 }
 
 /// What the front-end has seen.
@@ -91,7 +104,30 @@ pub struct FrontEndCounters {
     pub duplicates: u64,
     /// `t_us` steps that disagree with `seq` (seq was trusted).
     pub clock_jumps: u64,
+    /// Samples dropped because their status marked a required channel invalid.
+    pub invalid_samples: u64,
+    /// Samples dropped because their counts exceed what the unit can report.
+    pub implausible_samples: u64,
 }
+
+/// A gap held open until enough samples after it have arrived.
+#[derive(Debug, Clone)]
+struct OpenGap {
+    missing: usize,
+    /// End time of the last sample before the gap (unwrapped, us).
+    t_before_us: i64,
+    /// The samples received after it: counts, end time, gyro valid.
+    post: Vec<([i64; 6], i64, bool)>,
+}
+
+/// Samples kept before a gap for the bridge fit.
+const BRIDGE_WINDOW_S: f64 = 0.024;
+const BRIDGE_MIN_SIDE: usize = 12;
+const BRIDGE_MAX_SIDE: usize = 1024;
+/// The dither frequency is measured on at least this many samples before a
+/// gap, and again after this long (it drifts with temperature).
+const DITHER_MIN_SAMPLES: usize = 512;
+const DITHER_REMEASURE_US: i64 = 30_000_000;
 
 #[derive(Debug, Clone, Copy)]
 struct Prev {
@@ -124,8 +160,20 @@ pub struct FrontEnd {
     gyro_w_rad: [f64; 3],
     accel_w_m_s: [f64; 3],
     accel_comp: Option<(Matrix3<f64>, Vector3<f64>)>,
-    last_acc: [i64; 6],
-    have_out: bool,
+    /// The most recent samples of the segment (bridge fits' "before" side).
+    recent: VecDeque<([i64; 6], i64)>,
+    open_gap: Option<OpenGap>,
+    side_len: usize,
+    dither_band_hz: Option<(f64, f64)>,
+    /// The dither frequency the last bridge found, per gyro.
+    dither_hint_hz: [Option<f64>; 3],
+    /// Each gyro's dither frequency measured on a long stretch, and when (us).
+    dither_measured: [Option<(f64, i64)>; 3],
+    fs_hz: f64,
+    require_gyros: bool,
+    /// Per-sample count limits (plausibility).
+    max_counts: [i64; 6],
+    pending_var: [f64; 6],
     pending_lost: u32,
     pending_gap: bool,
     last_t_s: Option<f64>,
@@ -189,8 +237,29 @@ impl FrontEnd {
             gyro_w_rad: cfg.imu.gyro_pulse_arcsec.map(|w| w * ARCSEC_RAD),
             accel_w_m_s: cfg.imu.accel_pulse_m_s,
             accel_comp,
-            last_acc: [0; 6],
-            have_out: false,
+            recent: VecDeque::with_capacity(BRIDGE_MAX_SIDE),
+            open_gap: None,
+            side_len: ((BRIDGE_WINDOW_S * fs).ceil() as usize).clamp(BRIDGE_MIN_SIDE, BRIDGE_MAX_SIDE),
+            dither_band_hz: cfg.interface.strip_dither().then_some((f.dither_band_hz[0], f.dither_band_hz[1])),
+            dither_hint_hz: [None; 3],
+            dither_measured: [None; 3],
+            fs_hz: fs,
+            require_gyros: true,
+            max_counts: {
+                let g = cfg.imu.gyro_range_deg_s * 3600.0 / fs;
+                let a = cfg.imu.accel_range_m_s2 / fs;
+                let p = &cfg.imu;
+                let lim = |x: f64| if x.is_finite() { x.ceil().clamp(1.0, 4.0e18) as i64 } else { i64::MAX };
+                [
+                    lim(g / p.gyro_pulse_arcsec[0]),
+                    lim(g / p.gyro_pulse_arcsec[1]),
+                    lim(g / p.gyro_pulse_arcsec[2]),
+                    lim(a / p.accel_pulse_m_s[0]),
+                    lim(a / p.accel_pulse_m_s[1]),
+                    lim(a / p.accel_pulse_m_s[2]),
+                ]
+            },
+            pending_var: [0.0; 6],
             pending_lost: 0,
             pending_gap: false,
             last_t_s: None,
@@ -198,6 +267,13 @@ impl FrontEnd {
             still: StillnessDetector::new(sub_len, margin, f.still_rate_deg_s.to_radians(), f.still_accel_change_m_s2),
             counters: FrontEndCounters::default(),
         })
+    }
+
+    /// Stage 1 runs with the gyros off: their invalid bits are expected and
+    /// the sample is used for its accelerometers.
+    pub fn gyros_required(mut self, required: bool) -> Self {
+        self.require_gyros = required;
+        self
     }
 
     /// The dither FIR, when stripping is on.
@@ -225,15 +301,35 @@ impl FrontEnd {
 
     pub fn push(&mut self, s: &Sample, out: &mut Vec<NavIncrement>) {
         let gyro_valid = s.status & status::GYROS_VALID == status::GYROS_VALID;
+        let c = [
+            s.gyro_counts[0] as i64,
+            s.gyro_counts[1] as i64,
+            s.gyro_counts[2] as i64,
+            s.accel_counts[0] as i64,
+            s.accel_counts[1] as i64,
+            s.accel_counts[2] as i64,
+        ];
+        // A sample that cannot be used is a lost one: skipped here, so the
+        // next good sample sees the seq gap and bridges it.
+        if s.status & status::ACCELS_VALID != status::ACCELS_VALID || (self.require_gyros && !gyro_valid) {
+            self.counters.invalid_samples += 1;
+            return;
+        }
+        if c.iter().zip(&self.max_counts).any(|(v, m)| v.abs() > *m) {
+            self.counters.implausible_samples += 1;
+            return;
+        }
         let t_unw = match self.prev {
             None => s.t_us as i64,
             Some(p) => {
                 let dseq = s.seq.wrapping_sub(p.seq) as i64;
-                if dseq == 0 {
+                // Signed: a clock that steps back is a fault, not a 71-minute wrap.
+                let dt_us = s.t_us.wrapping_sub(p.t_us) as i32 as i64;
+                if dseq == 0 || (dseq > 32768 && dt_us <= 0) {
+                    // The same frame again, or an older one: nothing new in it.
                     self.counters.duplicates += 1;
                     return;
                 }
-                let dt_us = s.t_us.wrapping_sub(p.t_us) as i64;
                 let steps = if dseq == 1 && (dt_us as f64 - self.nominal_us).abs() < 0.5 * self.nominal_us {
                     1
                 } else {
@@ -241,7 +337,7 @@ impl FrontEnd {
                 };
                 // seq wraps every 65536 samples; the clock tells a wrap-sized loss.
                 let long_by_time = steps > dseq + 32768;
-                let consistent = (steps - dseq).abs() <= 2 || long_by_time;
+                let consistent = dt_us > 0 && ((steps - dseq).abs() <= 2 || long_by_time);
                 if !consistent {
                     self.counters.clock_jumps += 1;
                 }
@@ -251,11 +347,10 @@ impl FrontEnd {
                 if lost > 0 {
                     self.counters.lost_samples += lost as u64;
                     let lost_u32 = u32::try_from(lost).unwrap_or(u32::MAX);
-                    // dseq > 32768 is more likely seq going backwards: a new segment either way.
-                    if (lost as u64) <= self.max_bridge && !long_by_time && dseq <= 32768 {
-                        self.pending_lost = self.pending_lost.saturating_add(lost_u32);
-                        self.bridge(lost as usize, p, t_unw, out);
-                    } else {
+                    // dseq > 32768 with the clock going forward: the unit restarted.
+                    let bridgeable = !long_by_time && dseq <= 32768;
+                    if !(bridgeable && self.open(lost as usize, p, out)) {
+                        self.close_gap(out);
                         self.counters.gaps += 1;
                         self.end_segment(out);
                         self.pending_lost = self.pending_lost.saturating_add(lost_u32);
@@ -267,53 +362,140 @@ impl FrontEnd {
         };
         self.prev = Some(Prev { seq: s.seq, t_us: s.t_us, t_unw_us: t_unw, gyro_valid });
         self.counters.samples += 1;
-        let c = [
-            s.gyro_counts[0] as i64,
-            s.gyro_counts[1] as i64,
-            s.gyro_counts[2] as i64,
-            s.accel_counts[0] as i64,
-            s.accel_counts[1] as i64,
-            s.accel_counts[2] as i64,
-        ];
-        self.ingest(c, t_unw, gyro_valid, out);
+        match self.open_gap.as_mut() {
+            Some(g) => {
+                g.post.push((c, t_unw, gyro_valid));
+                if g.post.len() >= self.side_len.max(g.missing) {
+                    self.close_gap(out);
+                }
+            }
+            None => self.ingest(c, t_unw, gyro_valid, out),
+        }
     }
 
     /// End of data: emit everything still in the delay line (zero-padded, so
     /// every received count is accounted for) and release all verdicts.
     pub fn flush(&mut self, out: &mut Vec<NavIncrement>) {
+        self.close_gap(out);
         self.end_segment(out);
         self.prev = None;
     }
 
-    /// Fill `m` lost samples with the current dither-free rate, whole counts.
-    fn bridge(&mut self, m: usize, p: Prev, t_next_us: i64, out: &mut Vec<NavIncrement>) {
-        let mut totals = [0i64; 6];
-        for (ch, total) in totals.iter_mut().enumerate() {
-            let (num, den): (i128, i128) = if self.have_out {
-                (self.last_acc[ch] as i128 * m as i128, ((1i128 << self.shift()) * self.d as i128))
+    /// A gap of `missing` samples after `p`: open it (or grow the open one).
+    /// False when it cannot be bridged: the caller restarts the segment.
+    fn open(&mut self, missing: usize, p: Prev, out: &mut Vec<NavIncrement>) -> bool {
+        let max = self.max_bridge as usize;
+        if let Some(g) = self.open_gap.as_mut() {
+            if g.post.len() >= BRIDGE_MIN_SIDE.min(self.side_len) {
+                // Enough after the first gap to close it; this one opens anew.
+                self.close_gap(out);
             } else {
-                let k = (self.n_seg as usize).min(self.len);
-                let win = &self.hist[self.w + self.len - k..self.w + self.len];
-                (win.iter().map(|v| v[ch] as i128).sum::<i128>() * m as i128, k.max(1) as i128)
-            };
-            // Round half away from zero; integer so that bridging is deterministic.
-            let q = (2 * num + num.signum() * den) / (2 * den);
-            *total = q.clamp(i32::MIN as i128 * m as i128, i32::MAX as i128 * m as i128) as i64;
-        }
-        self.counters.bridged_samples += m as u64;
-        for i in 0..m {
-            let mut c = [0i64; 6];
-            for ch in 0..6 {
-                let (a, b) = (totals[ch] * (i as i64 + 1), totals[ch] * i as i64);
-                c[ch] = a.div_euclid(m as i64) - b.div_euclid(m as i64);
+                // Too close to the previous gap: one gap, the few samples
+                // between them given up with it.
+                let merged = g.missing + g.post.len() + missing;
+                if merged > max {
+                    return false;
+                }
+                self.counters.lost_samples += g.post.len() as u64;
+                g.missing = merged;
+                g.post.clear();
+                return true;
             }
-            let t = p.t_unw_us + (t_next_us - p.t_unw_us) * (i as i64 + 1) / (m as i64 + 1);
-            self.ingest(c, t, p.gyro_valid, out);
+        }
+        if missing > max || self.recent.len() < BRIDGE_MIN_SIDE.min(self.side_len) {
+            return false;
+        }
+        self.open_gap = Some(OpenGap { missing, t_before_us: p.t_unw_us, post: Vec::new() });
+        true
+    }
+
+    /// Bridge the open gap (if any) from the samples around it and feed the
+    /// bridged and the held samples on; a gap the data cannot bridge
+    /// restarts the segment instead.
+    fn close_gap(&mut self, out: &mut Vec<NavIncrement>) {
+        let Some(g) = self.open_gap.take() else { return };
+        let gyro_valid = g.post.first().is_none_or(|p| p.2);
+        match self.bridge(&g) {
+            Some((counts, var)) => {
+                self.counters.bridged_samples += g.missing as u64;
+                self.pending_lost = self.pending_lost.saturating_add(u32::try_from(g.missing).unwrap_or(u32::MAX));
+                for (acc, v) in self.pending_var.iter_mut().zip(var) {
+                    *acc += v;
+                }
+                let t_after = g.post.first().map_or(g.t_before_us, |p| p.1);
+                for (i, c) in counts.into_iter().enumerate() {
+                    let t = g.t_before_us + (t_after - g.t_before_us) * (i as i64 + 1) / (g.missing as i64 + 1);
+                    self.ingest(c, t, gyro_valid, out);
+                }
+            }
+            None => {
+                self.counters.gaps += 1;
+                self.end_segment(out);
+                self.pending_lost = self.pending_lost.saturating_add(u32::try_from(g.missing).unwrap_or(u32::MAX));
+                self.pending_gap = true;
+            }
+        }
+        for (c, t, v) in g.post {
+            self.ingest(c, t, v, out);
         }
     }
 
-    fn shift(&self) -> u32 {
-        self.fir.as_ref().map_or(0, |f| f.shift)
+    /// The missing samples' counts and, per channel, the variance of their
+    /// total in physical units (rad^2, (m/s)^2).
+    fn bridge(&mut self, g: &OpenGap) -> Option<(Vec<[i64; 6]>, [f64; 6])> {
+        use bridge::{bridge_channel, DitherSearch, Side};
+        let first_post = g.post.first()?;
+        let (t_before, t_after) = (g.t_before_us, first_post.1);
+        let m = g.missing as i64;
+        let mid_us = 0.5 * (t_before + t_after - (t_after - t_before) / (m + 1)) as f64;
+        let rel = |t_us: i64| (t_us as f64 - mid_us) * 1e-6;
+        let k_pre = self.recent.len().min(self.side_len.max(g.missing));
+        let pre_samples: Vec<&([i64; 6], i64)> = self.recent.iter().skip(self.recent.len() - k_pre).collect();
+        let gap_t: Vec<f64> = (0..m).map(|i| rel(t_before + (t_after - t_before) * (i + 1) / (m + 1))).collect();
+        let mut counts = vec![[0i64; 6]; g.missing];
+        let mut var = [0.0; 6];
+        for ch in 0..6 {
+            let mut pre = Side::default();
+            let mut acc = 0i64;
+            for (c, t) in pre_samples.iter().rev() {
+                pre.t_s.push(rel(*t));
+                pre.cum.push(-acc as f64);
+                acc = acc.saturating_add(c[ch]);
+            }
+            pre.t_s.reverse();
+            pre.cum.reverse();
+            let mut post = Side::default();
+            let mut acc = 0i64;
+            for (c, t, _) in &g.post {
+                acc = acc.saturating_add(c[ch]);
+                post.t_s.push(rel(*t));
+                post.cum.push(acc as f64);
+            }
+            let dither = match (ch < 3, self.dither_band_hz) {
+                (true, Some(band_hz)) => {
+                    let stale =
+                        self.dither_measured[ch].is_none_or(|(_, t)| (t_before - t).abs() > DITHER_REMEASURE_US);
+                    if stale && self.recent.len() >= DITHER_MIN_SAMPLES {
+                        let counts: Vec<i64> = self.recent.iter().map(|(c, _)| c[ch]).collect();
+                        self.dither_measured[ch] =
+                            bridge::dither_frequency_hz(&counts, self.fs_hz, band_hz).map(|f| (f, t_before));
+                    }
+                    let known_hz = self.dither_measured[ch].map(|(f, _)| f);
+                    Some(DitherSearch { band_hz, hint_hz: self.dither_hint_hz[ch], known_hz })
+                }
+                _ => None,
+            };
+            let b = bridge_channel(&pre, &post, &gap_t, dither)?;
+            if ch < 3 {
+                self.dither_hint_hz[ch] = b.dither_hz;
+            }
+            for (k, c) in b.counts.iter().enumerate() {
+                counts[k][ch] = (*c).clamp(-self.max_counts[ch], self.max_counts[ch]);
+            }
+            let w = if ch < 3 { self.gyro_w_rad[ch] } else { self.accel_w_m_s[ch - 3] };
+            var[ch] = b.var_counts2 * w * w;
+        }
+        Some((counts, var))
     }
 
     #[inline]
@@ -326,6 +508,10 @@ impl FrontEnd {
         self.hist[w + len] = c;
         self.t_hist[w] = t_unw_us;
         self.t_hist[w + len] = t_unw_us;
+        if self.recent.len() == BRIDGE_MAX_SIDE {
+            self.recent.pop_front();
+        }
+        self.recent.push_back((c, t_unw_us));
         self.w = if w + 1 == len { 0 } else { w + 1 };
         self.n_seg += 1;
         self.block_gyro_valid &= gyro_valid;
@@ -384,8 +570,6 @@ impl FrontEnd {
         if let Some((inv, bias)) = &self.accel_comp {
             dv = inv * (dv - bias * dt_s);
         }
-        self.last_acc = acc;
-        self.have_out = true;
         let inc = NavIncrement {
             t_s,
             dt_s,
@@ -395,7 +579,10 @@ impl FrontEnd {
             lost_samples: std::mem::take(&mut self.pending_lost),
             gap: std::mem::take(&mut self.pending_gap),
             gyro_valid: self.block_gyro_valid,
+            lost_dtheta_var_rad2: Vector3::new(self.pending_var[0], self.pending_var[1], self.pending_var[2]),
+            lost_dv_var_m2_s2: Vector3::new(self.pending_var[3], self.pending_var[4], self.pending_var[5]),
         };
+        self.pending_var = [0.0; 6];
         self.block_gyro_valid = true;
         self.counters.increments += 1;
         self.still.push(inc, out);
@@ -405,7 +592,7 @@ impl FrontEnd {
     /// release all verdicts and reset for a new segment.
     fn end_segment(&mut self, out: &mut Vec<NavIncrement>) {
         if self.n_seg > 0 {
-            let gv = self.prev.map_or(true, |p| p.gyro_valid);
+            let gv = self.prev.is_none_or(|p| p.gyro_valid);
             let t_last = self.t_hist[self.w + self.len - 1];
             // The last received sample is in every output up to len-1 samples
             // after it; later outputs would be all zeros.
@@ -429,7 +616,7 @@ impl FrontEnd {
         self.phase = 0;
         self.n_seg = 0;
         self.block_gyro_valid = true;
-        self.have_out = false;
+        self.recent.clear();
         self.last_t_s = None;
     }
 }

@@ -411,14 +411,15 @@ fn a_few_lost_samples_are_bridged_at_the_current_rate() {
 fn a_long_gap_ends_the_segment_and_flags_the_next_increment() {
     let full = constant_rate_samples(20_000, 150.0);
     let mut lossy = full.clone();
-    lossy.drain(10_000..10_050);
+    // Longer than filter.max_bridge_samples (200).
+    lossy.drain(10_000..10_300);
     let mut fe = default_fe();
     let out = run(&mut fe, &lossy);
     let c = fe.counters();
-    assert_eq!((c.lost_samples, c.bridged_samples, c.gaps), (50, 0, 1));
+    assert_eq!((c.lost_samples, c.bridged_samples, c.gaps), (300, 0, 1));
     let flagged: Vec<_> = out.iter().filter(|o| o.gap).collect();
     assert_eq!(flagged.len(), 1);
-    assert_eq!(flagged[0].lost_samples, 50);
+    assert_eq!(flagged[0].lost_samples, 300);
     // Everything that was received is accounted for: no angle created or lost.
     let cin: i64 = lossy.iter().map(|s| s.gyro_counts[0] as i64).sum();
     let aout: f64 = out.iter().map(|o| o.dtheta_rad[0]).sum::<f64>() / (0.9 * ARCSEC_RAD);
@@ -542,7 +543,7 @@ fn hostile_run(seed: u64, big: bool) -> (FrontEnd, Vec<NavIncrement>, i128) {
             gyro_counts: [c(&mut rng), c(&mut rng), c(&mut rng)],
             accel_counts: [c(&mut rng), c(&mut rng), c(&mut rng)],
             temp_centi_c: 0,
-            status: rng.gen(),
+            status: if rng.gen_range(0..100) == 0 { rng.gen() } else { status::NOMINAL },
         };
         let before = fe.counters().samples;
         fe.push(&s, &mut out);
@@ -560,10 +561,12 @@ fn hostile_samples_never_panic_and_received_counts_are_conserved() {
     let c = fe.counters();
     assert!(c.duplicates > 0 && c.gaps > 0 && c.bridged_samples > 0 && c.clock_jumps > 0, "{c:?}");
     assert!(out.iter().all(|o| o.t_s.is_finite() && o.dt_s.is_finite() && o.dtheta_rad.iter().all(|v| v.is_finite())));
-    // Without extreme counts: every received count comes out; bridged
-    // samples add at most the filtered rate (|count| < 700, overshoot < 15%) each.
+    assert!(c.invalid_samples > 0 && c.implausible_samples > 0, "{c:?}");
+    // Without extreme counts: every received count comes out; a bridged
+    // sample adds at most what the plausibility limit lets a sample carry
+    // (1000 deg/s at 2 kHz: 2000 pulses of 0.9 arcsec).
     let (fe, out, sum_in) = hostile_run(67, false);
-    let bridged = fe.counters().bridged_samples as f64 * 800.0;
+    let bridged = fe.counters().bridged_samples as f64 * 2000.0;
     let sum_out: f64 = out.iter().map(|o| o.dtheta_rad[0]).sum::<f64>() / (0.9 * ARCSEC_RAD);
     assert!(fe.counters().bridged_samples > 100);
     assert!((sum_out - sum_in as f64).abs() <= bridged, "{sum_out} vs {sum_in}, bridged bound {bridged}");

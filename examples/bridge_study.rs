@@ -1,0 +1,88 @@
+//! What the gap bridge leaves: simulated samples of the default path, one
+//! gap of `m` samples at a time at random places (still and turning), the
+//! front-end's angle and velocity totals compared with the clean stream's.
+//! Prints, per gap length, the rms error of the bridged angle (arcsec) and
+//! velocity (mm/s), the rms of the sigma the bridge reported, and the rms
+//! of error/sigma, for the default simulated dither and a harsher one.
+//!
+//! `cargo run --release --example bridge_study [GAPS_PER_CASE]`
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use station::config::Config;
+use station::engine::frontend::FrontEnd;
+use station::simrun::simulate;
+
+const ARCSEC: f64 = std::f64::consts::PI / 648_000.0;
+
+fn main() {
+    let gaps: usize = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(200);
+    for (name, amp, hz) in [
+        ("default dither", [150.0; 3], [380.0, 420.0, 460.0]),
+        ("harsh dither", [380.0, 300.0, 340.0], [330.0, 445.0, 560.0]),
+    ] {
+        let mut cfg = Config::default();
+        cfg.sim.dither.amplitude_arcsec = amp;
+        cfg.sim.dither.frequency_hz = hz;
+        if std::env::var("NO_VIB").is_ok() {
+            cfg.sim.absorber.vibration_rms_arcsec = 0.0;
+        }
+        if std::env::var("NO_DITHER").is_ok() {
+            cfg.sim.dither.amplitude_arcsec = [0.0; 3];
+        }
+        let mut samples = Vec::new();
+        simulate(&cfg, &mut |s| samples.push(*s)).expect("simulate");
+        println!("{name}: amplitude {amp:?} arcsec at {hz:?} Hz, {gaps} gaps per length");
+        println!("  gap  | angle rms err (arcsec) | reported sigma | rms(err/sigma) | velocity rms err (mm/s) | sigma | rms(err/sigma)");
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for m in [1usize, 2, 10, 100] {
+            let (mut e2, mut s2, mut z2, mut ve2, mut vs2, mut vz2, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0);
+            for _ in 0..gaps {
+                let at = rng.gen_range(200_000..samples.len() - 2000);
+                let slice = &samples[at - 1000..at + 1000];
+                let run = |skip: Option<usize>| {
+                    let mut fe = FrontEnd::new(&cfg, None).unwrap();
+                    let mut out = Vec::new();
+                    for (i, s) in slice.iter().enumerate() {
+                        if skip.is_some_and(|k| (k..k + m).contains(&i)) {
+                            continue;
+                        }
+                        fe.push(s, &mut out);
+                    }
+                    fe.flush(&mut out);
+                    let th: nalgebra::Vector3<f64> = out.iter().map(|i| i.dtheta_rad).sum();
+                    let dv: nalgebra::Vector3<f64> = out.iter().map(|i| i.dv_m_s).sum();
+                    let var: nalgebra::Vector3<f64> = out.iter().map(|i| i.lost_dtheta_var_rad2).sum();
+                    let vvar: nalgebra::Vector3<f64> = out.iter().map(|i| i.lost_dv_var_m2_s2).sum();
+                    (th, dv, var, vvar, fe.counters())
+                };
+                let clean = run(None);
+                let lossy = run(Some(1000));
+                if lossy.4.bridged_samples != m as u64 {
+                    continue;
+                }
+                for k in 0..3 {
+                    let e = lossy.0[k] - clean.0[k];
+                    e2 += e * e;
+                    s2 += lossy.2[k];
+                    z2 += e * e / lossy.2[k];
+                    let v = lossy.1[k] - clean.1[k];
+                    ve2 += v * v;
+                    vs2 += lossy.3[k];
+                    vz2 += v * v / lossy.3[k];
+                    n += 1;
+                }
+            }
+            let nf = n as f64;
+            println!(
+                "  {m:4} | {:22.3} | {:14.3} | {:14.2} | {:23.4} | {:5.4} | {:14.2}",
+                (e2 / nf).sqrt() / ARCSEC,
+                (s2 / nf).sqrt() / ARCSEC,
+                (z2 / nf).sqrt(),
+                (ve2 / nf).sqrt() * 1e3,
+                (vs2 / nf).sqrt() * 1e3,
+                (vz2 / nf).sqrt()
+            );
+        }
+    }
+}
