@@ -183,3 +183,41 @@ fn comp_file_combines_stage1_and_stage2_accelerometer() {
         assert!(err.amax() < 1e-12, "{err:?}");
     }
 }
+
+/// `station results export --format comp` refuses a result that fails its
+/// spec or has degraded steps, says why, and writes it only with --force,
+/// marked in its header.
+#[test]
+fn comp_export_refuses_a_failing_or_degraded_result_unless_forced() {
+    let dir = tempfile::tempdir().unwrap();
+    let export = |r: &CalibrationResult, force: bool| {
+        let file = dir.path().join("result.json");
+        std::fs::write(&file, serde_json::to_string(r).unwrap()).unwrap();
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_station"));
+        cmd.current_dir(dir.path()).args(["results", "export"]).arg(&file).args(["--format", "comp"]);
+        if force {
+            cmd.arg("--force");
+        }
+        cmd.output().unwrap()
+    };
+    let good = estimate_of(&paper_truth(), FINAL_SIGMAS, 0.0, &mut ChaCha8Rng::seed_from_u64(1));
+    let o = export(&good, false);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!String::from_utf8_lossy(&o.stdout).contains("--force"));
+
+    let mut failing = good.clone();
+    failing.gyro.as_mut().unwrap().bias_sigma_deg_h[1] = 0.5;
+    let mut degraded = good.clone();
+    degraded.run.insert("degraded_steps".into(), serde_json::json!([2]));
+    for (r, why) in [(&failing, "fails its spec"), (&degraded, "steps 2 are degraded")] {
+        let o = export(r, false);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && o.stdout.is_empty(), "{err}");
+        assert!(err.contains(why) && err.contains("--force"), "{err}");
+        let o = export(r, true);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let text = String::from_utf8_lossy(&o.stdout);
+        assert!(text.starts_with("# WRITTEN WITH --force") && text.contains(why), "{text}");
+        Compensation::parse(&text).expect("the forced file still parses");
+    }
+}

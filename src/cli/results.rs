@@ -43,6 +43,10 @@ pub enum Command {
         /// Write here instead of standard output.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Write the compensation file even from a result that fails its
+        /// spec or is degraded (the file's header then says so).
+        #[arg(long)]
+        force: bool,
     },
     /// Every calibration of a unit: a table, a trend plot per parameter
     /// (SVG), and the parameters that moved by more than their combined
@@ -61,9 +65,9 @@ pub enum Command {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let cfg = super::run::load_config(args.config.as_deref())?;
-    if let Command::Export { run, format, out } = &args.command {
+    if let Command::Export { run, format, out, force } = &args.command {
         // A result file needs no store.
-        return export(&cfg, args.config.is_some(), run, format, out.as_deref());
+        return export(&cfg, args.config.is_some(), run, format, out.as_deref(), *force);
     }
     let store = Store::open_existing(&cfg.store.database).with_context(|| {
         format!("no run history at {} (store.database) yet: run `station run` first", cfg.store.database.display())
@@ -129,10 +133,29 @@ fn export(
     run: &str,
     format: &str,
     out: Option<&std::path::Path>,
+    force: bool,
 ) -> anyhow::Result<ExitCode> {
     let src = super::report::resolve(run, cfg, explicit_config)?;
     let format: crate::export::Format = format.parse()?;
-    let text = crate::export::export(&src.result, format)?;
+    let mut text = crate::export::export(&src.result, format)?;
+    if format == crate::export::Format::Comp {
+        let problems = crate::report::compensation_objections(&src.result, &src.spec);
+        if !problems.is_empty() {
+            if !force {
+                anyhow::bail!(
+                    "no compensation file from this result: {}. A navigation computer loaded with it would be \
+                     worse off; re-run the calibration (see `station report {run}`), or pass --force to write it \
+                     anyway, marked as such",
+                    problems.join("; ")
+                );
+            }
+            let mut head = String::from("# WRITTEN WITH --force FROM A RESULT THAT SHOULD NOT BE USED:\n");
+            for p in &problems {
+                head.push_str(&format!("#   {p}\n"));
+            }
+            text = head + &text;
+        }
+    }
     match out {
         Some(p) => {
             std::fs::write(p, &text).with_context(|| format!("cannot write {}", p.display()))?;

@@ -63,8 +63,6 @@ pub struct FilterConfig {
     /// A state whose final sigma is above this fraction of its prior is
     /// reported as unobservable (no value).
     pub unobservable_sigma_ratio: f64,
-    /// A path step with more lost samples than this is degraded.
-    pub degraded_lost_samples: u64,
     /// A change of the body up-axis line by more than this between still
     /// dwells starts a new step (up -> -up, a half turn, does not).
     pub step_up_change_deg: f64,
@@ -103,7 +101,6 @@ impl Default for FilterConfig {
             walk_scale_factor_ppm_rth: 0.01,
             walk_misalignment_arcsec_rth: 0.01,
             unobservable_sigma_ratio: 0.2,
-            degraded_lost_samples: 5,
             step_up_change_deg: 30.0,
             estimate_interval_s: 1.0,
             passes: 2,
@@ -155,7 +152,6 @@ impl FilterConfig {
         c.range("walk_scale_factor_ppm_rth", self.walk_scale_factor_ppm_rth, 0.0, 1000.0, "ppm/sqrt(h)");
         c.range("walk_misalignment_arcsec_rth", self.walk_misalignment_arcsec_rth, 0.0, 1000.0, "arcsec/sqrt(h)");
         c.range("unobservable_sigma_ratio", self.unobservable_sigma_ratio, 1e-6, 1.0, "(fraction of the prior sigma)");
-        c.range("degraded_lost_samples", self.degraded_lost_samples as f64, 0.0, 1e9, "samples");
         c.range("step_up_change_deg", self.step_up_change_deg, 1.0, 180.0, "deg");
         c.range("estimate_interval_s", self.estimate_interval_s, 0.01, 3600.0, "s");
         c.range("passes", self.passes as f64, 1.0, 10.0, "passes");

@@ -224,6 +224,7 @@ impl Engine {
             pass: self.pass,
             passes: self.passes,
             stage1_applied: self.stage1_applied,
+            link: self.front.counters(),
         };
         Ok((result_build::final_result(&self.cfg, &self.nav, &info), self.nav.comp))
     }

@@ -72,7 +72,7 @@ pub fn predict_sigmas(cfg: &Config) -> Result<Prediction, EngineError> {
         return Err(EngineError::NeverAligned(motion_s));
     }
     nav.finish();
-    let info = RunInfo { samples: 0, pass: 1, passes: 1, stage1_applied: false };
+    let info = RunInfo { samples: 0, pass: 1, passes: 1, stage1_applied: false, link: Default::default() };
     let mut result = result_build::final_result(cfg, &nav, &info);
     result.run.insert("prediction".into(), serde_json::json!(true));
     let observability = result_build::observability(cfg, &nav);

@@ -6,7 +6,7 @@
 
 use serde_json::{json, Map, Value};
 
-use super::filter::model::{StateVec, CONSIDER_NAMES, DK, EPS, MIS, N, NABLA, NN, STATE_NAMES};
+use super::filter::model::{StateVec, CONSIDER_NAMES, DK, EPS, MIS, N, NABLA, NN, PHI, STATE_NAMES};
 use super::nav::NavCore;
 use super::units::*;
 use crate::config::Config;
@@ -17,6 +17,7 @@ pub struct RunInfo {
     pub pass: u32,
     pub passes: u32,
     pub stage1_applied: bool,
+    pub link: super::frontend::FrontEndCounters,
 }
 
 /// Result-unit factor of a state (value in SI divided by this = result unit).
@@ -140,11 +141,15 @@ pub fn final_result(cfg: &Config, nav: &NavCore, info: &RunInfo) -> CalibrationR
     run.insert("increments".into(), json!(nav.increments));
     run.insert("zero_velocity_updates".into(), json!(nav.zupts));
     run.insert("alignments".into(), json!(nav.alignments));
-    let limit = cfg.filter.degraded_lost_samples;
+    let arcsec2 = ARCSEC * ARCSEC;
     let mut steps = Vec::new();
     let mut degraded = Vec::new();
     for s in &nav.steps {
-        let is_degraded = s.lost_samples > limit;
+        // Degraded: the step restarted the navigation, or its bridged gaps
+        // injected more attitude variance than the level attitude variance
+        // its dwells re-learned (what the filter holds at the step's end).
+        let relearned = s.var_end[PHI.start] + s.var_end[PHI.start + 1];
+        let is_degraded = s.injected.restarts > 0 || s.injected.attitude_var_rad2 > relearned;
         if is_degraded {
             degraded.push(json!(s.index + 1));
         }
@@ -160,10 +165,29 @@ pub fn final_result(cfg: &Config, nav: &NavCore, info: &RunInfo) -> CalibrationR
             "still_s": s.still_s,
             "moving_s": s.moving_s,
             "lost_samples": s.lost_samples,
+            "restarts": s.injected.restarts,
+            "injected_attitude_var_arcsec2": s.injected.attitude_var_rad2 / arcsec2,
+            "injected_velocity_var_m2_s2": s.injected.velocity_var_m2_s2,
+            "relearned_level_var_arcsec2": relearned / arcsec2,
             "degraded": is_degraded,
             "variance_reduction_pct": Value::Object(red),
         }));
     }
+    let l = &info.link;
+    run.insert(
+        "link".into(),
+        json!({
+            "lost_samples": l.lost_samples,
+            "bridged_samples": l.bridged_samples,
+            "restarts": l.gaps,
+            "invalid_samples": l.invalid_samples,
+            "implausible_samples": l.implausible_samples,
+            "duplicate_samples": l.duplicates,
+            "clock_jumps": l.clock_jumps,
+            "injected_attitude_var_arcsec2": nav.injected.attitude_var_rad2 / arcsec2,
+            "injected_velocity_var_m2_s2": nav.injected.velocity_var_m2_s2,
+        }),
+    );
     run.insert("steps".into(), Value::Array(steps));
     run.insert("degraded_steps".into(), Value::Array(degraded));
     let mut table = Map::new();

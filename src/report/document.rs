@@ -77,6 +77,28 @@ pub fn assess(result: &CalibrationResult, spec: &SpecConfig) -> Vec<ParamRow> {
         .collect()
 }
 
+/// Why a compensation file should not be written from `result`: the
+/// parameters that fail the spec, and the degraded steps. Empty: none.
+pub fn compensation_objections(result: &CalibrationResult, spec: &SpecConfig) -> Vec<String> {
+    let mut why = Vec::new();
+    let rows = assess(result, spec);
+    let failed: Vec<String> = rows
+        .iter()
+        .filter(|r| !r.verdict.passed())
+        .map(|r| format!("{} {}", r.param.symbol(), r.verdict.label()))
+        .collect();
+    if rows.is_empty() {
+        why.push("the result holds no parameters".to_string());
+    } else if !failed.is_empty() {
+        why.push(format!("it fails its spec ({})", failed.join(", ")));
+    }
+    if let Some(d) = result.run.get("degraded_steps").and_then(Value::as_array).filter(|d| !d.is_empty()) {
+        let steps: Vec<String> = d.iter().map(|v| v.to_string()).collect();
+        why.push(format!("steps {} are degraded by lost data", steps.join(", ")));
+    }
+    why
+}
+
 /// Decimals that show the sigma with two significant digits.
 pub(crate) fn decimals_for(sigma: f64) -> usize {
     if !(sigma.is_finite() && sigma > 0.0) {
@@ -236,6 +258,28 @@ fn ident_table(result: &CalibrationResult, meta: &RunMeta) -> Table {
             None => {}
         }
     }
+    if let Some(l) = result.run.get("link").and_then(Value::as_object) {
+        let n = |k: &str| l.get(k).and_then(Value::as_u64).unwrap_or(0);
+        let sig = |k: &str| l.get(k).and_then(Value::as_f64).unwrap_or(0.0).max(0.0).sqrt();
+        t.row(
+            vec![
+                "Link".into(),
+                format!(
+                    "{} samples lost, {} bridged, {} restarts; {} invalid, {} implausible, {} duplicate dropped; \
+                     injected attitude sigma {:.2} arcsec, velocity sigma {:.2} mm/s",
+                    n("lost_samples"),
+                    n("bridged_samples"),
+                    n("restarts"),
+                    n("invalid_samples"),
+                    n("implausible_samples"),
+                    n("duplicate_samples"),
+                    sig("injected_attitude_var_arcsec2"),
+                    1e3 * sig("injected_velocity_var_m2_s2"),
+                ),
+            ],
+            "",
+        );
+    }
     t
 }
 
@@ -339,8 +383,18 @@ fn observability_table(result: &CalibrationResult) -> Option<Table> {
 
 fn steps_table(result: &CalibrationResult) -> Option<Table> {
     let steps = result.run.get("steps")?.as_array()?;
-    let mut t =
-        Table::new(&["Step", "Start, s", "End, s", "Up (body)", "Still, s", "Moving, s", "Lost samples", "Degraded"]);
+    let mut t = Table::new(&[
+        "Step",
+        "Start, s",
+        "End, s",
+        "Up (body)",
+        "Still, s",
+        "Moving, s",
+        "Lost samples",
+        "Restarts",
+        "Injected attitude sigma, arcsec",
+        "Degraded",
+    ]);
     for (i, s) in steps.iter().enumerate() {
         let f = |k: &str| s.get(k).and_then(Value::as_f64).map(|x| format!("{x:.1}")).unwrap_or_else(|| "—".into());
         let up = s
@@ -363,6 +417,11 @@ fn steps_table(result: &CalibrationResult) -> Option<Table> {
                 f("still_s"),
                 f("moving_s"),
                 s.get("lost_samples").and_then(Value::as_u64).map(|x| x.to_string()).unwrap_or_else(|| "—".into()),
+                s.get("restarts").and_then(Value::as_u64).map(|x| x.to_string()).unwrap_or_else(|| "—".into()),
+                s.get("injected_attitude_var_arcsec2")
+                    .and_then(Value::as_f64)
+                    .map(|x| format!("{:.2}", x.max(0.0).sqrt()))
+                    .unwrap_or_else(|| "—".into()),
                 if degraded { "DEGRADED".into() } else { "no".into() },
             ],
             if degraded { "fail" } else { "" },

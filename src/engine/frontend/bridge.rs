@@ -279,8 +279,12 @@ pub fn bridge_channel(pre: &Side, post: &Side, gap_t_s: &[f64], dither: Option<D
     let total = best.beta[0] - best.beta[1];
     // What the data cannot tell: how much the total depends on the model's
     // order (motion the cubic does not follow, absorber sway), counted in full.
-    let var_total = var_total
-        + fit_degree(pre, post, scale, poly() + 2, f_hz).map_or(0.0, |alt| (alt.beta[0] - alt.beta[1] - total).powi(2));
+    // Both ways: a higher order (what the cubic misses) and a lower one (what
+    // the cubic may invent from noise); the larger disagreement counts.
+    let alt_sq = |degree: usize| {
+        fit_degree(pre, post, scale, degree, f_hz).map_or(0.0, |alt| (alt.beta[0] - alt.beta[1] - total).powi(2))
+    };
+    let var_total = var_total + alt_sq(poly() + 2).max(alt_sq(poly() - 1));
     if !(total.is_finite() && var_total.is_finite()) || total.abs() > 1e15 {
         return None;
     }

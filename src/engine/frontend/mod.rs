@@ -162,6 +162,10 @@ pub struct FrontEnd {
     accel_comp: Option<(Matrix3<f64>, Vector3<f64>)>,
     /// The most recent samples of the segment (bridge fits' "before" side).
     recent: VecDeque<([i64; 6], i64)>,
+    /// How many of the newest `recent` samples were received (not bridged):
+    /// a fit never leans on an earlier bridge's output, whose error it
+    /// would inherit unseen.
+    received_run: usize,
     open_gap: Option<OpenGap>,
     side_len: usize,
     dither_band_hz: Option<(f64, f64)>,
@@ -238,6 +242,7 @@ impl FrontEnd {
             accel_w_m_s: cfg.imu.accel_pulse_m_s,
             accel_comp,
             recent: VecDeque::with_capacity(BRIDGE_MAX_SIDE),
+            received_run: 0,
             open_gap: None,
             side_len: ((BRIDGE_WINDOW_S * fs).ceil() as usize).clamp(BRIDGE_MIN_SIDE, BRIDGE_MAX_SIDE),
             dither_band_hz: cfg.interface.strip_dither().then_some((f.dither_band_hz[0], f.dither_band_hz[1])),
@@ -402,7 +407,7 @@ impl FrontEnd {
                 return true;
             }
         }
-        if missing > max || self.recent.len() < BRIDGE_MIN_SIDE.min(self.side_len) {
+        if missing > max || self.received_run.min(self.recent.len()) < BRIDGE_MIN_SIDE.min(self.side_len) {
             return false;
         }
         self.open_gap = Some(OpenGap { missing, t_before_us: p.t_unw_us, post: Vec::new() });
@@ -427,6 +432,7 @@ impl FrontEnd {
                     let t = g.t_before_us + (t_after - g.t_before_us) * (i as i64 + 1) / (g.missing as i64 + 1);
                     self.ingest(c, t, gyro_valid, out);
                 }
+                self.received_run = 0;
             }
             None => {
                 self.counters.gaps += 1;
@@ -449,7 +455,7 @@ impl FrontEnd {
         let m = g.missing as i64;
         let mid_us = 0.5 * (t_before + t_after - (t_after - t_before) / (m + 1)) as f64;
         let rel = |t_us: i64| (t_us as f64 - mid_us) * 1e-6;
-        let k_pre = self.recent.len().min(self.side_len.max(g.missing));
+        let k_pre = self.recent.len().min(self.received_run).min(self.side_len.max(g.missing));
         let pre_samples: Vec<&([i64; 6], i64)> = self.recent.iter().skip(self.recent.len() - k_pre).collect();
         let gap_t: Vec<f64> = (0..m).map(|i| rel(t_before + (t_after - t_before) * (i + 1) / (m + 1))).collect();
         let mut counts = vec![[0i64; 6]; g.missing];
@@ -512,6 +518,7 @@ impl FrontEnd {
             self.recent.pop_front();
         }
         self.recent.push_back((c, t_unw_us));
+        self.received_run += 1;
         self.w = if w + 1 == len { 0 } else { w + 1 };
         self.n_seg += 1;
         self.block_gyro_valid &= gyro_valid;
@@ -617,6 +624,7 @@ impl FrontEnd {
         self.n_seg = 0;
         self.block_gyro_valid = true;
         self.recent.clear();
+        self.received_run = 0;
         self.last_t_s = None;
     }
 }
