@@ -291,26 +291,25 @@ pub fn bridge_channel(pre: &Side, post: &Side, gap_t_s: &[f64], dither: Option<D
     // The cumulative at the end of each missing sample, from the pre side's
     // model, rounded; the last is the total.
     let p = best.p;
-    let mut row = vec![0.0; p];
-    let mut prev = 0i64;
-    let mut counts = Vec::with_capacity(gap_t_s.len());
-    let round_total = total.round() as i64;
+    let counts = distribute(gap_t_s, total, |t| {
+        let mut row = vec![0.0; p];
+        basis(t, scale, poly(), f_hz, &mut row[2..]);
+        best.beta[0] + (2..p).map(|i| row[i] * best.beta[i]).sum::<f64>()
+    });
+    Some(ChannelBridge { counts, var_counts2: var_total, dither_hz: f_hz })
+}
+
+/// Whole counts for the missing samples: the model's cumulative (pre-side
+/// frame) at each one's end, rounded, the last forced to the rounded total.
+fn distribute(gap_t_s: &[f64], total: f64, cum_at: impl Fn(f64) -> f64) -> Vec<i64> {
+    let (mut prev, mut counts) = (0i64, Vec::with_capacity(gap_t_s.len()));
     for (k, &t) in gap_t_s.iter().enumerate() {
-        let cum = if k + 1 == gap_t_s.len() {
-            round_total
-        } else {
-            basis(t, scale, poly(), f_hz, &mut row[2..]);
-            let v = best.beta[0] + (2..p).map(|i| row[i] * best.beta[i]).sum::<f64>();
-            if v.is_finite() {
-                v.round() as i64
-            } else {
-                prev
-            }
-        };
+        let v = if k + 1 == gap_t_s.len() { total } else { cum_at(t) };
+        let cum = if v.is_finite() { v.round() as i64 } else { prev };
         counts.push(cum - prev);
         prev = cum;
     }
-    Some(ChannelBridge { counts, var_counts2: var_total, dither_hz: f_hz })
+    counts
 }
 
 /// The last `k` points of a side (`tail`) or the first `k`.
@@ -356,24 +355,11 @@ fn two_stage(pre: &Side, post: &Side, gap_t_s: &[f64], f: f64) -> Option<Channel
     if !(total.is_finite() && var.is_finite()) || total.abs() > 1e15 {
         return None;
     }
-    let mut row = vec![0.0; fit3.p];
-    let (mut prev, mut counts) = (0i64, Vec::with_capacity(gap_t_s.len()));
-    let round_total = total.round() as i64;
-    for (k, &t) in gap_t_s.iter().enumerate() {
-        let cum = if k + 1 == gap_t_s.len() {
-            round_total
-        } else {
-            basis(t, short_scale, POLY, None, &mut row[2..]);
-            let v = fit3.beta[0] + (2..fit3.p).map(|i| row[i] * fit3.beta[i]).sum::<f64>() + sine(t);
-            if v.is_finite() {
-                v.round() as i64
-            } else {
-                prev
-            }
-        };
-        counts.push(cum - prev);
-        prev = cum;
-    }
+    let counts = distribute(gap_t_s, total, |t| {
+        let mut row = vec![0.0; fit3.p];
+        basis(t, short_scale, POLY, None, &mut row[2..]);
+        fit3.beta[0] + (2..fit3.p).map(|i| row[i] * fit3.beta[i]).sum::<f64>() + sine(t)
+    });
     Some(ChannelBridge { counts, var_counts2: var, dither_hz: Some(f) })
 }
 
