@@ -9,13 +9,14 @@
 //! minutes, or the long preset's 80, of 2 kHz data) simulated once and
 //! calibrated with two passes.
 
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Mutex;
+mod seeds_support;
 
 use station::config::Config;
 use station::engine::{calibrate, predict_sigmas};
 use station::result::{CalibrationResult, Misalignment};
 use station::simrun::simulate;
+
+use seeds_support::over_seeds;
 
 const SEEDS: u64 = 10;
 
@@ -58,28 +59,14 @@ fn rows(est: &CalibrationResult, truth: &CalibrationResult) -> Vec<Row> {
 
 /// Simulate and calibrate every seed (two threads); results in seed order.
 fn run_seeds(make: &(dyn Fn(u64) -> Config + Sync)) -> Vec<(u64, Vec<Row>)> {
-    let next = AtomicU64::new(1);
-    let out = Mutex::new(Vec::new());
-    std::thread::scope(|sc| {
-        for _ in 0..2 {
-            sc.spawn(|| loop {
-                let seed = next.fetch_add(1, Ordering::SeqCst);
-                if seed > SEEDS {
-                    break;
-                }
-                let cfg = make(seed);
-                let mut samples = Vec::new();
-                let run = simulate(&cfg, &mut |s| samples.push(*s)).expect("simulate");
-                let est = calibrate(&cfg, None, 2, |_| Ok::<_, String>(samples.iter().copied()), &mut |_, _| {})
-                    .expect("calibrate");
-                drop(samples);
-                out.lock().unwrap().push((seed, rows(&est, &run.truth)));
-            });
-        }
-    });
-    let mut v = out.into_inner().unwrap();
-    v.sort_by_key(|r| r.0);
-    v
+    over_seeds(SEEDS, |seed| {
+        let cfg = make(seed);
+        let mut samples = Vec::new();
+        let run = simulate(&cfg, &mut |s| samples.push(*s)).expect("simulate");
+        let est =
+            calibrate(&cfg, None, 2, |_| Ok::<_, String>(samples.iter().copied()), &mut |_, _| {}).expect("calibrate");
+        (seed, rows(&est, &run.truth))
+    })
 }
 
 fn print(title: &str, runs: &[(u64, Vec<Row>)]) {

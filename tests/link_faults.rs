@@ -15,8 +15,7 @@
 //! unit's absorber sway; `examples/bridge_study.rs`). The table the test
 //! prints (`-- --nocapture`) is the one in the note.
 
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Mutex;
+mod seeds_support;
 
 use station::config::{Config, InterfaceKind};
 use station::engine::calibrate;
@@ -27,6 +26,8 @@ use station_drivers::imu::frame::{encode_sample, FrameDecoder};
 use station_drivers::imu::Sample;
 use station_drivers::sim::faults::FaultInjector;
 use station_drivers::sim::SimFaultConfig;
+
+use seeds_support::over_seeds;
 
 const SEEDS: u64 = 10;
 const FAMILIES: [&str; 4] = ["gyro bias", "gyro scale factor", "gyro misalignment", "accel bias"];
@@ -81,21 +82,18 @@ impl Fault {
 /// many were lost on the way.
 fn damage(samples: &[Sample], fault: Fault, seed: u64, fs_hz: f64) -> (Vec<Sample>, u64) {
     let faults = |f: SimFaultConfig| FaultInjector::new(&f, fs_hz, seed.wrapping_mul(7919));
+    let drop_with = |f: SimFaultConfig| {
+        let mut inj = faults(f);
+        let v: Vec<Sample> = samples.iter().filter(|_| !inj.drop_sample()).copied().collect();
+        let lost = (samples.len() - v.len()) as u64;
+        (v, lost)
+    };
     match fault {
         Fault::Clean => (samples.to_vec(), 0),
-        Fault::Drop(p) => {
-            let mut inj = faults(SimFaultConfig { drop_probability: p, ..Default::default() });
-            let v: Vec<Sample> = samples.iter().filter(|_| !inj.drop_sample()).copied().collect();
-            let lost = (samples.len() - v.len()) as u64;
-            (v, lost)
-        }
+        Fault::Drop(p) => drop_with(SimFaultConfig { drop_probability: p, ..Default::default() }),
+        // Two bursts a minute: about 54 over the default path.
         Fault::Burst(n) => {
-            // Two bursts a minute: about 54 over the default path.
-            let mut inj =
-                faults(SimFaultConfig { drop_bursts_per_min: 2.0, drop_burst_samples: n, ..Default::default() });
-            let v: Vec<Sample> = samples.iter().filter(|_| !inj.drop_sample()).copied().collect();
-            let lost = (samples.len() - v.len()) as u64;
-            (v, lost)
+            drop_with(SimFaultConfig { drop_bursts_per_min: 2.0, drop_burst_samples: n, ..Default::default() })
         }
         Fault::Bytes => {
             let mut inj = faults(SimFaultConfig {
@@ -165,45 +163,34 @@ fn can_unit(seed: u64) -> Config {
 type Outcome = Vec<(u64, u64, Vec<(usize, f64, f64, f64)>)>;
 
 fn run(make: &(dyn Fn(u64) -> Config + Sync), cases: &[Fault]) -> Vec<Outcome> {
-    let next = AtomicU64::new(1);
-    let out = Mutex::new(vec![Vec::new(); cases.len()]);
-    std::thread::scope(|sc| {
-        for _ in 0..2 {
-            sc.spawn(|| loop {
-                let seed = next.fetch_add(1, Ordering::SeqCst);
-                if seed > SEEDS {
-                    break;
-                }
-                let cfg = make(seed);
-                let mut samples = Vec::new();
-                let sim = simulate(&cfg, &mut |s| samples.push(*s)).expect("simulate");
-                for (i, f) in cases.iter().enumerate() {
-                    let (got, lost) = damage(&samples, *f, seed, cfg.imu.sample_rate_hz);
-                    let r = calibrate(&cfg, None, 2, |_| Ok::<_, String>(got.iter().copied()), &mut |_, _| {});
-                    let est = r.unwrap_or_else(|e| panic!("seed {seed}, {}: {e}", f.label()));
-                    // The result says what the link lost, and what was bridged.
-                    let link = &est.run["link"];
-                    // The engine's count adds the few received samples it gives
-                    // up between two gaps closer than 12 samples (docs/lost-data.md).
-                    let engine_lost = link["lost_samples"].as_u64().unwrap();
-                    let bridged = link["bridged_samples"].as_u64().unwrap();
-                    assert!(
-                        engine_lost >= lost && engine_lost <= lost + lost / 10,
-                        "seed {seed}, {}: {link}",
-                        f.label()
-                    );
-                    assert!(bridged <= engine_lost && (lost == 0 || bridged > 0), "seed {seed}, {}: {link}", f.label());
-                    assert_eq!(lost > 0, link["injected_attitude_var_arcsec2"].as_f64().unwrap() > 0.0);
-                    out.lock().unwrap()[i].push((seed, lost, rows(&est, &sim.truth)));
-                }
-            });
+    let per_seed = over_seeds(SEEDS, |seed| {
+        let cfg = make(seed);
+        let mut samples = Vec::new();
+        let sim = simulate(&cfg, &mut |s| samples.push(*s)).expect("simulate");
+        let mut per_case = Vec::new();
+        for f in cases {
+            let (got, lost) = damage(&samples, *f, seed, cfg.imu.sample_rate_hz);
+            let r = calibrate(&cfg, None, 2, |_| Ok::<_, String>(got.iter().copied()), &mut |_, _| {});
+            let est = r.unwrap_or_else(|e| panic!("seed {seed}, {}: {e}", f.label()));
+            check_link_record(&est, lost, seed, *f);
+            per_case.push((seed, lost, rows(&est, &sim.truth)));
         }
+        per_case
     });
-    let mut v = out.into_inner().unwrap();
-    for o in &mut v {
-        o.sort_by_key(|r| r.0);
-    }
-    v
+    // Seed-major to case-major.
+    (0..cases.len()).map(|i| per_seed.iter().map(|s| s[i].clone()).collect()).collect()
+}
+
+/// The result says what the link lost, and what was bridged. The engine's
+/// count adds the few received samples it gives up between two gaps closer
+/// than 12 samples (docs/lost-data.md).
+fn check_link_record(est: &CalibrationResult, lost: u64, seed: u64, f: Fault) {
+    let link = &est.run["link"];
+    let engine_lost = link["lost_samples"].as_u64().unwrap();
+    let bridged = link["bridged_samples"].as_u64().unwrap();
+    assert!(engine_lost >= lost && engine_lost <= lost + lost / 10, "seed {seed}, {}: {link}", f.label());
+    assert!(bridged <= engine_lost && (lost == 0 || bridged > 0), "seed {seed}, {}: {link}", f.label());
+    assert_eq!(lost > 0, link["injected_attitude_var_arcsec2"].as_f64().unwrap() > 0.0);
 }
 
 /// Print the table and return what is wrong (empty: all holds).

@@ -14,8 +14,7 @@
 //! result reports accounts for the leak: `error + S c` is within 3 of the
 //! filter's own sigma.
 
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Mutex;
+mod seeds_support;
 
 use serde_json::Value;
 use station::config::Config;
@@ -23,6 +22,8 @@ use station::engine::calibrate;
 use station::result::{AccelStage1Result, CalibrationResult, Misalignment};
 use station::simrun::simulate;
 use station::stage1::{cli, store};
+
+use seeds_support::over_seeds;
 
 const SEEDS: u64 = 4;
 const CONSIDER: [&str; 9] = ["dka_x", "dka_y", "dka_z", "Ma_xy", "Ma_xz", "Ma_yx", "Ma_yz", "Ma_zx", "Ma_zy"];
@@ -164,22 +165,7 @@ fn run_seed(seed: u64) -> SeedRun {
 
 #[test]
 fn stage2_with_stored_stage1_compensation_holds_the_engine_bounds() {
-    let next = AtomicU64::new(1);
-    let out = Mutex::new(Vec::new());
-    std::thread::scope(|sc| {
-        for _ in 0..2 {
-            sc.spawn(|| loop {
-                let seed = next.fetch_add(1, Ordering::SeqCst);
-                if seed > SEEDS {
-                    break;
-                }
-                let r = run_seed(seed);
-                out.lock().unwrap().push(r);
-            });
-        }
-    });
-    let mut runs = out.into_inner().unwrap();
-    runs.sort_by_key(|r| r.seed);
+    let runs = over_seeds(SEEDS, run_seed);
 
     let mut max_ratio = (0.0f64, String::new());
     let mut max_z_filter = 0.0f64;

@@ -445,13 +445,9 @@ impl NavCore {
     }
 
     fn nav_step(&mut self, c: &Inc, events: &mut Vec<Event>) {
-        let sd = self.sd.as_mut().expect("navigating has a strapdown");
-        if c.gap {
-            sd.break_history();
-        }
         if c.lost_samples > 0 {
             // A bridged gap: its uncertainty, body axes, into the nav frame.
-            let cbn = sd.c_bn();
+            let cbn = self.sd.as_ref().expect("navigating has a strapdown").c_bn();
             let phi = cbn * Matrix3::from_diagonal(&c.lost_dtheta_var_rad2) * cbn.transpose();
             let dv = cbn * Matrix3::from_diagonal(&c.lost_dv_var_m2_s2) * cbn.transpose();
             self.pending_noise.0 += phi;
@@ -463,6 +459,9 @@ impl NavCore {
             });
         }
         let sd = self.sd.as_mut().expect("navigating has a strapdown");
+        if c.gap {
+            sd.break_history();
+        }
         let info = sd.update(&c.dtheta_rad, &c.dv_m_s, c.dt_s);
         self.acc.add(&info.c_bn_mid, &c.dtheta_rad, &c.dv_m_s, c.dt_s);
         if let Some(con) = self.consider.as_mut() {

@@ -121,9 +121,6 @@ pub fn dither_frequency_hz(counts: &[i64], fs_hz: f64, band_hz: (f64, f64)) -> O
 }
 
 const POLY: usize = 3;
-fn poly() -> usize {
-    POLY
-}
 /// The dither's sinusoid is fitted on the long window beside a polynomial
 /// of this degree (slow motion and absorber sway over tens of ms); the gap
 /// itself is then bridged on the short window by the cubic.
@@ -155,7 +152,7 @@ fn basis(t: f64, scale: f64, degree: usize, f_hz: Option<f64>, out: &mut [f64]) 
 }
 
 fn fit(pre: &Side, post: &Side, scale: f64, f_hz: Option<f64>) -> Option<Fit> {
-    fit_degree(pre, post, scale, poly(), f_hz)
+    fit_degree(pre, post, scale, POLY, f_hz)
 }
 
 fn fit_degree(pre: &Side, post: &Side, scale: f64, degree: usize, f_hz: Option<f64>) -> Option<Fit> {
@@ -284,7 +281,7 @@ pub fn bridge_channel(pre: &Side, post: &Side, gap_t_s: &[f64], dither: Option<D
     let alt_sq = |degree: usize| {
         fit_degree(pre, post, scale, degree, f_hz).map_or(0.0, |alt| (alt.beta[0] - alt.beta[1] - total).powi(2))
     };
-    let var_total = var_total + alt_sq(poly() + 2).max(alt_sq(poly() - 1));
+    let var_total = var_total + alt_sq(POLY + 2).max(alt_sq(POLY - 1));
     if !(total.is_finite() && var_total.is_finite()) || total.abs() > 1e15 {
         return None;
     }
@@ -293,7 +290,7 @@ pub fn bridge_channel(pre: &Side, post: &Side, gap_t_s: &[f64], dither: Option<D
     let p = best.p;
     let counts = distribute(gap_t_s, total, |t| {
         let mut row = vec![0.0; p];
-        basis(t, scale, poly(), f_hz, &mut row[2..]);
+        basis(t, scale, POLY, f_hz, &mut row[2..]);
         best.beta[0] + (2..p).map(|i| row[i] * best.beta[i]).sum::<f64>()
     });
     Some(ChannelBridge { counts, var_counts2: var_total, dither_hz: f_hz })
