@@ -8,18 +8,27 @@
 //! (the front-end holds the gap open until enough samples after it arrive).
 //!
 //! Per channel the model is the cumulative count (the counter's own angle or
-//! velocity, exact up to its quantisation):
+//! velocity, exact up to its quantisation), with one offset per side
+//! (`a_pre`: the cumulative is zero at the end of the last sample before the
+//! gap; `a_post`: zero at the end of the last missing sample), so the missing
+//! total is `a_pre - a_post`:
 //!
-//! `S(t) = a_side + b1 t + b2 t^2 + b3 t^3 [+ A cos 2 pi f t + B sin 2 pi f t]`
+//! - [`poly_bridge`]: `S(t) = a_side + b1 t + b2 t^2 + b3 t^3` on 12 samples
+//!   (at least the gap's length) each side: slow motion and absorber sway
+//!   are locally cubic. Accelerometers, and gyros whose dither the unit
+//!   strips itself (CAN).
+//! - a dithered gyro: first the dither sinusoid `A cos 2 pi f t + B sin 2 pi f t`
+//!   at the frequency [`dither_frequency_hz`] measured on the stream, fitted
+//!   on the longer window beside a degree-7 polynomial (where the two are
+//!   well separated); then the sinusoid is removed and the rest bridged by
+//!   [`poly_bridge`].
 //!
-//! with one offset per side (`a_pre`: the cumulative is zero at the end of
-//! the last sample before the gap; `a_post`: zero at the end of the last
-//! missing sample), a cubic for the slow motion, and for a dithered gyro a
-//! sinusoid whose frequency `f` is searched in the dither band (the exact
-//! frequency is never configured). The missing total is `a_pre - a_post`;
-//! its variance is the least-squares variance of that difference with the
-//! fit's own residual scatter, plus the rounding to whole counts: the data,
-//! not a setting, say how well the gap is known.
+//! The variance of the total is the least-squares variance with the fit's
+//! own residual scatter (never below the counter's quantisation), plus the
+//! square of the disagreement with a model one degree lower or two higher
+//! (what the data cannot tell), plus, for a dithered gyro, the sinusoid's
+//! own uncertainty across the gap: the data, not a setting, say how well
+//! the gap is known.
 
 use nalgebra::{DMatrix, DVector};
 
@@ -39,20 +48,6 @@ pub struct ChannelBridge {
     pub counts: Vec<i64>,
     /// Variance of the missing total, counts^2.
     pub var_counts2: f64,
-    /// The dither frequency the fit found, Hz (dithered channels).
-    pub dither_hz: Option<f64>,
-}
-
-/// How the sinusoid's frequency is found.
-#[derive(Debug, Clone, Copy)]
-pub struct DitherSearch {
-    pub band_hz: (f64, f64),
-    /// The frequency found at the previous gap on this channel: searched
-    /// first, near it.
-    pub hint_hz: Option<f64>,
-    /// A frequency measured on a long stretch of data ([`dither_frequency_hz`]):
-    /// used as it is (a short window around a gap knows it far less well).
-    pub known_hz: Option<f64>,
 }
 
 /// The dither frequency of one gyro from a long stretch of its counts
@@ -151,10 +146,6 @@ fn basis(t: f64, scale: f64, degree: usize, f_hz: Option<f64>, out: &mut [f64]) 
     }
 }
 
-fn fit(pre: &Side, post: &Side, scale: f64, f_hz: Option<f64>) -> Option<Fit> {
-    fit_degree(pre, post, scale, POLY, f_hz)
-}
-
 fn fit_degree(pre: &Side, post: &Side, scale: f64, degree: usize, f_hz: Option<f64>) -> Option<Fit> {
     let p = 2 + degree + if f_hz.is_some() { 2 } else { 0 };
     let n = pre.t_s.len() + post.t_s.len();
@@ -195,105 +186,90 @@ fn fit_degree(pre: &Side, post: &Side, scale: f64, degree: usize, f_hz: Option<f
     Some(Fit { rss, n, p, beta, cov_unscaled })
 }
 
-/// Golden-section search of the residual over `[lo, hi]`.
-fn refine(pre: &Side, post: &Side, scale: f64, mut lo: f64, mut hi: f64) -> Option<(f64, Fit)> {
-    let g = 0.5 * (5f64.sqrt() - 1.0);
-    let rss = |f: f64| fit(pre, post, scale, Some(f)).map_or(f64::INFINITY, |r| r.rss);
-    let (mut a, mut b) = (hi - g * (hi - lo), lo + g * (hi - lo));
-    let (mut fa, mut fb) = (rss(a), rss(b));
-    for _ in 0..24 {
-        if fa < fb {
-            hi = b;
-            b = a;
-            fb = fa;
-            a = hi - g * (hi - lo);
-            fa = rss(a);
-        } else {
-            lo = a;
-            a = b;
-            fa = fb;
-            b = lo + g * (hi - lo);
-            fb = rss(b);
-        }
+/// Fit one channel and reconstruct its `gap_t_s.len()` missing samples,
+/// whose end times (relative to the gap midpoint) are `gap_t_s`;
+/// `dither_hz`: the gyro's dither frequency, when its counts carry dither.
+pub fn bridge_channel(pre: &Side, post: &Side, gap_t_s: &[f64], dither_hz: Option<f64>) -> Option<ChannelBridge> {
+    match dither_hz {
+        None => poly_bridge(pre, post, gap_t_s, OrderCheck::BothWays, |_| 0.0),
+        Some(f) => dither_bridge(pre, post, gap_t_s, f),
     }
-    let f = 0.5 * (lo + hi);
-    fit(pre, post, scale, Some(f)).map(|r| (f, r))
 }
 
-/// Fit one channel and reconstruct its `gap_t_s.len()` missing samples,
-/// whose end times (relative to the gap midpoint) are `gap_t_s`.
-pub fn bridge_channel(pre: &Side, post: &Side, gap_t_s: &[f64], dither: Option<DitherSearch>) -> Option<ChannelBridge> {
-    if dither.is_none() {
-        // No dither: the short window (motion and sway are locally cubic).
-        let k = SHORT_SIDE.max(gap_t_s.len());
-        if pre.t_s.len() > k || post.t_s.len() > k {
-            return bridge_channel(&part(pre, k, true), &part(post, k, false), gap_t_s, None);
-        }
-    }
-    let first = *pre.t_s.first()?;
-    let last = *post.t_s.last()?;
-    let scale = 0.5 * (last - first).abs().max(1e-6);
-    let (f_hz, best) = match dither {
-        None => (None, fit(pre, post, scale, None)?),
-        Some(DitherSearch { known_hz: Some(f), .. }) => (Some(f), fit(pre, post, scale, Some(f))?),
-        Some(d) => {
-            let span = last - first;
-            // The residual's dip is about 1 / span wide: step well inside it.
-            let step = (0.25 / span).max(0.05);
-            let (lo, hi) = d.band_hz;
-            let local = d.hint_hz.and_then(|h| refine(pre, post, scale, (h - step).max(lo), (h + step).min(hi)));
-            let poly_rss = fit(pre, post, scale, None).map_or(f64::INFINITY, |r| r.rss);
-            let good = |r: &Fit| r.rss < 0.05 * poly_rss || poly_rss.is_infinite();
-            match local {
-                Some((f, r)) if good(&r) => (Some(f), r),
-                _ => {
-                    let mut best: Option<(f64, f64)> = None;
-                    let mut f = lo;
-                    while f <= hi {
-                        if let Some(r) = fit(pre, post, scale, Some(f)) {
-                            if best.is_none_or(|b| r.rss < b.1) {
-                                best = Some((f, r.rss));
-                            }
-                        }
-                        f += step;
-                    }
-                    let (f0, _) = best?;
-                    let (f, r) = refine(pre, post, scale, (f0 - step).max(lo), (f0 + step).min(hi))?;
-                    (Some(f), r)
-                }
-            }
-        }
-    };
-    if let Some(f) = f_hz {
-        if let Some(b) = two_stage(pre, post, gap_t_s, f) {
-            return Some(b);
-        }
-    }
+/// Which other model orders the cubic is checked against (their
+/// disagreement with it counts as variance). Measured with
+/// `examples/bridge_study.rs` (rms error/sigma of the bridged totals near 1
+/// is honest): a velocity channel needs both ways (with the higher order
+/// alone 1.16 at one lost sample, 1.83 at 100); a dither-stripped gyro the
+/// higher only (both ways 0.72-0.58: twice the variance it has).
+#[derive(Debug, Clone, Copy)]
+enum OrderCheck {
+    Higher,
+    BothWays,
+}
+
+/// The cubic bridge on the last / first `max(SHORT_SIDE, gap)` points of
+/// each side. `sine(t)` (already removed from the sides) is added back to
+/// the in-gap cumulative.
+fn poly_bridge(
+    pre: &Side,
+    post: &Side,
+    gap_t_s: &[f64],
+    check: OrderCheck,
+    sine: impl Fn(f64) -> f64,
+) -> Option<ChannelBridge> {
+    let k = SHORT_SIDE.max(gap_t_s.len());
+    let (pre, post) = (part(pre, k, true), part(post, k, false));
+    let scale = 0.5 * (post.t_s.last()? - pre.t_s.first()?).abs().max(1e-6);
+    let best = fit_degree(&pre, &post, scale, POLY, None)?;
     let dof = (best.n - best.p).max(1) as f64;
     // The scatter is at least the counter's own quantisation (1/12 count^2).
     let s2 = (best.rss / dof).max(1.0 / 12.0);
-    let var_total = s2 * (best.cov_unscaled[(0, 0)] + best.cov_unscaled[(1, 1)] - 2.0 * best.cov_unscaled[(0, 1)]);
+    let c = &best.cov_unscaled;
     let total = best.beta[0] - best.beta[1];
     // What the data cannot tell: how much the total depends on the model's
-    // order (motion the cubic does not follow, absorber sway), counted in full.
-    // Both ways: a higher order (what the cubic misses) and a lower one (what
-    // the cubic may invent from noise); the larger disagreement counts.
+    // order (a higher one: what the cubic misses; a lower one: what it may
+    // invent from noise), counted in full.
     let alt_sq = |degree: usize| {
-        fit_degree(pre, post, scale, degree, f_hz).map_or(0.0, |alt| (alt.beta[0] - alt.beta[1] - total).powi(2))
+        fit_degree(&pre, &post, scale, degree, None).map_or(0.0, |alt| (alt.beta[0] - alt.beta[1] - total).powi(2))
     };
-    let var_total = var_total + alt_sq(POLY + 2).max(alt_sq(POLY - 1));
-    if !(total.is_finite() && var_total.is_finite()) || total.abs() > 1e15 {
+    let order = match check {
+        OrderCheck::Higher => alt_sq(POLY + 2),
+        OrderCheck::BothWays => alt_sq(POLY + 2).max(alt_sq(POLY - 1)),
+    };
+    let var = s2 * (c[(0, 0)] + c[(1, 1)] - 2.0 * c[(0, 1)]) + order;
+    if !(total.is_finite() && var.is_finite()) || total.abs() > 1e15 {
         return None;
     }
-    // The cumulative at the end of each missing sample, from the pre side's
-    // model, rounded; the last is the total.
-    let p = best.p;
+    // The cumulative at the end of each missing sample, from the pre side's model.
     let counts = distribute(gap_t_s, total, |t| {
-        let mut row = vec![0.0; p];
-        basis(t, scale, POLY, f_hz, &mut row[2..]);
-        best.beta[0] + (2..p).map(|i| row[i] * best.beta[i]).sum::<f64>()
+        let mut row = vec![0.0; best.p];
+        basis(t, scale, POLY, None, &mut row[2..]);
+        best.beta[0] + (2..best.p).map(|i| row[i] * best.beta[i]).sum::<f64>() + sine(t)
     });
-    Some(ChannelBridge { counts, var_counts2: var_total, dither_hz: f_hz })
+    Some(ChannelBridge { counts, var_counts2: var })
+}
+
+/// A dithered gyro: the sinusoid from the long window (where it is well
+/// separated from a degree-7 polynomial), then [`poly_bridge`] on the rest.
+fn dither_bridge(pre: &Side, post: &Side, gap_t_s: &[f64], f: f64) -> Option<ChannelBridge> {
+    let scale = 0.5 * (post.t_s.last()? - pre.t_s.first()?).abs().max(1e-6);
+    let long = fit_degree(pre, post, scale, DITHER_FIT_DEGREE, Some(f))?;
+    let (ia, ib) = (2 + DITHER_FIT_DEGREE, 3 + DITHER_FIT_DEGREE);
+    let (a, b) = (long.beta[ia], long.beta[ib]);
+    let w = std::f64::consts::TAU * f;
+    let sine = |t: f64| a * (w * t).cos() + b * (w * t).sin();
+    let strip =
+        |s: &Side| Side { t_s: s.t_s.clone(), cum: s.t_s.iter().zip(&s.cum).map(|(t, y)| y - sine(*t)).collect() };
+    let mut bridge = poly_bridge(&strip(pre), &strip(post), gap_t_s, OrderCheck::Higher, sine)?;
+    // The sinusoid's own uncertainty across the gap edges.
+    let (t0, t1) = (*pre.t_s.last()?, *gap_t_s.last()?);
+    let s2 = (long.rss / (long.n - long.p).max(1) as f64).max(1.0 / 12.0);
+    let g = [(w * t1).cos() - (w * t0).cos(), (w * t1).sin() - (w * t0).sin()];
+    let c = &long.cov_unscaled;
+    bridge.var_counts2 +=
+        s2 * (g[0] * g[0] * c[(ia, ia)] + 2.0 * g[0] * g[1] * c[(ia, ib)] + g[1] * g[1] * c[(ib, ib)]);
+    Some(bridge)
 }
 
 /// Whole counts for the missing samples: the model's cumulative (pre-side
@@ -314,50 +290,6 @@ fn part(s: &Side, k: usize, tail: bool) -> Side {
     let n = s.t_s.len();
     let r = if tail { n.saturating_sub(k)..n } else { 0..k.min(n) };
     Side { t_s: s.t_s[r.clone()].to_vec(), cum: s.cum[r].to_vec() }
-}
-
-/// A dithered channel: the sinusoid from the long window (where it is
-/// well separated from a degree-7 polynomial), then the rest (motion,
-/// sway) bridged by a cubic on the short window with the sinusoid removed.
-fn two_stage(pre: &Side, post: &Side, gap_t_s: &[f64], f: f64) -> Option<ChannelBridge> {
-    let (first, last) = (*pre.t_s.first()?, *post.t_s.last()?);
-    let scale = 0.5 * (last - first).abs().max(1e-6);
-    let long = fit_degree(pre, post, scale, DITHER_FIT_DEGREE, Some(f))?;
-    let (ia, ib) = (2 + DITHER_FIT_DEGREE, 3 + DITHER_FIT_DEGREE);
-    let (a, b) = (long.beta[ia], long.beta[ib]);
-    let w = std::f64::consts::TAU * f;
-    let sine = |t: f64| a * (w * t).cos() + b * (w * t).sin();
-    let strip =
-        |s: &Side| Side { t_s: s.t_s.clone(), cum: s.t_s.iter().zip(&s.cum).map(|(t, y)| y - sine(*t)).collect() };
-    let k = SHORT_SIDE.max(gap_t_s.len());
-    let (pre_s, post_s) = (strip(&part(pre, k, true)), strip(&part(post, k, false)));
-    let t_edge0 = *pre_s.t_s.last()?;
-    let t_edge1 = *gap_t_s.last()?;
-    let short_scale = 0.5 * (post_s.t_s.last()? - pre_s.t_s.first()?).abs().max(1e-6);
-    let fit3 = fit_degree(&pre_s, &post_s, short_scale, POLY, None)?;
-    let dof = (fit3.n - fit3.p).max(1) as f64;
-    let s2 = (fit3.rss / dof).max(1.0 / 12.0);
-    let c = &fit3.cov_unscaled;
-    let mut var = s2 * (c[(0, 0)] + c[(1, 1)] - 2.0 * c[(0, 1)]);
-    let total = fit3.beta[0] - fit3.beta[1];
-    // Model order on the short window, counted in full.
-    if let Some(alt) = fit_degree(&pre_s, &post_s, short_scale, POLY + 2, None) {
-        var += (alt.beta[0] - alt.beta[1] - total).powi(2);
-    }
-    // The sinusoid's own uncertainty across the gap edges.
-    let s2l = (long.rss / (long.n - long.p).max(1) as f64).max(1.0 / 12.0);
-    let g = [(w * t_edge1).cos() - (w * t_edge0).cos(), (w * t_edge1).sin() - (w * t_edge0).sin()];
-    let cl = &long.cov_unscaled;
-    var += s2l * (g[0] * g[0] * cl[(ia, ia)] + 2.0 * g[0] * g[1] * cl[(ia, ib)] + g[1] * g[1] * cl[(ib, ib)]);
-    if !(total.is_finite() && var.is_finite()) || total.abs() > 1e15 {
-        return None;
-    }
-    let counts = distribute(gap_t_s, total, |t| {
-        let mut row = vec![0.0; fit3.p];
-        basis(t, short_scale, POLY, None, &mut row[2..]);
-        fit3.beta[0] + (2..fit3.p).map(|i| row[i] * fit3.beta[i]).sum::<f64>() + sine(t)
-    });
-    Some(ChannelBridge { counts, var_counts2: var, dither_hz: Some(f) })
 }
 
 #[cfg(test)]
@@ -406,14 +338,14 @@ mod tests {
         let mut n = 0;
         for (start, m) in [(1000usize, 1usize), (1500, 2), (2000, 10), (2600, 40), (3000, 100)] {
             let (pre, post, gap_t, truth) = sides(&c, start..start + m, 64.max(m), fs);
-            let d = DitherSearch { band_hz: (300.0, 600.0), hint_hz: None, known_hz: None };
-            let b = bridge_channel(&pre, &post, &gap_t, Some(d)).unwrap();
+            let f = dither_frequency_hz(&c[..start], fs, (300.0, 600.0)).unwrap();
+            assert!((f - 420.0).abs() < 0.05, "{f}");
+            let b = bridge_channel(&pre, &post, &gap_t, Some(f)).unwrap();
             let got: i64 = b.counts.iter().sum();
             let err = (got - truth) as f64;
             worst = worst.max(err.abs());
             z2 += err * err / b.var_counts2;
             n += 1;
-            assert!((b.dither_hz.unwrap() - 420.0).abs() < 0.5, "{:?}", b.dither_hz);
             assert_eq!(b.counts.len(), m);
         }
         // One count is 0.9 arcsec; unbridged, the dither alone is up to 2 x 170.

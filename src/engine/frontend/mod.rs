@@ -169,8 +169,6 @@ pub struct FrontEnd {
     open_gap: Option<OpenGap>,
     side_len: usize,
     dither_band_hz: Option<(f64, f64)>,
-    /// The dither frequency the last bridge found, per gyro.
-    dither_hint_hz: [Option<f64>; 3],
     /// Each gyro's dither frequency measured on a long stretch, and when (us).
     dither_measured: [Option<(f64, i64)>; 3],
     fs_hz: f64,
@@ -246,7 +244,6 @@ impl FrontEnd {
             open_gap: None,
             side_len: ((BRIDGE_WINDOW_S * fs).ceil() as usize).clamp(BRIDGE_MIN_SIDE, BRIDGE_MAX_SIDE),
             dither_band_hz: cfg.interface.strip_dither().then_some((f.dither_band_hz[0], f.dither_band_hz[1])),
-            dither_hint_hz: [None; 3],
             dither_measured: [None; 3],
             fs_hz: fs,
             require_gyros: true,
@@ -449,7 +446,7 @@ impl FrontEnd {
     /// The missing samples' counts and, per channel, the variance of their
     /// total in physical units (rad^2, (m/s)^2).
     fn bridge(&mut self, g: &OpenGap) -> Option<(Vec<[i64; 6]>, [f64; 6])> {
-        use bridge::{bridge_channel, DitherSearch, Side};
+        use bridge::{bridge_channel, dither_frequency_hz, Side};
         let first_post = g.post.first()?;
         let (t_before, t_after) = (g.t_before_us, first_post.1);
         let m = g.missing as i64;
@@ -477,24 +474,25 @@ impl FrontEnd {
                 post.t_s.push(rel(*t));
                 post.cum.push(acc as f64);
             }
-            let dither = match (ch < 3, self.dither_band_hz) {
+            let dither_hz = match (ch < 3, self.dither_band_hz) {
                 (true, Some(band_hz)) => {
+                    let counts = || self.recent.iter().map(|(c, _)| c[ch]).collect::<Vec<i64>>();
                     let stale =
                         self.dither_measured[ch].is_none_or(|(_, t)| (t_before - t).abs() > DITHER_REMEASURE_US);
                     if stale && self.recent.len() >= DITHER_MIN_SAMPLES {
-                        let counts: Vec<i64> = self.recent.iter().map(|(c, _)| c[ch]).collect();
                         self.dither_measured[ch] =
-                            bridge::dither_frequency_hz(&counts, self.fs_hz, band_hz).map(|f| (f, t_before));
+                            dither_frequency_hz(&counts(), self.fs_hz, band_hz).map(|f| (f, t_before));
                     }
-                    let known_hz = self.dither_measured[ch].map(|(f, _)| f);
-                    Some(DitherSearch { band_hz, hint_hz: self.dither_hint_hz[ch], known_hz })
+                    // Early in the first segment: what there is, not kept.
+                    // No frequency at all: the gap cannot be bridged.
+                    Some(match self.dither_measured[ch] {
+                        Some((f, _)) => f,
+                        None => dither_frequency_hz(&counts(), self.fs_hz, band_hz)?,
+                    })
                 }
                 _ => None,
             };
-            let b = bridge_channel(&pre, &post, &gap_t, dither)?;
-            if ch < 3 {
-                self.dither_hint_hz[ch] = b.dither_hz;
-            }
+            let b = bridge_channel(&pre, &post, &gap_t, dither_hz)?;
             for (k, c) in b.counts.iter().enumerate() {
                 counts[k][ch] = (*c).clamp(-self.max_counts[ch], self.max_counts[ch]);
             }
