@@ -377,7 +377,11 @@ impl<'a> Executor<'a> {
             let cancel = self.cancel.clone();
             let t = self.table.as_deref_mut().ok_or_else(|| ExecError::NoTable(format!("{op:?}")))?;
             t.turn(ax, deg, rate_deg_s, &cancel).await.map_err(|e| self.table_error(e))?;
-            // The angle counts once the unit is at rest again.
+            // The angle counts once the unit is at rest again, as judged on
+            // data from after the move: an engine that lags the table (a
+            // loaded machine) would otherwise still say "still" from before
+            // the turn, and the turn would be measured short.
+            self.catch_up().await?;
             self.wait_still().await?;
             let after = self.imu.borrow().clone();
             let measured = axis_b.and_then(|a| self.measured_deg(&before, &after, &a));
@@ -442,6 +446,7 @@ impl<'a> Executor<'a> {
             let before = self.imu.borrow().clone();
             let op = Op::Turn { axis: TurnAxis::Vertical, deg: asked, rate_deg_s };
             self.prompt(text, &op, None, Some(asked), Some(rate_deg_s)).await?;
+            self.catch_up().await?;
             self.wait_still().await?;
             let after = self.imu.borrow().clone();
             let measured = axis_b.and_then(|a| self.measured_deg(&before, &after, &a));
@@ -666,6 +671,7 @@ impl<'a> Executor<'a> {
             };
             self.activity = format!("operator: {} face up", up.name());
             self.prompt(text, &Op::Reorient { up, inner_axis }, Some(up.name().to_string()), None, None).await?;
+            self.catch_up().await?;
             self.wait_still().await?;
             // Check the face from gravity over a short still window.
             let a = self.imu.borrow().clone();
