@@ -49,10 +49,15 @@ impl fmt::Display for ConfigIssue {
     }
 }
 
+/// No station config comes near this; anything larger is not one.
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     #[error("cannot read config {path}: {source}")]
     Read { path: PathBuf, source: std::io::Error },
+    #[error("config {path} is larger than {limit} bytes: it is not a station.toml (is it the right file?)")]
+    TooLarge { path: PathBuf, limit: u64 },
     #[error("config {path} is not valid TOML for the station: {message}")]
     Parse { path: PathBuf, message: String },
     #[error("config {path} has {} problem(s):\n{}", issues.len(), issues.iter().map(|i| format!("  - {i}")).collect::<Vec<_>>().join("\n"))]
@@ -115,8 +120,16 @@ impl Checker {
 impl Config {
     /// Read, parse and validate a file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text =
-            std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+        use std::io::Read;
+        let read_err = |source| ConfigError::Read { path: path.to_path_buf(), source };
+        let mut text = String::new();
+        // Bounded: `/dev/zero` or a capture given by mistake is refused, not read whole.
+        std::fs::File::open(path)
+            .and_then(|f| f.take(MAX_CONFIG_BYTES + 1).read_to_string(&mut text))
+            .map_err(read_err)?;
+        if text.len() as u64 > MAX_CONFIG_BYTES {
+            return Err(ConfigError::TooLarge { path: path.to_path_buf(), limit: MAX_CONFIG_BYTES });
+        }
         Self::from_toml_str(&text, path)
     }
 

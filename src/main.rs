@@ -54,12 +54,49 @@ enum ConfigCommand {
 fn main() -> ExitCode {
     init_tracing();
     let cli = Cli::parse();
+    if !cli.command.serves_sockets() {
+        quiet_on_closed_stdout();
+    }
     match run(cli) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_chain(&e));
             ExitCode::from(1)
         }
+    }
+}
+
+/// The error and its causes, each said once: a typed error that names its
+/// source in its own text is not followed by the source again.
+fn error_chain(e: &anyhow::Error) -> String {
+    let mut msg = e.to_string();
+    for cause in e.chain().skip(1) {
+        let c = cause.to_string();
+        if !msg.contains(&c) {
+            msg.push_str(": ");
+            msg.push_str(&c);
+        }
+    }
+    msg
+}
+
+impl Command {
+    /// `run`, `daemon` and `sim serve` write to control-socket clients and
+    /// device ptys that may close under them: a closed peer must be an
+    /// error they handle (Rust's default), never a signal that kills a run.
+    fn serves_sockets(&self) -> bool {
+        matches!(self, Command::Run(_) | Command::Daemon(_)) || matches!(self, Command::Sim(a) if a.command.is_some())
+    }
+}
+
+/// A command whose output is piped into `head` ends quietly when the pipe
+/// closes (the default action of SIGPIPE, as for any Unix tool) instead of
+/// panicking in `println!` with exit code 101.
+fn quiet_on_closed_stdout() {
+    // SAFETY: called once at start-up, before any thread is spawned;
+    // restores the default disposition of one signal.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }
 

@@ -232,3 +232,23 @@ fn candump_reader_skips_and_counts_bad_lines_with_numbers() {
     assert_eq!(numbers, vec![4, 10]);
     assert_eq!(st.lines, 15);
 }
+
+/// A "candump log" with no newlines (`/dev/zero`, a binary file given by
+/// mistake) is refused after 1 MiB, in bounded memory; a long bad line is
+/// skipped and the good line after it still parses.
+#[test]
+fn candump_without_newlines_is_read_in_bounded_memory() {
+    use std::io::{BufReader, Read};
+    let endless = std::io::repeat(0).take(200_000_000);
+    let mut r = CandumpReader::new("zero.log", BufReader::new(endless));
+    let e = r.next_frame().unwrap_err().to_string();
+    assert!(e.contains("not a candump log"), "{e}");
+    assert!(r.next_frame().unwrap().is_none(), "ends after the error");
+
+    let mut text = vec![b'y'; 10_000];
+    text.extend_from_slice(b"\n(1700000000.000100) can0 180#0102030405060708\n");
+    let mut r = CandumpReader::new("long.log", Cursor::new(text));
+    let f = r.next_frame().unwrap().expect("the line after the long one");
+    assert_eq!(f.id, 0x180);
+    assert_eq!(r.stats().bad_lines, 1);
+}

@@ -484,6 +484,53 @@ pub struct CandumpStats {
 
 const FIRST_BAD_KEPT: usize = 20;
 
+/// No candump line (classic CAN or CAN FD, with its timestamp and
+/// interface) is longer than this; a longer one is a bad line, read past
+/// without holding it, so a file with no newlines is read in bounded memory.
+const MAX_CANDUMP_LINE: usize = 512;
+
+/// A line without its end this long after its start: not a text log at all
+/// (`/dev/zero`, a binary capture given by mistake).
+const MAX_CANDUMP_SKIP: usize = 1 << 20;
+
+/// `read_until(b'\n')` that keeps at most `max + 1` bytes of the line in
+/// `buf` (more means: too long) and skips the rest of it, up to
+/// [`MAX_CANDUMP_SKIP`] bytes: beyond that it is an `InvalidData` error.
+/// Returns the bytes consumed (0 at the end).
+fn read_line_bounded<R: BufRead>(src: &mut R, buf: &mut Vec<u8>, max: usize) -> io::Result<usize> {
+    let mut consumed = 0;
+    loop {
+        let (done, used) = {
+            let avail = match src.fill_buf() {
+                Ok(a) => a,
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+                Err(e) => return Err(e),
+            };
+            if avail.is_empty() {
+                return Ok(consumed);
+            }
+            let (chunk, done) = match avail.iter().position(|&b| b == b'\n') {
+                Some(i) => (&avail[..=i], true),
+                None => (avail, false),
+            };
+            let room = (max + 1).saturating_sub(buf.len());
+            buf.extend_from_slice(&chunk[..chunk.len().min(room)]);
+            (done, chunk.len())
+        };
+        src.consume(used);
+        consumed += used;
+        if done {
+            return Ok(consumed);
+        }
+        if consumed > MAX_CANDUMP_SKIP {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidData,
+                "no end of line in 1 MiB: this is not a candump log (candump -l writes one; a serial capture is read without --can)",
+            ));
+        }
+    }
+}
+
 /// Streams the frames of a candump log, skipping (and counting) bad lines;
 /// warns once at the end with their line numbers.
 pub struct CandumpReader<R: BufRead = BufReader<File>> {
@@ -520,7 +567,7 @@ impl<R: BufRead> CandumpReader<R> {
     pub fn next_frame(&mut self) -> Result<Option<RxFrame>, CaptureError> {
         while !self.done {
             self.line.clear();
-            let n = match self.src.read_until(b'\n', &mut self.line) {
+            let n = match read_line_bounded(&mut self.src, &mut self.line, MAX_CANDUMP_LINE) {
                 Ok(n) => n,
                 Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
                 Err(source) => {
@@ -535,6 +582,7 @@ impl<R: BufRead> CandumpReader<R> {
             }
             self.stats.lines += 1;
             let parsed = match std::str::from_utf8(&self.line) {
+                _ if self.line.len() > MAX_CANDUMP_LINE => CandumpLine::Bad("longer than any candump line (512 bytes)"),
                 Ok(s) if s.trim().is_empty() => continue,
                 Ok(s) => parse_candump_line(s),
                 Err(_) => CandumpLine::Bad("not UTF-8 text"),
