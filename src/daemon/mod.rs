@@ -518,6 +518,21 @@ fn stage1_preflight(cfg: &Config, serial: &str) -> Result<(), RunError> {
 /// (covers the front-end's filter delay).
 const VERDICT_MARGIN_S: f64 = 1.0;
 
+/// A link report's effect on the executor's view; false when nothing
+/// changed. Only a change wakes the executor: a periodic report that looked
+/// like data would keep a silent port from ever timing out
+/// (`control.imu_lost_timeout_s`).
+fn note_link(st: &mut ImuState, connected: bool) -> bool {
+    if connected == st.connected {
+        return false;
+    }
+    if !connected {
+        st.outages += 1;
+    }
+    st.connected = connected;
+    true
+}
+
 /// What the executor sees of a batch the engine (or the stage-1
 /// accumulator) has just taken: IMU time, the sample count, the count sums
 /// its turn checks use, and the stillness verdict.
@@ -588,12 +603,22 @@ fn stage1_thread(
                 }
             }
             ToEngine::Link { connected } => {
-                if !connected && st.connected {
-                    st.outages += 1;
+                if !note_link(&mut st, connected) {
+                    continue;
                 }
-                st.connected = connected;
             }
-            ToEngine::LostSamples(n) => st.lost_samples = n,
+            ToEngine::Stats { lost_samples, bytes } => {
+                st.bytes_received = bytes;
+                if st.lost_samples == lost_samples {
+                    // Bytes alone are no data: kept for the timeout's message, no wake-up.
+                    state_tx.send_if_modified(|s| {
+                        s.bytes_received = bytes;
+                        false
+                    });
+                    continue;
+                }
+                st.lost_samples = lost_samples;
+            }
         }
         state_tx.send_replace(st.clone());
     }
@@ -654,8 +679,15 @@ pub enum RunError {
 
 enum ToEngine {
     Samples(Vec<Sample>),
-    Link { connected: bool },
-    LostSamples(u64),
+    Link {
+        connected: bool,
+    },
+    /// The source's counters: lost samples, and bytes read (with no valid
+    /// frame in them, the baud rate is wrong).
+    Stats {
+        lost_samples: u64,
+        bytes: u64,
+    },
 }
 
 /// The engine's own thread: samples in, state and events out.
@@ -685,12 +717,22 @@ fn engine_thread(
                 }
             }
             ToEngine::Link { connected } => {
-                if !connected && st.connected {
-                    st.outages += 1;
+                if !note_link(&mut st, connected) {
+                    continue;
                 }
-                st.connected = connected;
             }
-            ToEngine::LostSamples(n) => st.lost_samples = n,
+            ToEngine::Stats { lost_samples, bytes } => {
+                st.bytes_received = bytes;
+                if st.lost_samples == lost_samples {
+                    // Bytes alone are no data: kept for the timeout's message, no wake-up.
+                    state_tx.send_if_modified(|s| {
+                        s.bytes_received = bytes;
+                        false
+                    });
+                    continue;
+                }
+                st.lost_samples = lost_samples;
+            }
         }
         state_tx.send_replace(st.clone());
     }
@@ -808,7 +850,7 @@ async fn sample_loop(
                     hub.publish(Message::error(format!("raw capture stopped: {reason}")));
                 }
                 Some(SourceEvent::Stats(s)) => {
-                    let _ = engine.send(ToEngine::LostSamples(s.decode.lost_samples)).await;
+                    let _ = engine.send(ToEngine::Stats { lost_samples: s.decode.lost_samples, bytes: s.bytes }).await;
                 }
                 Some(_) => {}
             },

@@ -86,6 +86,8 @@ pub struct ImuState {
     pub connected: bool,
     /// How many times the link was lost so far.
     pub outages: u64,
+    /// Bytes the IMU source has read (its last report).
+    pub bytes_received: u64,
 }
 
 /// Something that moves the unit when an operator is prompted: the
@@ -821,12 +823,22 @@ impl<'a> Executor<'a> {
         };
         match got {
             Err(_) => {
-                let connected = self.imu.borrow().connected;
-                Err(ExecError::Imu(format!(
-                    "no IMU data for {:.0} s (control.imu_lost_timeout_s){}; check the IMU cable and power",
-                    timeout.as_secs_f64(),
-                    if connected { "" } else { ": the IMU port is gone" }
-                )))
+                let s = self.imu.borrow().clone();
+                let t = timeout.as_secs_f64();
+                Err(ExecError::Imu(match (s.connected, s.samples, s.bytes_received) {
+                    (false, _, _) => format!(
+                        "no IMU data for {t:.0} s (control.imu_lost_timeout_s): the IMU port is gone; check the IMU cable and power"
+                    ),
+                    (true, 0, 0) => format!(
+                        "no IMU data for {t:.0} s since the port opened (control.imu_lost_timeout_s): not a byte; check that the unit is powered, the cable, and TX/RX wiring"
+                    ),
+                    (true, 0, b) => format!(
+                        "{b} bytes from the IMU in {t:.0} s, 0 valid frames: check interface.serial.baud (and that the unit sends ICD frames)"
+                    ),
+                    (true, _, _) => format!(
+                        "no IMU data for {t:.0} s (control.imu_lost_timeout_s); check the IMU cable and power"
+                    ),
+                }))
             }
             Ok(Err(_)) => Err(ExecError::Imu("the IMU sample loop stopped".into())),
             Ok(Ok(())) => {
