@@ -91,9 +91,15 @@ fn list(store: &Store, json: bool) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     println!("{:>5}  {:<24}  {:<12}  {:<5}  {:<8}  status", "id", "started", "serial", "stage", "mode");
+    // A run still `running` with no live station on the store was cut off.
+    let live = crate::store::StoreLock::is_held(store.path());
     for r in runs {
         let status = match &r.reason {
             Some(reason) => format!("{}: {reason}", r.status),
+            None if r.status == "running" && !live => {
+                "running? no station holds the store: cut off (marked interrupted when a station next opens it)"
+                    .to_string()
+            }
             None => r.status.clone(),
         };
         println!("{:>5}  {:<24}  {:<12}  {:<5}  {:<8}  {status}", r.id, r.started, r.serial_number, r.stage, r.mode);

@@ -69,10 +69,14 @@ pub struct Station {
     /// Confirm prompts automatically once the unit is still (a dry run on
     /// the simulator, where the simulated operator does the moving).
     pub auto_confirm: bool,
+    /// One station per store, for as long as this one lives.
+    _lock: crate::store::StoreLock,
 }
 
 #[derive(Debug, thiserror::Error)]
 pub enum DaemonError {
+    #[error(transparent)]
+    Locked(#[from] crate::store::LockError),
     #[error(transparent)]
     Store(#[from] crate::store::StoreError),
     #[error(transparent)]
@@ -82,6 +86,8 @@ pub enum DaemonError {
 impl Station {
     /// Open the store and mark runs a crash left `running` as interrupted.
     pub fn open(cfg: Config, hub: Arc<Hub>) -> Result<Self, DaemonError> {
+        // First: nothing (a run row, the table, the socket) before the store is ours.
+        let lock = crate::store::StoreLock::acquire(&cfg.store.database)?;
         let store = Store::open(&cfg.store.database)?;
         let cut_off = store.mark_interrupted()?;
         if !cut_off.is_empty() {
@@ -93,6 +99,7 @@ impl Station {
             store: Arc::new(Mutex::new(store)),
             notifier: Arc::new(Notifier::from_env()),
             auto_confirm: false,
+            _lock: lock,
         })
     }
 
@@ -897,9 +904,10 @@ fn spawn_auto_confirm(hub: Arc<Hub>, cancel: CancellationToken) -> tokio::task::
 /// `station daemon`: serve the control socket and run jobs on request until shutdown.
 pub async fn serve(cfg: Config, shutdown: CancellationToken) -> Result<(), DaemonError> {
     let (hub, mut commands) = Hub::new();
-    let listener = crate::control::server::bind(&cfg.control.socket)?;
+    // The store first: a second daemon on it is refused before it touches the socket.
     let socket = cfg.control.socket.clone();
     let station = Arc::new(Station::open(cfg, hub.clone())?);
+    let listener = crate::control::server::bind(&socket)?;
     let server = tokio::spawn(crate::control::server::serve(listener, socket.clone(), hub.clone(), shutdown.clone()));
     tracing::info!(socket = %socket.display(), "station daemon ready");
     station.notifier.ready("idle");

@@ -7,6 +7,10 @@
 //! by a crash or power loss: [`Store::mark_interrupted`] marks it, and its
 //! capture stays on disk to be replayed.
 
+mod lock;
+
+pub use lock::{lock_path, LockError, StoreLock};
+
 use std::fmt;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, SystemTime};
