@@ -614,6 +614,7 @@ fn stage1_thread(
                     continue;
                 }
             }
+            ToEngine::CaptureFailed(why) => st.capture_failed = Some(why),
             ToEngine::Stats { lost_samples, bytes } => {
                 st.bytes_received = bytes;
                 if st.lost_samples == lost_samples {
@@ -695,6 +696,8 @@ enum ToEngine {
         lost_samples: u64,
         bytes: u64,
     },
+    /// The raw capture cannot be written: the run must stop.
+    CaptureFailed(String),
 }
 
 /// The engine's own thread: samples in, state and events out.
@@ -728,6 +731,7 @@ fn engine_thread(
                     continue;
                 }
             }
+            ToEngine::CaptureFailed(why) => st.capture_failed = Some(why),
             ToEngine::Stats { lost_samples, bytes } => {
                 st.bytes_received = bytes;
                 if st.lost_samples == lost_samples {
@@ -854,7 +858,8 @@ async fn sample_loop(
                     let _ = engine.send(ToEngine::Link { connected: true }).await;
                 }
                 Some(SourceEvent::CaptureFailed { reason }) => {
-                    hub.publish(Message::error(format!("raw capture stopped: {reason}")));
+                    hub.publish(Message::error(format!("raw capture stopped: {reason}; the run stops")));
+                    let _ = engine.send(ToEngine::CaptureFailed(reason)).await;
                 }
                 Some(SourceEvent::Stats(s)) => {
                     let _ = engine.send(ToEngine::Stats { lost_samples: s.decode.lost_samples, bytes: s.bytes }).await;
@@ -862,8 +867,10 @@ async fn sample_loop(
                 Some(_) => {}
             },
             _ = flush.tick() => {
-                if let Err(e) = capture.lock().unwrap_or_else(|e| e.into_inner()).flush() {
+                let flushed = capture.lock().unwrap_or_else(|e| e.into_inner()).flush();
+                if let Err(e) = flushed {
                     tracing::error!("capture flush: {e}");
+                    let _ = engine.send(ToEngine::CaptureFailed(e.to_string())).await;
                 }
             }
             _ = watchdog.tick() => {

@@ -88,6 +88,9 @@ pub struct ImuState {
     pub outages: u64,
     /// Bytes the IMU source has read (its last report).
     pub bytes_received: u64,
+    /// The raw capture could not be written (disk full, read-only): the run
+    /// stops, since its final numbers come from replaying that capture.
+    pub capture_failed: Option<String>,
 }
 
 /// Something that moves the unit when an operator is prompted: the
@@ -105,6 +108,8 @@ pub enum ExecError {
     Aborted,
     #[error("{0}")]
     Imu(String),
+    #[error("the raw capture could not be written ({0}): the run stops, as its result would be computed from that capture; free space in capture.dir (or point it at a writable disk) and run again")]
+    Capture(String),
     #[error("step {step}: {reason}")]
     /// `step` is 1-based, as the prompts say it.
     Motion { step: usize, reason: String },
@@ -842,8 +847,15 @@ impl<'a> Executor<'a> {
             }
             Ok(Err(_)) => Err(ExecError::Imu("the IMU sample loop stopped".into())),
             Ok(Ok(())) => {
+                let s = self.imu.borrow().clone();
+                if let Some(why) = s.capture_failed {
+                    if let Some(t) = self.table.as_deref_mut() {
+                        t.safe_stop().await;
+                    }
+                    return Err(ExecError::Capture(why));
+                }
                 self.publish_progress(false);
-                Ok(self.imu.borrow().clone())
+                Ok(s)
             }
         }
     }
