@@ -16,7 +16,7 @@ use station::engine::{calibrate, predict_sigmas};
 use station::result::{CalibrationResult, Misalignment};
 use station::simrun::simulate;
 
-use seeds_support::over_seeds;
+use seeds_support::{over_seeds, realistic};
 
 const SEEDS: u64 = 10;
 
@@ -101,22 +101,6 @@ fn within_3_sigma(runs: &[(u64, Vec<Row>)]) {
             );
         }
     }
-}
-
-fn realistic(seed: u64) -> Config {
-    let mut cfg = Config::default();
-    cfg.sim.seed = seed;
-    // The simulator's defaults are the realistic case; say so.
-    cfg.sim.gyro.arw_deg_rth = 0.002;
-    cfg.sim.accel.vrw_ug_rthz = 10.0;
-    cfg.sim.dither.amplitude_arcsec = [150.0; 3];
-    cfg.sim.dither.frequency_hz = [380.0, 420.0, 460.0];
-    cfg.sim.absorber.deflection_arcsec_per_g = 60.0;
-    cfg.sim.absorber.vibration_rms_arcsec = 2.0;
-    // The engine is told the true noise.
-    cfg.imu.arw_deg_rth = 0.002;
-    cfg.imu.vrw_ug_rthz = 10.0;
-    cfg
 }
 
 #[test]

@@ -27,7 +27,7 @@ use station_drivers::imu::Sample;
 use station_drivers::sim::faults::FaultInjector;
 use station_drivers::sim::SimFaultConfig;
 
-use seeds_support::over_seeds;
+use seeds_support::{over_seeds, realistic};
 
 const SEEDS: u64 = 10;
 const FAMILIES: [&str; 4] = ["gyro bias", "gyro scale factor", "gyro misalignment", "accel bias"];
@@ -135,18 +135,6 @@ fn damage(samples: &[Sample], fault: Fault, seed: u64, fs_hz: f64) -> (Vec<Sampl
             (v, lost)
         }
     }
-}
-
-fn realistic(seed: u64) -> Config {
-    let mut cfg = Config::default();
-    cfg.sim.seed = seed;
-    cfg.sim.gyro.arw_deg_rth = 0.002;
-    cfg.sim.accel.vrw_ug_rthz = 10.0;
-    cfg.sim.dither.amplitude_arcsec = [150.0; 3];
-    cfg.sim.dither.frequency_hz = [380.0, 420.0, 460.0];
-    cfg.imu.arw_deg_rth = 0.002;
-    cfg.imu.vrw_ug_rthz = 10.0;
-    cfg
 }
 
 /// A CAN unit: 500 Hz, the dither stripped inside the unit.

@@ -525,19 +525,41 @@ fn stage1_preflight(cfg: &Config, serial: &str) -> Result<(), RunError> {
 /// (covers the front-end's filter delay).
 const VERDICT_MARGIN_S: f64 = 1.0;
 
-/// A link report's effect on the executor's view; false when nothing
-/// changed. Only a change wakes the executor: a periodic report that looked
-/// like data would keep a silent port from ever timing out
+/// A source report's effect on the executor's view (`st`); false when it
+/// must not wake the executor. Only a change does: a periodic report that
+/// looked like data would keep a silent port from ever timing out
 /// (`control.imu_lost_timeout_s`).
-fn note_link(st: &mut ImuState, connected: bool) -> bool {
-    if connected == st.connected {
-        return false;
+fn note_source(st: &mut ImuState, state_tx: &watch::Sender<ImuState>, msg: ToEngine) -> bool {
+    match msg {
+        ToEngine::Samples(_) => true,
+        ToEngine::Link { connected } => {
+            if connected == st.connected {
+                return false;
+            }
+            if !connected {
+                st.outages += 1;
+            }
+            st.connected = connected;
+            true
+        }
+        ToEngine::CaptureFailed(why) => {
+            st.capture_failed = Some(why);
+            true
+        }
+        ToEngine::Stats { lost_samples, bytes } => {
+            st.bytes_received = bytes;
+            if st.lost_samples == lost_samples {
+                // Bytes alone are no data: kept for the timeout's message, no wake-up.
+                state_tx.send_if_modified(|s| {
+                    s.bytes_received = bytes;
+                    false
+                });
+                return false;
+            }
+            st.lost_samples = lost_samples;
+            true
+        }
     }
-    if !connected {
-        st.outages += 1;
-    }
-    st.connected = connected;
-    true
 }
 
 /// What the executor sees of a batch the engine (or the stage-1
@@ -609,23 +631,10 @@ fn stage1_thread(
                     judged += 1;
                 }
             }
-            ToEngine::Link { connected } => {
-                if !note_link(&mut st, connected) {
+            other => {
+                if !note_source(&mut st, &state_tx, other) {
                     continue;
                 }
-            }
-            ToEngine::CaptureFailed(why) => st.capture_failed = Some(why),
-            ToEngine::Stats { lost_samples, bytes } => {
-                st.bytes_received = bytes;
-                if st.lost_samples == lost_samples {
-                    // Bytes alone are no data: kept for the timeout's message, no wake-up.
-                    state_tx.send_if_modified(|s| {
-                        s.bytes_received = bytes;
-                        false
-                    });
-                    continue;
-                }
-                st.lost_samples = lost_samples;
             }
         }
         state_tx.send_replace(st.clone());
@@ -726,23 +735,10 @@ fn engine_thread(
                     forward_event(&hub, run_id, e, &mut last_estimate);
                 }
             }
-            ToEngine::Link { connected } => {
-                if !note_link(&mut st, connected) {
+            other => {
+                if !note_source(&mut st, &state_tx, other) {
                     continue;
                 }
-            }
-            ToEngine::CaptureFailed(why) => st.capture_failed = Some(why),
-            ToEngine::Stats { lost_samples, bytes } => {
-                st.bytes_received = bytes;
-                if st.lost_samples == lost_samples {
-                    // Bytes alone are no data: kept for the timeout's message, no wake-up.
-                    state_tx.send_if_modified(|s| {
-                        s.bytes_received = bytes;
-                        false
-                    });
-                    continue;
-                }
-                st.lost_samples = lost_samples;
             }
         }
         state_tx.send_replace(st.clone());
