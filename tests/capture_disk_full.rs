@@ -8,12 +8,12 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+mod station_support;
+
 use station::config::Config;
-use station::control::{Hub, Stage};
-use station::daemon::{JobSpec, Station};
-use station::result::UnitIdent;
 use station::store::{RunStatus, Store};
-use tokio_util::sync::CancellationToken;
+
+use station_support::{in_dir, run_job};
 
 /// A small tmpfs, unmounted when dropped.
 struct Tmpfs(PathBuf);
@@ -44,25 +44,11 @@ fn a_full_capture_disk_stops_the_run_at_once_with_the_reason_stored() {
     let dir = tempfile::tempdir().unwrap();
     let captures = dir.path().join("captures");
     let _fs = Tmpfs::mount(&captures, "1m");
-    let mut cfg = Config::default();
+    let mut cfg = in_dir(Config::default(), dir.path());
     cfg.capture.dir = captures;
-    cfg.store.database = dir.path().join("station.db");
-    cfg.store.results_dir = dir.path().join("results");
-    cfg.control.socket = dir.path().join("station.sock");
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
-    let t0 = Instant::now();
     let db = cfg.store.database.clone();
-    let rr = rt.block_on(async move {
-        let (hub, _cmds) = Hub::new();
-        let station = Station::open(cfg, hub).unwrap();
-        let unit = UnitIdent { model: "RLG-IMU".into(), serial_number: "SN-FULL".into() };
-        let run = station.run_job(
-            JobSpec { stage: Stage::Gyro, mode: None, unit },
-            CancellationToken::new(),
-            CancellationToken::new(),
-        );
-        tokio::time::timeout(Duration::from_secs(120), run).await.expect("the run hangs")
-    });
+    let t0 = Instant::now();
+    let rr = run_job(cfg, "SN-FULL", Duration::from_secs(120));
     let took = t0.elapsed();
     assert_eq!(rr.status, "failed", "{:?}", rr.reason);
     let why = rr.reason.unwrap_or_default();

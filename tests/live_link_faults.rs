@@ -8,14 +8,14 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
+mod station_support;
+
 use station::config::Config;
-use station::control::Hub;
-use station::control::Stage;
-use station::daemon::{JobSpec, Station};
-use station::result::{CalibrationResult, UnitIdent};
+use station::result::CalibrationResult;
 use station::simrun::truth;
 use station_drivers::imu::capture::read_serial_capture;
-use tokio_util::sync::CancellationToken;
+
+use station_support::{in_dir, run_job};
 
 fn params(r: &CalibrationResult) -> Vec<(f64, f64)> {
     let (g, a) = (r.gyro.as_ref().unwrap(), r.accel.as_ref().unwrap());
@@ -33,26 +33,13 @@ fn params(r: &CalibrationResult) -> Vec<(f64, f64)> {
 #[test]
 fn a_live_run_on_a_lossy_link_stays_within_its_sigmas_and_replays_bit_identically() {
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = Config::default();
+    let mut cfg = in_dir(Config::default(), dir.path());
     cfg.sim.speedup = 200.0;
     cfg.sim.faults.drop_probability = 1e-4;
     cfg.sim.faults.corrupt_probability = 1e-4;
     cfg.sim.faults.garbage_bursts_per_min = 30.0;
     cfg.sim.faults.garbage_burst_bytes = 57;
-    cfg.capture.dir = dir.path().join("captures");
-    cfg.store.database = dir.path().join("station.db");
-    cfg.store.results_dir = dir.path().join("results");
-    cfg.control.socket = dir.path().join("station.sock");
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
-    let run_cfg = cfg.clone();
-    let rr = rt.block_on(async move {
-        let (hub, _cmds) = Hub::new();
-        let station = Station::open(run_cfg, hub).unwrap();
-        let unit = UnitIdent { model: "RLG-IMU".into(), serial_number: "SN-LOSSY".into() };
-        let spec = JobSpec { stage: Stage::Gyro, mode: None, unit };
-        let run = station.run_job(spec, CancellationToken::new(), CancellationToken::new());
-        tokio::time::timeout(Duration::from_secs(600), run).await.expect("the run hangs")
-    });
+    let rr = run_job(cfg.clone(), "SN-LOSSY", Duration::from_secs(600));
     assert_eq!(rr.status, "completed", "{:?}", rr.reason);
     let live: CalibrationResult =
         serde_json::from_str(&std::fs::read_to_string(PathBuf::from(rr.result_path.unwrap())).unwrap()).unwrap();

@@ -7,11 +7,11 @@
 use std::os::fd::{FromRawFd, OwnedFd};
 use std::time::{Duration, Instant};
 
+mod station_support;
+
 use station::config::{Config, InterfaceKind};
-use station::control::{Hub, Stage};
-use station::daemon::{JobSpec, Station};
-use station::result::UnitIdent;
-use tokio_util::sync::CancellationToken;
+
+use station_support::{in_dir, run_job};
 
 /// A pty pair: the master (the "unit" end, kept open) and the slave's path.
 fn pty() -> (OwnedFd, std::path::PathBuf) {
@@ -24,27 +24,12 @@ fn pty() -> (OwnedFd, std::path::PathBuf) {
 }
 
 fn run_on(device: std::path::PathBuf, dir: &std::path::Path) -> (String, Duration) {
-    let mut cfg = Config::default();
+    let mut cfg = in_dir(Config::default(), dir);
     cfg.interface.kind = InterfaceKind::Serial;
     cfg.interface.serial.device = device;
     cfg.control.imu_lost_timeout_s = 2.0;
-    cfg.capture.dir = dir.join("captures");
-    cfg.store.database = dir.join("station.db");
-    cfg.store.results_dir = dir.join("results");
-    cfg.control.socket = dir.join("station.sock");
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
     let t0 = Instant::now();
-    let rr = rt.block_on(async move {
-        let (hub, _cmds) = Hub::new();
-        let station = Station::open(cfg, hub).unwrap();
-        let unit = UnitIdent { model: "RLG-IMU".into(), serial_number: "SN-SILENT".into() };
-        let run = station.run_job(
-            JobSpec { stage: Stage::Gyro, mode: None, unit },
-            CancellationToken::new(),
-            CancellationToken::new(),
-        );
-        tokio::time::timeout(Duration::from_secs(60), run).await.expect("the run waits forever on a silent port")
-    });
+    let rr = run_job(cfg, "SN-SILENT", Duration::from_secs(60));
     assert_eq!(rr.status, "failed");
     (rr.reason.unwrap_or_default(), t0.elapsed())
 }
