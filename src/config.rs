@@ -247,10 +247,11 @@ impl Default for ImuConfig {
 
 impl ImuConfig {
     fn check(&self, c: &mut Checker) {
-        c.non_empty("model", &self.model);
-        c.non_empty("serial_number", &self.serial_number);
-        if self.serial_number.chars().any(|ch| ch.is_control() || ch == '/') {
-            c.fail("serial_number", "must not contain control characters or '/'");
+        if let Err(e) = crate::result::check_model(&self.model) {
+            c.fail("model", e);
+        }
+        if let Err(e) = crate::result::check_serial_number(&self.serial_number) {
+            c.fail("serial_number", e);
         }
         c.range("sample_rate_hz", self.sample_rate_hz, 100.0, 4000.0, "Hz");
         c.range3("gyro_pulse_arcsec", self.gyro_pulse_arcsec, 1e-3, 100.0, "arcsec/pulse");

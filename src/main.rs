@@ -6,7 +6,6 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 use station::cli;
-use station::config::Config;
 
 #[derive(Parser)]
 #[command(name = "station", version, about = "Calibration station for dithered-RLG IMUs")]
@@ -46,7 +45,7 @@ enum Command {
 enum ConfigCommand {
     /// Validate a config and print it fully defaulted (or the errors).
     Check {
-        /// The config file (default: ./station.toml).
+        /// The config file (default: $STATION_CONFIG, ./station.toml, /etc/station/station.toml).
         file: Option<PathBuf>,
     },
 }
@@ -61,7 +60,9 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {}", error_chain(&e));
-            ExitCode::from(1)
+            // A config that cannot be used is the user's to fix, like a bad flag.
+            let config = e.chain().any(|c| c.downcast_ref::<station::config::ConfigError>().is_some());
+            ExitCode::from(if config { cli::exit::USAGE } else { cli::exit::ERROR })
         }
     }
 }
@@ -108,17 +109,11 @@ fn init_tracing() {
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Config { command: ConfigCommand::Check { file } } => {
-            let path = file.unwrap_or_else(|| PathBuf::from("station.toml"));
-            match Config::load(&path) {
-                Ok(cfg) => {
-                    print!("{}", cfg.to_toml());
-                    Ok(ExitCode::SUCCESS)
-                }
-                Err(e) => {
-                    eprintln!("{e}");
-                    Ok(ExitCode::from(2))
-                }
-            }
+            // The config as the station would use it: found, checked, its paths resolved.
+            let (cfg, found) = cli::locate::load_located(file.as_deref())?;
+            eprintln!("# {}", found.describe());
+            print!("{}", cfg.to_toml());
+            Ok(ExitCode::SUCCESS)
         }
         Command::Decode(args) => cli::decode::run(args),
         Command::Sim(args) => cli::sim::run(args),

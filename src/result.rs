@@ -65,6 +65,54 @@ pub struct UnitIdent {
     pub serial_number: String,
 }
 
+/// The longest serial number or model name accepted.
+pub const MAX_UNIT_NAME: usize = 64;
+
+/// The one rule for a serial number, wherever it enters (config, `--serial`,
+/// the control socket, stage 1): 1 to 64 of `A-Z a-z 0-9 . _ -`, not `.` or
+/// `..`. It names files and directories, so nothing else is safe.
+pub fn check_serial_number(serial: &str) -> Result<(), String> {
+    let ok_char = |c: char| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-');
+    if serial.is_empty()
+        || serial.len() > MAX_UNIT_NAME
+        || !serial.chars().all(ok_char)
+        || serial == "."
+        || serial == ".."
+    {
+        return Err(format!(
+            "serial number {:?} is not 1 to {MAX_UNIT_NAME} of A-Z a-z 0-9 . _ - (and not \".\" or \"..\")",
+            crate::cli::printable(&truncated(serial))
+        ));
+    }
+    Ok(())
+}
+
+/// A model name: 1 to 64 printable characters (it goes on the certificate).
+pub fn check_model(model: &str) -> Result<(), String> {
+    if model.trim().is_empty() || model.chars().count() > MAX_UNIT_NAME || model.chars().any(char::is_control) {
+        return Err(format!(
+            "model {:?} is not 1 to {MAX_UNIT_NAME} printable characters",
+            crate::cli::printable(&truncated(model))
+        ));
+    }
+    Ok(())
+}
+
+fn truncated(s: &str) -> String {
+    if s.chars().count() > MAX_UNIT_NAME {
+        format!("{}...", s.chars().take(MAX_UNIT_NAME).collect::<String>())
+    } else {
+        s.to_string()
+    }
+}
+
+impl UnitIdent {
+    pub fn check(&self) -> Result<(), String> {
+        check_serial_number(&self.serial_number)?;
+        check_model(&self.model)
+    }
+}
+
 /// Gyro parameters in the paper's units: deg/h, ppm, arcsec.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct GyroResult {
@@ -140,5 +188,23 @@ impl CalibrationResult {
         let mut s = serde_json::to_string_pretty(self).expect("result serializes");
         s.push('\n');
         s
+    }
+}
+
+#[cfg(test)]
+mod unit_name_tests {
+    use super::*;
+
+    #[test]
+    fn one_rule_for_a_serial_number() {
+        for good in ["SN0001", "a", "IMU-7.rev_b", &"9".repeat(64)] {
+            assert!(check_serial_number(good).is_ok(), "{good}");
+        }
+        for bad in ["", ".", "..", "a/b", "SN 1", "SN\u{1b}[31m", "x\0", "é", &"9".repeat(65), "../etc"] {
+            let e = check_serial_number(bad).unwrap_err();
+            assert!(!e.chars().any(char::is_control), "{e:?}");
+        }
+        assert!(check_model("RLG-IMU Mk 2").is_ok());
+        assert!(check_model("a\u{7}b").is_err() && check_model(" ").is_err() && check_model(&"m".repeat(65)).is_err());
     }
 }

@@ -119,3 +119,78 @@ fn watchers_get_prompts_progress_and_confirm_reaches_the_run() {
     assert!(hub.status().prompt.is_none());
     cancel.cancel();
 }
+
+#[test]
+fn a_client_is_greeted_with_the_version_and_status_stays_small() {
+    use std::io::{BufRead, BufReader, Write};
+    let rt = rt();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("s.sock");
+    let (hub, _commands) = Hub::new();
+    let cancel = CancellationToken::new();
+    let _g = rt.enter();
+    rt.spawn(server::serve(server::bind(&path).unwrap(), path.clone(), hub.clone(), cancel.clone()));
+
+    // The raw protocol: the first line is the version, before any request.
+    let raw = std::os::unix::net::UnixStream::connect(&path).unwrap();
+    raw.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let mut lines = BufReader::new(raw.try_clone().unwrap());
+    let mut first = String::new();
+    lines.read_line(&mut first).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&first).unwrap();
+    assert_eq!(v["class"], "version", "{first}");
+    assert_eq!(v["proto_major"], station::control::PROTO_MAJOR);
+    assert_eq!(v["release"], env!("CARGO_PKG_VERSION"));
+    // Unknown fields (a newer client) are ignored; an unknown class is not.
+    (&raw).write_all(b"{\"class\":\"status\",\"since\":12,\"verbose\":true}\n").unwrap();
+    let mut reply = String::new();
+    lines.read_line(&mut reply).unwrap();
+    assert!(reply.starts_with("{\"class\":\"status\""), "{reply}");
+    (&raw).write_all(b"{\"class\":\"subscribe\"}\n").unwrap();
+    reply.clear();
+    lines.read_line(&mut reply).unwrap();
+    assert!(reply.contains("\"class\":\"error\"") && reply.contains("subscribe"), "{reply}");
+
+    // Before any run: no result to give.
+    let mut c = Client::connect(&path).unwrap();
+    assert_eq!(c.version().proto_major, station::control::PROTO_MAJOR);
+    assert!(
+        matches!(c.call(&Request::Result { run: None }).unwrap(), Message::Error(e) if e.message.contains("results list"))
+    );
+
+    // A run ends with a full result: the status tells the outcome only.
+    let mut result = station::result::CalibrationResult::new(station::result::UnitIdent {
+        model: "RLG-IMU".into(),
+        serial_number: "SN7".into(),
+    });
+    result.run.insert("convergence".into(), serde_json::json!(vec![1.0f64; 20_000]));
+    hub.publish(Message::Result(station::control::RunResult {
+        run: 7,
+        status: "completed".into(),
+        reason: None,
+        result_path: Some("r.json".into()),
+        capture_path: None,
+        spec_failures: Vec::new(),
+        result: Some(Box::new(result.clone())),
+    }));
+    let status_line = Message::Status(Box::new(match c.call(&Request::Status).unwrap() {
+        Message::Status(s) => {
+            let last = s.last.clone().expect("the last run's outcome");
+            assert_eq!((last.run, last.status.as_str()), (7, "completed"));
+            assert!(last.result.is_none());
+            *s
+        }
+        m => panic!("{m:?}"),
+    }))
+    .to_line();
+    assert!(status_line.len() < 2048, "status is {} bytes", status_line.len());
+    // The result on its own request, whole.
+    match c.call(&Request::Result { run: None }).unwrap() {
+        Message::Result(r) => assert_eq!(*r.result.unwrap(), result),
+        m => panic!("{m:?}"),
+    }
+    assert!(
+        matches!(c.call(&Request::Result { run: Some(6) }).unwrap(), Message::Error(e) if e.message.contains("results show 6"))
+    );
+    cancel.cancel();
+}

@@ -205,11 +205,13 @@ fn the_imu_port_vanishing_mid_run_is_reported_and_the_run_recovers() {
     cfg.sim.faults.vanish_at_s = Some(30.0);
     cfg.sim.faults.vanish_for_s = 1.0;
     let (rr, seen) = run_once(cfg.clone());
-    let errors: Vec<&str> =
-        seen.iter().filter_map(|m| if let Message::Error(e) = m { Some(e.message.as_str()) } else { None }).collect();
-    assert!(errors.iter().any(|e| e.contains("IMU lost")), "{errors:?}");
-    assert!(errors.iter().any(|e| e.contains("IMU back")), "{errors:?}");
-    assert_eq!(rr.status, "completed", "{:?} {errors:?}", rr.reason);
+    // A run that carries on is told as a warning, never as an error.
+    let warnings: Vec<&str> =
+        seen.iter().filter_map(|m| if let Message::Warning(e) = m { Some(e.message.as_str()) } else { None }).collect();
+    assert!(warnings.iter().any(|e| e.contains("IMU lost")), "{warnings:?}");
+    assert!(warnings.iter().any(|e| e.contains("IMU back")), "{warnings:?}");
+    assert!(!seen.iter().any(|m| matches!(m, Message::Error(_))), "{seen:?}");
+    assert_eq!(rr.status, "completed", "{:?} {warnings:?}", rr.reason);
     let result = rr.result.unwrap();
     assert!(result.run["executor"]["outages"].as_u64().unwrap() >= 1, "{:?}", result.run["executor"]);
     assert!(result.run["executor"]["dwell_restarts"].as_u64().unwrap() >= 1);
@@ -253,6 +255,24 @@ fn an_operator_run_driven_over_the_control_socket_completes() {
     let mut watch = Client::connect(&socket).unwrap();
     watch.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
     assert!(matches!(watch.call(&Request::Watch).unwrap(), Message::Status(_)));
+    // A script waiting on the run: `station ctl watch --until-done` exits with its outcome.
+    let waiter = std::process::Command::new(env!("CARGO_BIN_EXE_station"))
+        .args(["ctl", "--json", "--socket"])
+        .arg(&socket)
+        .args(["watch", "--until-done"])
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // A serial number that would name files badly, or reach a terminal as
+    // escapes, is refused before a run exists.
+    for bad in ["../etc", "SN\u{1b}[2J", &"9".repeat(65)] {
+        let unit = station::control::UnitRequest { model: None, serial_number: Some(bad.to_string()) };
+        let req = Request::Start(StartRequest { unit: Some(unit), stage: Stage::Gyro, mode: Some(RunMode::Operator) });
+        match ctl.call(&req).unwrap() {
+            Message::Error(e) => assert!(e.message.contains("serial number"), "{}", e.message),
+            m => panic!("{bad:?} -> {m:?}"),
+        }
+    }
     let start = Request::Start(StartRequest { unit: None, stage: Stage::Gyro, mode: Some(RunMode::Operator) });
     match ctl.call(&start).unwrap() {
         Message::Status(s) => assert!(s.run.is_some() || s.state != station::control::State::Idle),
@@ -260,7 +280,7 @@ fn an_operator_run_driven_over_the_control_socket_completes() {
     }
     // A second start while running is refused; garbage does not hurt the run.
     assert!(matches!(ctl.call(&start).unwrap(), Message::Error(_)));
-    ctl.send_raw("{\"class\":\"confirm\",\"oops\":1}\n").unwrap();
+    ctl.send_raw("{\"class\":\"confirm\",\"oops\":\n").unwrap();
     assert!(matches!(ctl.recv().unwrap(), Message::Error(_)));
     let mut prompts = Vec::new();
     let result = loop {
@@ -279,6 +299,9 @@ fn an_operator_run_driven_over_the_control_socket_completes() {
         }
     };
     assert_eq!(result.status, "completed", "{:?}", result.reason);
+    let mut waiter = waiter;
+    let code = waiter.wait().unwrap().code();
+    assert_eq!(code, Some(station::cli::exit::of_run(&result) as i32), "{:?}", result.spec_failures);
     assert_eq!(prompts.len(), 2, "{prompts:?}");
     assert!(prompts[0].contains("+X face up"));
     assert!(prompts[1].contains("180 deg counter-clockwise"));

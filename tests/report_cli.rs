@@ -11,9 +11,14 @@ use station::result::CalibrationResult;
 use station::store::{NewRun, RunStatus, Store};
 
 fn station(dir: &Path, args: &[&str]) -> (bool, String, String) {
+    let (code, out, err) = station_code(dir, args);
+    (code == Some(0), out, err)
+}
+
+fn station_code(dir: &Path, args: &[&str]) -> (Option<i32>, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_station")).current_dir(dir).args(args).output().expect("run station");
     (
-        out.status.success(),
+        out.status.code(),
         String::from_utf8_lossy(&out.stdout).into_owned(),
         String::from_utf8_lossy(&out.stderr).into_owned(),
     )
@@ -118,9 +123,10 @@ fn export_every_format_from_the_store_and_from_a_file() {
 fn report_of_a_stored_run_uses_its_config_snapshot() {
     let dir = tempfile::tempdir().unwrap();
     setup(dir.path());
-    let (ok, out, err) =
-        station(dir.path(), &["report", "2", "--out", "rep", "--operator", "A. Tester", "--station", "Lab 3"]);
-    assert!(ok, "{err}");
+    let (code, out, err) =
+        station_code(dir.path(), &["report", "2", "--out", "rep", "--operator", "A. Tester", "--station", "Lab 3"]);
+    // The certificate is written, and the exit code says it failed (README, "Exit codes").
+    assert_eq!(code, Some(3), "{err}");
     assert!(out.contains("rep/report.html"), "{out}");
     let html = std::fs::read_to_string(dir.path().join("rep/report.html")).unwrap();
     // The snapshot's spec asks for 0.001 deg/h: the 0.003 deg/h biases fail.

@@ -136,7 +136,7 @@ fn a_knock_in_one_dwell_is_re_measured_and_the_result_holds() {
     assert_eq!(remeasured[0]["position"], "P04");
     assert!(remeasured[0]["reason"].as_str().unwrap().contains("moved during the dwell"), "{remeasured:?}");
     assert!(seen.iter().any(
-        |m| matches!(m, Message::Error(e) if e.message.contains("P04") && e.message.contains("measuring it again"))
+        |m| matches!(m, Message::Warning(e) if e.message.contains("P04") && e.message.contains("measuring it again"))
     ));
     // Both dwells are in the recording; the disturbed one is not used.
     let labels: Vec<String> = sidecar_positions(&capture).into_iter().map(|p| p.label).collect();

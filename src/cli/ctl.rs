@@ -4,6 +4,7 @@ use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use super::exit;
 use crate::control::client::Client;
 use crate::control::{Message, Request, RunMode, Stage, StartRequest, UnitRequest};
 
@@ -12,7 +13,7 @@ pub struct Args {
     /// The control socket (default: control.socket from the config).
     #[arg(long, global = true)]
     pub socket: Option<PathBuf>,
-    /// The config file whose control.socket is used (default: ./station.toml).
+    /// The config file whose control.socket is used (default: $STATION_CONFIG, ./station.toml, /etc/station/station.toml).
     #[arg(long, global = true)]
     pub config: Option<PathBuf>,
     /// Print the raw protocol objects (JSON lines).
@@ -26,6 +27,12 @@ pub struct Args {
 pub enum Command {
     /// The station's state, run and progress.
     Status,
+    /// The last run's full result (JSON, ICD section 5), as the daemon holds it.
+    Result {
+        /// Refuse unless the last run is this one.
+        #[arg(long)]
+        run: Option<i64>,
+    },
     /// Follow prompts, progress, estimates and results (a progress bar in a terminal).
     Watch {
         /// Exit after the next run result.
@@ -61,6 +68,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let mut client = Client::connect(&socket)?;
     let req = match &args.command {
         Command::Status => Request::Status,
+        Command::Result { run } => Request::Result { run: *run },
         Command::Watch { .. } => Request::Watch,
         Command::Start { stage, mode, serial, model } => Request::Start(StartRequest {
             unit: (serial.is_some() || model.is_some())
@@ -82,13 +90,17 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if let Command::Watch { until_done } = args.command {
         return watch(&mut client, reply, until_done, args.json);
     }
-    if args.json {
-        print!("{}", reply.to_line());
-    } else {
-        print_message(&reply, false);
+    match (&args.command, &reply) {
+        (_, _) if args.json => print!("{}", reply.to_line()),
+        // The result file's own format, for `> result.json`.
+        (Command::Result { .. }, Message::Result(r)) => match &r.result {
+            Some(result) => print!("{}", result.to_json_pretty()),
+            None => print_message(&reply, false),
+        },
+        _ => print_message(&reply, false),
     }
     Ok(match reply {
-        Message::Error(_) => ExitCode::from(1),
+        Message::Error(_) => ExitCode::from(exit::ERROR),
         _ => ExitCode::SUCCESS,
     })
 }
@@ -107,11 +119,12 @@ fn watch(client: &mut Client, first: Message, until_done: bool, json: bool) -> a
             }
         }
         let _ = std::io::stdout().flush();
-        if until_done && matches!(msg, Message::Result(_)) {
+        if let (true, Message::Result(r)) = (until_done, &msg) {
             if tty {
                 println!();
             }
-            return Ok(ExitCode::SUCCESS);
+            // The run's outcome is the watch's: a script can wait on it.
+            return Ok(ExitCode::from(exit::of_run(r)));
         }
         msg = match client.recv() {
             Ok(m) => m,
@@ -120,7 +133,8 @@ fn watch(client: &mut Client, first: Message, until_done: bool, json: bool) -> a
                     println!();
                 }
                 eprintln!("the station closed the connection");
-                return Ok(ExitCode::SUCCESS);
+                // Waiting for an outcome that never came is no success.
+                return Ok(ExitCode::from(if until_done { exit::ERROR } else { exit::SUCCESS }));
             }
             Err(e) => return Err(e.into()),
         };
@@ -141,7 +155,7 @@ fn print_message(msg: &Message, live: bool) {
                 line.push_str(&format!(", run {r}"));
             }
             if let Some(sn) = &s.serial_number {
-                line.push_str(&format!(", unit {sn}"));
+                line.push_str(&format!(", unit {}", super::printable(sn)));
             }
             if let Some(p) = &s.progress {
                 line.push_str(&format!(", {}", super::run::progress_line(p, "")));
@@ -155,7 +169,7 @@ fn print_message(msg: &Message, live: bool) {
                     "last run {}: {}{}",
                     l.run,
                     l.status,
-                    l.reason.as_deref().map(|r| format!(": {r}")).unwrap_or_default()
+                    l.reason.as_deref().map(|r| format!(": {}", super::printable(r))).unwrap_or_default()
                 );
             }
         }
@@ -175,12 +189,17 @@ fn print_message(msg: &Message, live: bool) {
                 "{clear}run {}: {}{}",
                 r.run,
                 r.status,
-                r.reason.as_deref().map(|x| format!(": {x}")).unwrap_or_default()
+                r.reason.as_deref().map(|x| format!(": {}", super::printable(x))).unwrap_or_default()
             );
+            if !r.spec_failures.is_empty() {
+                println!("out of spec ([spec]): {}", r.spec_failures.join(", "));
+            }
             if let Some(p) = &r.result_path {
                 println!("result file: {p}");
             }
         }
-        Message::Error(e) => println!("{clear}error: {}", e.message),
+        Message::Warning(e) => println!("{clear}warning: {}", super::printable(&e.message)),
+        Message::Error(e) => println!("{clear}error: {}", super::printable(&e.message)),
+        Message::Version(v) => println!("station {} (control protocol {}.{})", v.release, v.proto_major, v.proto_minor),
     }
 }

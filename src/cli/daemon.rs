@@ -7,7 +7,7 @@ use tokio_util::sync::CancellationToken;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The config file (default: ./station.toml, or the built-in defaults when there is none).
+    /// The config file (default: $STATION_CONFIG, ./station.toml, /etc/station/station.toml, else the built-in defaults).
     #[arg(long)]
     pub config: Option<PathBuf>,
 }

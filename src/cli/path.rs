@@ -3,7 +3,6 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use crate::config::Config;
 use crate::engine::{observability_of, predict_sigmas};
 
 #[derive(Debug, clap::Args)]
@@ -17,11 +16,11 @@ pub enum Command {
     /// Covariance-only analysis of the configured path: the filter run on
     /// the path's ideal motion with the configured noise (imu.arw_deg_rth,
     /// imu.vrw_ug_rthz), no data. Prints the predicted 1-sigma and the
-    /// observability per step; exits 1 if a state is left unobservable.
+    /// observability per step; exits 3 (README, "Exit codes") if a state is left unobservable.
     Check {
         /// The station config whose [path], [table], [imu] and [filter] are analysed.
-        #[arg(long, default_value = "station.toml")]
-        config: PathBuf,
+        #[arg(long)]
+        config: Option<PathBuf>,
         /// Write the prediction (ICD result schema, zero estimates) here.
         #[arg(long)]
         out: Option<PathBuf>,
@@ -31,7 +30,7 @@ pub enum Command {
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     match args.command {
         Command::Check { config, out } => {
-            let cfg = Config::load(&config)?;
+            let cfg = super::locate::load_config(config.as_deref())?;
             let p = predict_sigmas(&cfg)?;
             println!(
                 "path \"{}\": nominal {:.0} s of motion and dwells, {} steps found in its motion",
@@ -50,7 +49,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             }
             if p.observability.iter().any(|o| !o.observable) {
                 println!("the path leaves a state unobservable");
-                return Ok(ExitCode::from(1));
+                return Ok(ExitCode::from(super::exit::OUT_OF_SPEC));
             }
             Ok(ExitCode::SUCCESS)
         }

@@ -94,7 +94,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         print!("{}", summary(&result));
         println!("result written to {}", args.out.display());
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(ExitCode::from(super::exit::of_spec(&crate::report::spec_failures(&result, &cfg.spec))))
 }
 
 /// The human summary: the result table of `station run`, then the

@@ -135,5 +135,5 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         src.result.imu.serial_number,
         if passed { "PASS" } else { "FAIL (see the report)" }
     );
-    Ok(ExitCode::SUCCESS)
+    Ok(ExitCode::from(if passed { super::exit::SUCCESS } else { super::exit::OUT_OF_SPEC }))
 }

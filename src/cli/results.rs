@@ -10,7 +10,7 @@ use crate::store::{RunRecord, Store};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The config file whose `store.database` is read (default: ./station.toml).
+    /// The config file whose `store.database` is read (default: $STATION_CONFIG, ./station.toml, /etc/station/station.toml).
     #[arg(long, global = true)]
     pub config: Option<PathBuf>,
     #[command(subcommand)]
@@ -102,7 +102,10 @@ fn list(store: &Store, json: bool) -> anyhow::Result<ExitCode> {
             }
             None => r.status.clone(),
         };
-        println!("{:>5}  {:<24}  {:<12}  {:<5}  {:<8}  {status}", r.id, r.started, r.serial_number, r.stage, r.mode);
+        // What a store holds may have come from anywhere: shown, never obeyed.
+        let line =
+            format!("{:>5}  {:<24}  {:<12}  {:<5}  {:<8}  {status}", r.id, r.started, r.serial_number, r.stage, r.mode);
+        println!("{}", super::printable(&line));
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -119,18 +122,20 @@ fn show(store: &Store, id: i64, json: bool) -> anyhow::Result<ExitCode> {
 
 fn print_record(rec: &RunRecord) {
     let s = &rec.summary;
-    println!("run {}: {} {} (stage {}, {} mode)", s.id, s.model, s.serial_number, s.stage, s.mode);
-    println!("  status   {}", rec.status());
-    println!("  started  {}", s.started);
-    println!("  ended    {}", s.ended.as_deref().unwrap_or("-"));
-    println!("  config   sha256 {}", rec.config_digest);
+    let mut text = format!("run {}: {} {} (stage {}, {} mode)\n", s.id, s.model, s.serial_number, s.stage, s.mode);
+    let one_line = |x: String| super::printable(&x).into_owned();
+    text += &format!("  status   {}\n", one_line(rec.status().to_string()));
+    text += &format!("  started  {}\n", s.started);
+    text += &format!("  ended    {}\n", s.ended.as_deref().unwrap_or("-"));
+    text += &format!("  config   sha256 {}\n", rec.config_digest);
     let path = |p: &Option<PathBuf>| p.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "-".into());
-    println!("  capture  {}", path(&rec.capture_path));
-    println!("  result   {}", path(&rec.result_path));
+    text += &format!("  capture  {}\n", one_line(path(&rec.capture_path)));
+    text += &format!("  result   {}\n", one_line(path(&rec.result_path)));
     if let Some(result) = rec.result.as_ref().and_then(|v| serde_json::from_value(v.clone()).ok()) {
-        println!();
-        print!("{}", super::run::result_table(&result));
+        text += "\n";
+        text += &super::run::result_table(&result);
     }
+    print!("{}", super::printable_text(&text));
 }
 
 fn export(
@@ -174,6 +179,8 @@ fn export(
 
 fn history(store: &Store, serial: &str, json: bool, plot: Option<PathBuf>) -> anyhow::Result<ExitCode> {
     use crate::report::history::{analyse, HistoryEntry};
+    // It names the plot's file.
+    crate::result::check_serial_number(serial).map_err(anyhow::Error::msg)?;
     let mut entries = Vec::new();
     for s in store.list()?.into_iter().filter(|s| s.serial_number == serial) {
         let rec = store.get(s.id)?;
@@ -198,7 +205,7 @@ fn history(store: &Store, serial: &str, json: bool, plot: Option<PathBuf>) -> an
         v["plot"] = serde_json::Value::String(plot.display().to_string());
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
-        print!("{}", h.table());
+        print!("{}", super::printable_text(&h.table()));
         println!("Trend plot: {}", plot.display());
     }
     Ok(ExitCode::SUCCESS)

@@ -9,6 +9,7 @@ use std::sync::Arc;
 use anyhow::Context;
 use tokio_util::sync::CancellationToken;
 
+use super::exit;
 use crate::config::Config;
 use crate::control::hub::ControlCommand;
 use crate::control::{Hub, Message, Progress, RunMode, Stage};
@@ -32,7 +33,7 @@ pub enum ModeArg {
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The config file (default: ./station.toml, or the built-in defaults when there is none).
+    /// The config file (default: $STATION_CONFIG, ./station.toml, /etc/station/station.toml, else the built-in defaults).
     #[arg(long)]
     pub config: Option<PathBuf>,
     #[arg(long, value_enum, default_value = "gyro")]
@@ -54,6 +55,12 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    if let Some(serial) = &args.serial {
+        if let Err(e) = crate::result::check_serial_number(serial) {
+            eprintln!("error: --serial: {e}");
+            return Ok(ExitCode::from(exit::USAGE));
+        }
+    }
     let cfg = load_config(args.config.as_deref())?;
     // Stage 2's path is checked for observability; stage 1's positions are
     // checked by the station before it starts (`[stage1]`).
@@ -183,26 +190,30 @@ async fn foreground(cfg: Config, args: Args) -> anyhow::Result<ExitCode> {
                 None => {}
             }
             println!("run {}: completed", rr.run);
+            if let Some(note) = &rr.reason {
+                println!("!!! {note}");
+            }
             if let Some(p) = &rr.result_path {
                 println!("result file: {p}");
             }
             if let Some(p) = &rr.capture_path {
                 println!("raw capture: {p}");
             }
-            Ok(ExitCode::SUCCESS)
+            if !rr.spec_failures.is_empty() {
+                println!("OUT OF SPEC ([spec]): {}", rr.spec_failures.join(", "));
+            }
         }
         status => {
             println!("run {}: {status}{}", rr.run, rr.reason.as_deref().map(|r| format!(": {r}")).unwrap_or_default());
-            if let Some(p) = &rr.capture_path {
-                println!("raw capture (replayable): {p}");
+            match &rr.capture_path {
+                // A run that failed before its first byte has nothing to replay.
+                Some(p) if std::fs::metadata(p).is_ok_and(|m| m.len() > 0) => println!("raw capture (replayable): {p}"),
+                Some(p) => println!("raw capture: {p} (empty: nothing was received)"),
+                None => {}
             }
-            Ok(ExitCode::from(match status {
-                "interrupted" => 130,
-                "aborted" => 3,
-                _ => 1,
-            }))
         }
     }
+    Ok(ExitCode::from(exit::of_run(&rr)))
 }
 
 /// Enter confirms the waiting prompt.
@@ -255,10 +266,10 @@ async fn print_events(hub: Arc<Hub>, tty: bool) {
                     if p.confirm { "  [Enter]" } else { "" }
                 );
             }
-            Message::Error(e) => {
+            Message::Error(e) | Message::Warning(e) => {
                 let _ = writeln!(out, "{}!!! {}", if tty { "\r\x1b[2K" } else { "" }, e.message);
             }
-            Message::Result(_) | Message::Status(_) => {}
+            Message::Result(_) | Message::Status(_) | Message::Version(_) => {}
         }
         let _ = out.flush();
     }
@@ -299,21 +310,9 @@ pub fn sigma_summary(r: &CalibrationResult) -> String {
     }
 }
 
-/// `--config FILE`, else `./station.toml` when present, else the defaults
-/// (the simulated station).
+/// The station's config: see [`super::locate`].
 pub fn load_config(path: Option<&Path>) -> anyhow::Result<Config> {
-    match path {
-        Some(p) => Config::load(p).with_context(|| format!("config {}", p.display())),
-        None => {
-            let p = Path::new("station.toml");
-            if p.exists() {
-                Ok(Config::load(p)?)
-            } else {
-                tracing::info!("no ./station.toml: using the built-in defaults (the simulated station)");
-                Ok(Config::default())
-            }
-        }
-    }
+    super::locate::load_config(path)
 }
 
 /// The result table of `station run`, `station replay` and `station

@@ -23,7 +23,7 @@ use station_drivers::sim::SimServer;
 pub struct Args {
     #[command(subcommand)]
     pub command: Option<SimCommand>,
-    /// The config file (default: ./station.toml, or the built-in defaults when there is none).
+    /// The config file (default: $STATION_CONFIG, ./station.toml, /etc/station/station.toml, else the built-in defaults).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Write the serial capture here (and its sidecar CAPTURE.bin.json).
@@ -42,7 +42,7 @@ pub enum SimCommand {
 
 #[derive(Debug, clap::Args)]
 pub struct ServeArgs {
-    /// The config file (default: ./station.toml, or the built-in defaults when there is none).
+    /// The config file (default: $STATION_CONFIG, ./station.toml, /etc/station/station.toml, else the built-in defaults).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Serve the table on this address instead of `table.address`.

@@ -4,7 +4,7 @@ use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
 use std::path::Path;
 
-use super::{Message, Request};
+use super::{Message, Request, Version, PROTO_MAJOR};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ClientError {
@@ -16,19 +16,44 @@ pub enum ClientError {
     Closed,
     #[error("the station sent something that is not a protocol message ({0})")]
     Garbage(String),
+    #[error("the station (release {release}) speaks control protocol {major}, this client {ours}: use the `station` binary of the same release")]
+    Protocol { release: String, major: u32, ours: u32 },
 }
 
 pub struct Client {
     reader: BufReader<UnixStream>,
     writer: UnixStream,
+    version: Version,
 }
+
+/// How long a station may take to greet a new connection.
+const GREETING_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(10);
 
 impl Client {
     pub fn connect(path: &Path) -> Result<Self, ClientError> {
         let stream = UnixStream::connect(path)
             .map_err(|source| ClientError::Connect { path: path.display().to_string(), source })?;
         let writer = stream.try_clone()?;
-        Ok(Self { reader: BufReader::new(stream), writer })
+        stream.set_read_timeout(Some(GREETING_TIMEOUT))?;
+        let mut reader = BufReader::new(stream);
+        let version = match read_message(&mut reader)? {
+            Message::Version(v) => v,
+            m => return Err(ClientError::Garbage(format!("expected a version greeting, got {}", m.to_line().trim()))),
+        };
+        if version.proto_major != PROTO_MAJOR {
+            return Err(ClientError::Protocol {
+                release: version.release,
+                major: version.proto_major,
+                ours: PROTO_MAJOR,
+            });
+        }
+        reader.get_ref().set_read_timeout(None)?;
+        Ok(Self { reader, writer, version })
+    }
+
+    /// What the station said it is when we connected.
+    pub fn version(&self) -> &Version {
+        &self.version
     }
 
     pub fn send(&mut self, req: &Request) -> Result<(), ClientError> {
@@ -45,11 +70,7 @@ impl Client {
 
     /// The next message.
     pub fn recv(&mut self) -> Result<Message, ClientError> {
-        let mut line = String::new();
-        if self.reader.read_line(&mut line)? == 0 {
-            return Err(ClientError::Closed);
-        }
-        serde_json::from_str(&line).map_err(|e| ClientError::Garbage(format!("{e}: {}", line.trim())))
+        read_message(&mut self.reader)
     }
 
     /// Send a request and read its reply.
@@ -62,4 +83,12 @@ impl Client {
         self.reader.get_ref().set_read_timeout(t)?;
         Ok(())
     }
+}
+
+fn read_message(reader: &mut BufReader<UnixStream>) -> Result<Message, ClientError> {
+    let mut line = String::new();
+    if reader.read_line(&mut line)? == 0 {
+        return Err(ClientError::Closed);
+    }
+    serde_json::from_str(&line).map_err(|e| ClientError::Garbage(format!("{e}: {}", line.trim())))
 }

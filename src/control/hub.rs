@@ -6,7 +6,7 @@ use std::sync::{Arc, Mutex};
 use tokio::sync::{broadcast, mpsc, oneshot, watch};
 use tokio_util::sync::CancellationToken;
 
-use super::{Message, Prompt, StartRequest, State, Status};
+use super::{Message, Prompt, RunResult, StartRequest, State, Status};
 
 /// A command for whoever runs the jobs (the daemon's supervisor, or the
 /// foreground `station run`).
@@ -23,6 +23,9 @@ pub struct Hub {
     confirm_rx: tokio::sync::Mutex<mpsc::UnboundedReceiver<u64>>,
     commands: mpsc::Sender<ControlCommand>,
     next_prompt: Mutex<u64>,
+    /// The last run's outcome with its full result (the status keeps only
+    /// the outcome: a status reply stays small).
+    last_result: Mutex<Option<RunResult>>,
 }
 
 impl Hub {
@@ -39,6 +42,7 @@ impl Hub {
             confirm_rx: tokio::sync::Mutex::new(confirm_rx),
             commands,
             next_prompt: Mutex::new(1),
+            last_result: Mutex::new(None),
         };
         (Arc::new(hub), commands_rx)
     }
@@ -70,11 +74,17 @@ impl Hub {
                 }
             }
             Message::Result(r) => {
-                s.last = Some(r.clone());
+                s.last = Some(RunResult { result: None, ..r.clone() });
+                *self.last_result.lock().unwrap_or_else(|e| e.into_inner()) = Some(r.clone());
             }
             _ => {}
         });
         let _ = self.events.send(msg);
+    }
+
+    /// The last run's outcome with its full result, if a run has ended.
+    pub fn last_result(&self) -> Option<RunResult> {
+        self.last_result.lock().unwrap_or_else(|e| e.into_inner()).clone()
     }
 
     pub fn next_prompt_id(&self) -> u64 {

@@ -1,11 +1,15 @@
 //! The control socket: newline-delimited JSON on a Unix socket, every object
 //! tagged with a `class` (like gpsd's protocol).
 //!
-//! Requests: `status`, `watch` (then a stream of events), `start` {unit?,
-//! stage, mode?}, `confirm`, `abort` {reason?}. Replies and events:
-//! `status`, `prompt`, `progress`, `estimate`, `result`, `error`. A request
-//! that cannot be parsed gets an `error` object; the connection and any run
-//! carry on.
+//! On connect the station sends a `version` object (release and protocol
+//! version). Requests: `status`, `result` {run?} (the last run's full
+//! result), `watch` (then a stream of events), `start` {unit?, stage,
+//! mode?}, `confirm`, `abort` {reason?}. Replies and events: `version`,
+//! `status`, `prompt`, `progress`, `estimate`, `result`, `warning`, `error`.
+//! A request that cannot be parsed gets an `error` object; the connection
+//! and any run carry on. Unknown fields in a request are ignored (a newer
+//! client talks to an older station); an unknown class is an error.
+//! docs/control-protocol.md is the reference.
 
 pub mod client;
 pub mod hub;
@@ -20,10 +24,20 @@ pub use hub::Hub;
 /// The longest request line accepted (bytes).
 pub const MAX_LINE: usize = 64 * 1024;
 
+/// The protocol's version: the major changes when an old client could
+/// misread a message, the minor when something is added.
+pub const PROTO_MAJOR: u32 = 1;
+pub const PROTO_MINOR: u32 = 1;
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "class", rename_all = "snake_case", deny_unknown_fields)]
+#[serde(tag = "class", rename_all = "snake_case")]
 pub enum Request {
     Status,
+    /// The full result of the last run (`status` carries only its outcome).
+    Result {
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        run: Option<i64>,
+    },
     Watch,
     Start(StartRequest),
     Confirm,
@@ -35,7 +49,6 @@ pub enum Request {
 
 /// The unit under test; missing fields come from `[imu]`.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct UnitRequest {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub model: Option<String>,
@@ -84,7 +97,6 @@ impl RunMode {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct StartRequest {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub unit: Option<UnitRequest>,
@@ -98,12 +110,32 @@ pub struct StartRequest {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "class", rename_all = "snake_case")]
 pub enum Message {
+    /// Sent once on connect.
+    Version(Version),
     Status(Box<Status>),
     Prompt(Prompt),
     Progress(Progress),
     Estimate(Estimate),
     Result(RunResult),
+    /// Something the operator should know; the run carries on (a recovery,
+    /// a repeated turn, a re-measured position).
+    Warning(ErrorMsg),
+    /// A request that failed, or a run that cannot go on.
     Error(ErrorMsg),
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Version {
+    /// The station's release (its Cargo version).
+    pub release: String,
+    pub proto_major: u32,
+    pub proto_minor: u32,
+}
+
+impl Version {
+    pub fn current() -> Self {
+        Self { release: env!("CARGO_PKG_VERSION").into(), proto_major: PROTO_MAJOR, proto_minor: PROTO_MINOR }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -135,7 +167,7 @@ pub struct Status {
     pub progress: Option<Progress>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub prompt: Option<Prompt>,
-    /// The last run's outcome.
+    /// The last run's outcome (without its result: ask `result` for that).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub last: Option<RunResult>,
 }
@@ -195,6 +227,9 @@ pub struct RunResult {
     pub result_path: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub capture_path: Option<String>,
+    /// A completed run out of its `[spec]`: each failing parameter and why.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub spec_failures: Vec<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub result: Option<Box<CalibrationResult>>,
 }
@@ -207,6 +242,10 @@ pub struct ErrorMsg {
 impl Message {
     pub fn error(message: impl Into<String>) -> Self {
         Message::Error(ErrorMsg { message: message.into() })
+    }
+
+    pub fn warning(message: impl Into<String>) -> Self {
+        Message::Warning(ErrorMsg { message: message.into() })
     }
 
     /// One line of the protocol, with its newline.
@@ -225,7 +264,7 @@ pub fn parse_request(line: &str) -> Result<Request, String> {
         serde_json::from_str(line).map_err(|e| format!("not JSON ({e}); send one JSON object per line"))?;
     let class = v.get("class").and_then(|c| c.as_str()).map(str::to_string);
     match class {
-        None => Err("every request needs a \"class\": status, watch, start, confirm or abort".into()),
+        None => Err("every request needs a \"class\": status, result, watch, start, confirm or abort".into()),
         Some(c) => serde_json::from_value(v).map_err(|e| format!("bad \"{c}\" request: {e}")),
     }
 }
@@ -250,6 +289,23 @@ mod tests {
         assert!(parse_request(r#"{"class":"launch"}"#).unwrap_err().contains("launch"));
         assert!(parse_request(r#"{"class":"start","stage":"both"}"#).is_err());
         assert!(parse_request(r#"[1,2]"#).is_err());
+    }
+
+    #[test]
+    fn unknown_fields_are_ignored_unknown_classes_are_not() {
+        // A newer client's extra fields reach an older station unharmed.
+        assert_eq!(parse_request(r#"{"class":"status","verbose":true}"#).unwrap(), Request::Status);
+        assert_eq!(
+            parse_request(r#"{"class":"start","stage":"accel","priority":3,"unit":{"serial_number":"A1","lot":"x"}}"#)
+                .unwrap(),
+            Request::Start(StartRequest {
+                unit: Some(UnitRequest { model: None, serial_number: Some("A1".into()) }),
+                stage: Stage::Accel,
+                mode: None
+            })
+        );
+        assert_eq!(parse_request(r#"{"class":"result","run":4}"#).unwrap(), Request::Result { run: Some(4) });
+        assert!(parse_request(r#"{"class":"poll"}"#).unwrap_err().contains("poll"));
     }
 
     #[test]

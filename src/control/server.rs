@@ -11,7 +11,7 @@ use tokio::sync::broadcast::error::RecvError;
 use tokio_util::sync::CancellationToken;
 
 use super::hub::ControlCommand;
-use super::{parse_request, Hub, Message, Request, MAX_LINE};
+use super::{parse_request, Hub, Message, Request, Version, MAX_LINE};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ControlError {
@@ -116,6 +116,10 @@ async fn connection(stream: UnixStream, hub: Arc<Hub>, cancel: CancellationToken
     let (r, mut w) = stream.into_split();
     let mut lines = LineReader { r: BufReader::new(r), buf: Vec::new(), discarding: false };
     let mut watch: Option<tokio::sync::broadcast::Receiver<Message>> = None;
+    // The greeting, as gpsd does: a client knows whom it talks to.
+    if w.write_all(Message::Version(Version::current()).to_line().as_bytes()).await.is_err() {
+        return;
+    }
     loop {
         let event = async {
             match watch.as_mut() {
@@ -148,7 +152,7 @@ async fn connection(stream: UnixStream, hub: Arc<Hub>, cancel: CancellationToken
             },
             ev = event => match ev {
                 Ok(msg) => msg,
-                Err(RecvError::Lagged(n)) => Message::error(format!("watch fell behind: {n} events dropped")),
+                Err(RecvError::Lagged(n)) => Message::warning(format!("watch fell behind: {n} events dropped")),
                 Err(RecvError::Closed) => break,
             },
         };
@@ -160,6 +164,16 @@ async fn connection(stream: UnixStream, hub: Arc<Hub>, cancel: CancellationToken
 
 async fn handle(hub: &Hub, req: Request) -> Message {
     let reply = match req {
+        Request::Result { run } => {
+            return match (hub.last_result(), run) {
+                (None, _) => Message::error("no run has ended since the station started: see `station results list`"),
+                (Some(r), Some(n)) if r.run != n => Message::error(format!(
+                    "run {n} is not the last run ({}): its result is in the store, `station results show {n}`",
+                    r.run
+                )),
+                (Some(r), _) => Message::Result(r),
+            };
+        }
         Request::Status | Request::Watch => Ok(hub.status()),
         Request::Confirm => hub.confirm(),
         Request::Start(start) => hub.command(|tx| ControlCommand::Start(start, tx)).await,

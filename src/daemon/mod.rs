@@ -9,6 +9,7 @@
 //! foreground) ends the run as aborted.
 
 pub mod notify;
+pub mod preflight;
 pub mod sim;
 
 use std::path::{Path, PathBuf};
@@ -113,6 +114,18 @@ impl Station {
     /// and returned.
     pub async fn run_job(&self, spec: JobSpec, abort: CancellationToken, shutdown: CancellationToken) -> RunResult {
         let cfg = &self.cfg;
+        // Before anything is created: the unit's names name files.
+        if let Err(e) = spec.unit.check() {
+            return RunResult {
+                run: 0,
+                status: "failed".into(),
+                reason: Some(format!("unit: {e}; fix imu.serial_number / imu.model or --serial")),
+                result_path: None,
+                capture_path: None,
+                spec_failures: Vec::new(),
+                result: None,
+            };
+        }
         let mode = spec.mode.unwrap_or_else(|| match spec.stage {
             Stage::Accel => default_mode(&crate::stage1::run_config(cfg)),
             Stage::Gyro => default_mode(cfg),
@@ -135,6 +148,7 @@ impl Station {
                     reason: Some(e),
                     result_path: None,
                     capture_path: None,
+                    spec_failures: Vec::new(),
                     result: None,
                 }
             }
@@ -162,8 +176,8 @@ impl Station {
         let outcome = self.run_inner(&spec, mode, run_id, &cancel, &mut capture_path).await;
         cancel.cancel();
         let _ = link.await;
-        let (status, result, result_path) = match outcome {
-            Ok((result, path)) => (RunStatus::Completed, Some(result), Some(path)),
+        let (status, result, result_file) = match outcome {
+            Ok((result, file)) => (RunStatus::Completed, Some(result), Some(file)),
             Err(_) if shutdown.is_cancelled() => (RunStatus::Interrupted, None, None),
             Err(RunError::Exec(ExecError::Aborted)) | Err(RunError::Aborted) => (RunStatus::Aborted, None, None),
             Err(e) => (RunStatus::Failed(e.to_string()), None, None),
@@ -173,16 +187,54 @@ impl Station {
             RunStatus::Failed(r) => tracing::error!(run = run_id, "run failed: {r}"),
             s => tracing::warn!(run = run_id, "run {s}"),
         }
+        let (result_path, unwritten) = match result_file {
+            Some(Ok(p)) => (Some(p), None),
+            Some(Err(why)) => (None, Some(why)),
+            None => (None, None),
+        };
         let json = result.as_ref().map(|r| r.to_json_pretty());
-        if let Err(e) = self.store(|s| s.finish(run_id, &status, json.as_deref(), result_path.as_deref())) {
-            tracing::error!("cannot record the end of run {run_id}: {e}");
+        // The row always ends: a store that failed once is tried again.
+        let mut stored = self.store(|s| s.finish(run_id, &status, json.as_deref(), result_path.as_deref()));
+        if let Err(e) = &stored {
+            tracing::warn!("cannot record the end of run {run_id}: {e}; trying again");
+            tokio::time::sleep(Duration::from_secs(1)).await;
+            stored = self.store(|s| s.finish(run_id, &status, json.as_deref(), result_path.as_deref()));
         }
+        let mut reason = status.reason().map(str::to_string);
+        match (&stored, &unwritten) {
+            (Ok(()), Some(why)) => {
+                let msg = format!(
+                    "the result file could not be written ({why}); the result is kept in the store: \
+                     `station results show {run_id}` or `station results export {run_id}`"
+                );
+                self.hub.publish(Message::warning(msg.clone()));
+                reason = Some(msg);
+            }
+            (Err(e), _) => {
+                tracing::error!("cannot record the end of run {run_id}: {e}");
+                let kept = match (&result_path, &json) {
+                    (Some(p), _) => format!("the result is in {}", p.display()),
+                    (None, Some(j)) => {
+                        // Neither file nor store: the journal keeps it.
+                        tracing::error!(run = run_id, "result of run {run_id}, stored nowhere else:\n{j}");
+                        "the result is printed in the log".to_string()
+                    }
+                    (None, None) => "there is no result".to_string(),
+                };
+                let msg = format!("the store could not record the end of run {run_id} ({e}); {kept}");
+                self.hub.publish(Message::warning(msg.clone()));
+                reason = Some(reason.map_or(msg.clone(), |r| format!("{r}; {msg}")));
+            }
+            _ => {}
+        }
+        let spec_failures = result.as_ref().map(|r| crate::report::spec_failures(r, &cfg.spec)).unwrap_or_default();
         let rr = RunResult {
             run: run_id,
             status: status.name().into(),
-            reason: status.reason().map(str::to_string),
+            reason,
             result_path: result_path.map(|p| p.display().to_string()),
             capture_path: capture_path.map(|p: PathBuf| p.display().to_string()),
+            spec_failures,
             result: result.map(Box::new),
         };
         self.hub.publish(Message::Result(rr.clone()));
@@ -201,7 +253,7 @@ impl Station {
         run_id: i64,
         cancel: &CancellationToken,
         capture_out: &mut Option<PathBuf>,
-    ) -> Result<(CalibrationResult, PathBuf), RunError> {
+    ) -> Result<(CalibrationResult, Result<PathBuf, String>), RunError> {
         let cfg = &self.cfg;
         let accel = spec.stage == Stage::Accel;
         if accel {
@@ -225,6 +277,8 @@ impl Station {
             crate::stage1::store::sim_unit_for_stage2(cfg, stage1.as_ref())
         };
         let exec_cfg = if accel { crate::stage1::run_config(cfg) } else { cfg.clone() };
+        // Nothing starts, nothing moves, unless the run can keep its data.
+        preflight::check_storage(&exec_cfg).map_err(RunError::Setup)?;
         // The simulated devices, when the config asks for them.
         let sim = if cfg.interface.kind == InterfaceKind::Sim || cfg.table.kind == TableKind::Sim {
             Some(sim::SimDevices::start(&sim_cfg, cancel).await.map_err(RunError::Setup)?)
@@ -463,7 +517,7 @@ impl Station {
             result.run.insert("table".into(), t.ident().into());
         }
         result.run.insert("executor".into(), serde_json::to_value(&report).unwrap_or_default());
-        let path = write_result(cfg, run_id, &result).map_err(RunError::Setup)?;
+        let path = write_result(cfg, run_id, &result);
         Ok((result, path))
     }
 }
@@ -479,7 +533,7 @@ impl Station {
         capture: &Path,
         table: Option<&str>,
         report: &crate::path::executor::ExecReport,
-    ) -> Result<(CalibrationResult, PathBuf), RunError> {
+    ) -> Result<(CalibrationResult, Result<PathBuf, String>), RunError> {
         let cfg = &self.cfg;
         let (c, p) = (cfg.clone(), capture.to_path_buf());
         let (_, mut result) = tokio::task::spawn_blocking(move || crate::stage1::cli::replay_accel(&c, &p))
@@ -491,11 +545,16 @@ impl Station {
             result.run.insert("table".into(), t.into());
         }
         result.run.insert("executor".into(), serde_json::to_value(report).unwrap_or_default());
-        let record = crate::stage1::store::save(&cfg.store.results_dir, &result, &crate::store::now_rfc3339())
-            .map_err(|e| RunError::Setup(e.to_string()))?;
-        let result = record.result;
-        let path = write_result(cfg, run_id, &result).map_err(RunError::Setup)?;
-        Ok((result, path))
+        // The stage-1 record is what stage 2 applies; when it cannot be
+        // written the result is still kept (in the store) and the run says so.
+        match crate::stage1::store::save(&cfg.store.results_dir, &result, &crate::store::now_rfc3339()) {
+            Ok(record) => {
+                let result = record.result;
+                let path = write_result(cfg, run_id, &result);
+                Ok((result, path))
+            }
+            Err(e) => Ok((result, Err(format!("the stage-1 record for stage 2 was not saved: {e}")))),
+        }
     }
 }
 
@@ -675,9 +734,14 @@ fn write_result(cfg: &Config, run_id: i64, result: &CalibrationResult) -> Result
     std::fs::create_dir_all(dir).map_err(|e| format!("store.results_dir {}: {e}", dir.display()))?;
     let path = dir.join(format!("{}-run{run_id}.json", result.imu.serial_number));
     let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, result.to_json_pretty()).map_err(|e| format!("{}: {e}", tmp.display()))?;
-    std::fs::rename(&tmp, &path).map_err(|e| format!("{}: {e}", path.display()))?;
-    Ok(path)
+    // Written whole or not at all, and no temporary file left either way.
+    let written = std::fs::write(&tmp, result.to_json_pretty())
+        .map_err(|e| format!("{}: {e}", tmp.display()))
+        .and_then(|()| std::fs::rename(&tmp, &path).map_err(|e| format!("{}: {e}", path.display())));
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written.map(|()| path)
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -845,12 +909,12 @@ async fn sample_loop(
                 None => events_open = false,
                 Some(SourceEvent::Lost { device, reason }) => {
                     link_up = false;
-                    hub.publish(Message::error(format!("IMU lost on {device}: {reason}; waiting for it to come back")));
+                    hub.publish(Message::warning(format!("IMU lost on {device}: {reason}; waiting for it to come back")));
                     let _ = engine.send(ToEngine::Link { connected: false }).await;
                 }
                 Some(SourceEvent::Reconnected { device, outage_s, .. }) => {
                     link_up = true;
-                    hub.publish(Message::error(format!("IMU back on {device} after {outage_s:.1} s; the run continues at the next dwell")));
+                    hub.publish(Message::warning(format!("IMU back on {device} after {outage_s:.1} s; the run continues at the next dwell")));
                     let _ = engine.send(ToEngine::Link { connected: true }).await;
                 }
                 Some(SourceEvent::CaptureFailed { reason }) => {
@@ -952,8 +1016,8 @@ pub async fn serve(cfg: Config, shutdown: CancellationToken) -> Result<(), Daemo
                             serial_number: unit.serial_number.unwrap_or_else(|| station.cfg.imu.serial_number.clone()),
                         },
                     };
-                    if spec.unit.serial_number.trim().is_empty() || spec.unit.serial_number.contains(['/', '\0']) {
-                        let _ = reply.send(Err("unit.serial_number must be non-empty and contain no '/'".into()));
+                    if let Err(e) = spec.unit.check() {
+                        let _ = reply.send(Err(format!("unit: {e}")));
                         continue;
                     }
                     let abort = CancellationToken::new();

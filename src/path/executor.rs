@@ -420,7 +420,7 @@ impl<'a> Executor<'a> {
                         });
                     }
                     tracing::warn!("{why}: repeating the turn once");
-                    self.hub.publish(Message::error(format!("step {}: {why}; repeating the turn", self.step + 1)));
+                    self.hub.publish(Message::warning(format!("step {}: {why}; repeating the turn", self.step + 1)));
                 }
                 None => {
                     tracing::warn!(
@@ -476,7 +476,7 @@ impl<'a> Executor<'a> {
                     reason: format!("asked for a turn of {deg:+.0} deg about the vertical, the IMU measured {total_measured:+.0} deg, also after one correction"),
                 });
             }
-            self.hub.publish(Message::error(format!(
+            self.hub.publish(Message::warning(format!(
                 "step {}: the turn measured {m:+.0} deg, asked {deg:+.0} deg: turn {missing:+.0} deg more",
                 self.step + 1
             )));
@@ -494,7 +494,7 @@ impl<'a> Executor<'a> {
             let label = if attempt == 0 { label0.clone() } else { format!("{label0}r{attempt}") };
             if attempt > 0 {
                 tracing::warn!(position = %label0, attempt, "{why}: re-measuring the position");
-                self.hub.publish(Message::error(format!(
+                self.hub.publish(Message::warning(format!(
                     "position {label0}: {why}; re-commanding and measuring it again ({attempt} of {max})"
                 )));
                 self.report.remeasured.push(Remeasure { position: label0.clone(), reason: why.clone() });
@@ -694,7 +694,7 @@ impl<'a> Executor<'a> {
             if attempt == 2 {
                 return Err(ExecError::Motion { step: self.step + 1, reason: why });
             }
-            self.hub.publish(Message::error(format!("step {}: {why}; try again", self.step + 1)));
+            self.hub.publish(Message::warning(format!("step {}: {why}; try again", self.step + 1)));
         }
         Ok(())
     }
@@ -767,7 +767,7 @@ impl<'a> Executor<'a> {
                 Err(ExecError::Imu(why)) if self.report.dwell_restarts < 10 && !why.starts_with("no IMU") => {
                     self.report.dwell_restarts += 1;
                     tracing::warn!("{why}: restarting the dwell");
-                    self.hub.publish(Message::error(format!("{why}; the dwell restarts when the data is back")));
+                    self.hub.publish(Message::warning(format!("{why}; the dwell restarts when the data is back")));
                 }
                 Err(e) => return Err(e),
             }

@@ -77,17 +77,21 @@ pub fn assess(result: &CalibrationResult, spec: &SpecConfig) -> Vec<ParamRow> {
         .collect()
 }
 
+/// The parameters of `result` out of `spec`, each as "symbol verdict".
+pub fn spec_failures(result: &CalibrationResult, spec: &SpecConfig) -> Vec<String> {
+    assess(result, spec)
+        .iter()
+        .filter(|r| !r.verdict.passed())
+        .map(|r| format!("{} {}", r.param.symbol(), r.verdict.label()))
+        .collect()
+}
+
 /// Why a compensation file should not be written from `result`: the
 /// parameters that fail the spec, and the degraded steps. Empty: none.
 pub fn compensation_objections(result: &CalibrationResult, spec: &SpecConfig) -> Vec<String> {
     let mut why = Vec::new();
-    let rows = assess(result, spec);
-    let failed: Vec<String> = rows
-        .iter()
-        .filter(|r| !r.verdict.passed())
-        .map(|r| format!("{} {}", r.param.symbol(), r.verdict.label()))
-        .collect();
-    if rows.is_empty() {
+    let failed = spec_failures(result, spec);
+    if assess(result, spec).is_empty() {
         why.push("the result holds no parameters".to_string());
     } else if !failed.is_empty() {
         why.push(format!("it fails its spec ({})", failed.join(", ")));

@@ -12,5 +12,7 @@ pub mod plots;
 
 pub use config::{Limit, SpecConfig, Verdict};
 pub use convergence::{calibrate_recorded, Convergence, ConvergenceRecorder};
-pub use document::{assess, compensation_objections, render, Figure, ParamRow, Report, ReportError, RunMeta};
+pub use document::{
+    assess, compensation_objections, render, spec_failures, Figure, ParamRow, Report, ReportError, RunMeta,
+};
 pub use history::{analyse, History, HistoryEntry, MOVE_SIGMAS};

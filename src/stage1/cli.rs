@@ -274,7 +274,8 @@ pub fn replay_cmd(cfg: &Config, capture: &Path, out: &Path, quiet: bool) -> anyh
         println!("result written to {}", out.display());
         println!("(not stored for stage 2: `station run --stage accel` stores what it measures)");
     }
-    Ok(std::process::ExitCode::SUCCESS)
+    let failures = crate::report::spec_failures(&result, &cfg.spec);
+    Ok(std::process::ExitCode::from(crate::cli::exit::of_spec(&failures)))
 }
 
 /// The same line from a stage-2 result's `run.stage1_applied`.

@@ -20,7 +20,7 @@ use crate::result::{AccelStage1Result, CalibrationResult};
 
 #[derive(Debug, thiserror::Error)]
 pub enum Stage1StoreError {
-    #[error("unit serial number {0:?} cannot name a stage-1 record directory (empty, '.', '..', or contains '/' or NUL); fix imu.serial_number or --serial")]
+    #[error("{0}: it cannot name a stage-1 record directory; fix imu.serial_number or --serial")]
     BadSerial(String),
     #[error("stage-1 store {path}: {source}; check store.results_dir and its permissions")]
     Io { path: PathBuf, source: std::io::Error },
@@ -86,10 +86,7 @@ impl Stage1Record {
 
 /// The directory of one unit's records.
 pub fn unit_dir(results_dir: &Path, serial: &str) -> Result<PathBuf, Stage1StoreError> {
-    let s = serial.trim();
-    if s.is_empty() || s == "." || s == ".." || s.contains(['/', '\0']) || s != serial {
-        return Err(Stage1StoreError::BadSerial(serial.to_string()));
-    }
+    crate::result::check_serial_number(serial).map_err(Stage1StoreError::BadSerial)?;
     Ok(results_dir.join("stage1").join(serial))
 }
 

@@ -1,0 +1,110 @@
+//! Before the table moves: every place the run will write is writable and
+//! has room for the path's capture. A run that could not keep its data is
+//! refused at the start, not found out at the end.
+
+use std::io::Write;
+use std::path::Path;
+
+use crate::config::{Config, InterfaceKind};
+
+/// Bytes of capture per IMU sample: a 40-byte serial frame (ICD section 1),
+/// or three candump lines of about 45 bytes (ICD section 3).
+fn capture_bytes_per_sample(cfg: &Config) -> f64 {
+    match cfg.interface.kind {
+        InterfaceKind::Can => 3.03 * 45.0,
+        _ => station_drivers::imu::frame::SAMPLE_FRAME_LEN as f64,
+    }
+}
+
+/// What the path's capture needs on disk: rate x nominal duration, with a
+/// margin for re-measured dwells, retries and status frames.
+pub fn capture_bytes_needed(cfg: &Config) -> u64 {
+    let ops = crate::path::compile(&cfg.path, &cfg.table);
+    let duration_s = crate::path::nominal_duration_s(&ops);
+    let margin = 1.5;
+    (cfg.imu.sample_rate_hz * duration_s * capture_bytes_per_sample(cfg) * margin) as u64 + (1 << 20)
+}
+
+/// Free bytes for an unprivileged writer on the file system of `dir`.
+pub fn free_bytes(dir: &Path) -> std::io::Result<u64> {
+    use std::os::unix::ffi::OsStrExt;
+    let c = std::ffi::CString::new(dir.as_os_str().as_bytes())
+        .map_err(|_| std::io::Error::new(std::io::ErrorKind::InvalidInput, "a NUL in the path"))?;
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    // SAFETY: `c` is a valid NUL-terminated path and `st` a writable statvfs.
+    if unsafe { libc::statvfs(c.as_ptr(), &mut st) } != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    Ok(st.f_bavail as u64 * st.f_frsize as u64)
+}
+
+/// `dir` exists (created if need be) and a file can be written in it.
+fn writable_dir(key: &str, dir: &Path) -> Result<(), String> {
+    let fail = |what: &str, e: std::io::Error| {
+        format!("{key} {}: {what}: {e}; fix its path or permissions before the run", dir.display())
+    };
+    std::fs::create_dir_all(dir).map_err(|e| fail("cannot create it", e))?;
+    let probe = dir.join(format!(".station-write-check-{}", std::process::id()));
+    let written = std::fs::File::create(&probe).and_then(|mut f| f.write_all(b"ok").and_then(|()| f.sync_all()));
+    let _ = std::fs::remove_file(&probe);
+    written.map_err(|e| fail("cannot write in it", e))
+}
+
+/// Capture and results directories writable, the database writable, room
+/// for the capture. `cfg` is the run's config (stage 1 has its own path).
+pub fn check_storage(cfg: &Config) -> Result<(), String> {
+    writable_dir("capture.dir", &cfg.capture.dir)?;
+    writable_dir("store.results_dir", &cfg.store.results_dir)?;
+    let db = &cfg.store.database;
+    std::fs::OpenOptions::new().append(true).open(db).map_err(|e| {
+        format!("store.database {}: cannot write it: {e}; fix its permissions before the run", db.display())
+    })?;
+    if let Some(dir) = db.parent().filter(|d| !d.as_os_str().is_empty()) {
+        // SQLite writes its journal beside the database.
+        writable_dir("store.database's directory", dir)?;
+    }
+    let needed = capture_bytes_needed(cfg);
+    let free = free_bytes(&cfg.capture.dir)
+        .map_err(|e| format!("capture.dir {}: cannot read its free space: {e}", cfg.capture.dir.display()))?;
+    if free < needed {
+        return Err(format!(
+            "capture.dir {} has {:.1} MB free, the path's capture needs about {:.1} MB: free some space or set capture.dir to a larger disk",
+            cfg.capture.dir.display(),
+            free as f64 / 1e6,
+            needed as f64 / 1e6
+        ));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_default_path_needs_its_capture_with_margin() {
+        let cfg = Config::default();
+        let ops = crate::path::compile(&cfg.path, &cfg.table);
+        let raw = cfg.imu.sample_rate_hz * crate::path::nominal_duration_s(&ops) * 40.0;
+        let needed = capture_bytes_needed(&cfg) as f64;
+        assert!(needed > 1.4 * raw && needed < 1.6 * raw + 2e6, "{needed} for {raw}");
+    }
+
+    #[test]
+    fn an_unwritable_place_is_named_with_its_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let blocker = dir.path().join("a-file");
+        std::fs::write(&blocker, b"x").unwrap();
+        let mut cfg = Config::default();
+        cfg.capture.dir = dir.path().join("captures");
+        cfg.store.database = dir.path().join("station.db");
+        std::fs::write(&cfg.store.database, b"").unwrap();
+        cfg.store.results_dir = blocker.join("results");
+        let e = check_storage(&cfg).unwrap_err();
+        assert!(e.contains("store.results_dir") && e.contains("cannot create"), "{e}");
+        cfg.store.results_dir = dir.path().join("results");
+        check_storage(&cfg).unwrap();
+        // No probe file is left behind.
+        assert_eq!(std::fs::read_dir(&cfg.capture.dir).unwrap().count(), 0);
+    }
+}

@@ -1,0 +1,108 @@
+//! What every command promises a script (README, "Exit codes" and "Finding
+//! the config"): one table of exit codes, one search for the config, and
+//! nothing from outside reaching the terminal as control characters.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use station::cli::exit;
+use station::store::{NewRun, Store};
+
+fn station(dir: &Path, env: &[(&str, &str)], args: &[&str]) -> Output {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_station"));
+    c.current_dir(dir).args(args).env_remove("STATION_CONFIG").env_remove("STATE_DIRECTORY");
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    c.output().expect("run station")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+#[test]
+fn the_config_is_found_by_flag_env_or_working_directory_and_its_paths_follow_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let lab = dir.path().join("lab");
+    std::fs::create_dir(&lab).unwrap();
+    std::fs::write(lab.join("bench.toml"), "[store]\ndatabase = \"db/runs.db\"\n").unwrap();
+    let cwd = dir.path().join("elsewhere");
+    std::fs::create_dir(&cwd).unwrap();
+
+    let by_env = lab.join("bench.toml");
+    let out = station(&cwd, &[("STATION_CONFIG", by_env.to_str().unwrap())], &["config", "check"]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    assert!(text(&out.stderr).contains("$STATION_CONFIG"), "{}", text(&out.stderr));
+    let printed = text(&out.stdout);
+    // Relative paths in the file are the file's, not the working directory's.
+    assert!(printed.contains(&format!("database = \"{}\"", lab.join("db/runs.db").display())), "{printed}");
+    assert!(printed.contains(&format!("dir = \"{}\"", lab.join("var/captures").display())), "{printed}");
+
+    // Under systemd the data goes to the state directory.
+    let state = dir.path().join("state");
+    let out = station(
+        &cwd,
+        &[("STATION_CONFIG", by_env.to_str().unwrap()), ("STATE_DIRECTORY", state.to_str().unwrap())],
+        &["config", "check"],
+    );
+    assert!(text(&out.stdout).contains(&format!("database = \"{}\"", state.join("db/runs.db").display())));
+
+    // A flag wins over the variable; a local station.toml keeps its paths as written.
+    std::fs::write(cwd.join("station.toml"), "[capture]\ndir = \"caps\"\n").unwrap();
+    let out = station(&cwd, &[], &["config", "check"]);
+    assert!(text(&out.stderr).contains("working directory"), "{}", text(&out.stderr));
+    assert!(text(&out.stdout).contains("dir = \"caps\""));
+    let out = station(&cwd, &[("STATION_CONFIG", "/nonexistent.toml")], &["config", "check", "station.toml"]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+
+    // A variable that names no file is an error, not a silent fall-through.
+    let out = station(&cwd, &[("STATION_CONFIG", "/nonexistent.toml")], &["config", "check"]);
+    assert_eq!(out.status.code(), Some(i32::from(exit::USAGE)), "{}", text(&out.stderr));
+    assert!(text(&out.stderr).contains("/nonexistent.toml"), "{}", text(&out.stderr));
+}
+
+#[test]
+fn usage_and_config_errors_share_one_code_other_errors_another() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("bad.toml"), "[imu]\nsample_rate_hz = -5\n").unwrap();
+    let usage = Some(i32::from(exit::USAGE));
+    assert_eq!(station(d, &[], &["run", "--no-such-flag"]).status.code(), usage);
+    assert_eq!(station(d, &[], &["config", "check", "bad.toml"]).status.code(), usage);
+    assert_eq!(station(d, &[], &["path", "check", "--config", "bad.toml"]).status.code(), usage);
+    assert_eq!(station(d, &[], &["run", "--serial", "../x"]).status.code(), usage);
+    // A missing capture is an error of the world, not of the command line.
+    std::fs::write(d.join("ok.toml"), "").unwrap();
+    let out = station(d, &[], &["replay", "missing.bin", "--config", "ok.toml", "--out", "r.json"]);
+    assert_eq!(out.status.code(), Some(i32::from(exit::ERROR)), "{}", text(&out.stderr));
+}
+
+#[test]
+fn what_a_store_holds_reaches_the_terminal_escaped() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("station.toml"), "[store]\ndatabase = \"runs.db\"\n").unwrap();
+    // A store written by something else (an older station, a hand edit).
+    let store = Store::open(&d.join("runs.db")).unwrap();
+    let id = store
+        .begin(&NewRun {
+            model: "RLG\u{7}".into(),
+            serial_number: "SN\u{1b}[2J\u{1b}[31m".into(),
+            stage: "gyro".into(),
+            mode: "table".into(),
+            config_toml: String::new(),
+            config_digest: "d".into(),
+            capture_path: None,
+        })
+        .unwrap();
+    store.finish(id, &station::store::RunStatus::Failed("bad\rline\u{1b}]0;title\u{7}".into()), None, None).unwrap();
+    drop(store);
+    for args in [&["results", "list"][..], &["results", "show", "1"]] {
+        let out = station(d, &[], args);
+        assert_eq!(out.status.code(), Some(0), "{args:?}: {}", text(&out.stderr));
+        let shown = text(&out.stdout);
+        assert!(!out.stdout.iter().any(|&b| b == 0x1b || b == 0x07 || b == b'\r'), "{args:?}: {shown:?}");
+        assert!(shown.contains("SN\\u{1b}[2J"), "{args:?}: {shown}");
+    }
+}
