@@ -11,6 +11,7 @@ pub mod control;
 pub mod daemon;
 pub mod engine;
 pub mod export;
+pub mod logging;
 pub mod path;
 pub mod report;
 pub mod result;

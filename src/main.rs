@@ -52,7 +52,7 @@ enum ConfigCommand {
 }
 
 fn main() -> ExitCode {
-    init_tracing();
+    station::logging::init();
     let cli = Cli::parse();
     if !cli.command.serves_sockets() {
         quiet_on_closed_stdout();
@@ -98,11 +98,6 @@ fn quiet_on_closed_stdout() {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
-}
-
-fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
-    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
 }
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
