@@ -48,6 +48,15 @@ fn capture_samples(
 /// Stage 1 over a recording whose sidecar carries the table-reported
 /// positions (`stage1_positions`): what `station replay --stage accel` does.
 pub fn replay_accel(cfg: &Config, capture: &Path) -> anyhow::Result<(Stage1Outcome, CalibrationResult)> {
+    replay_accel_alive(cfg, capture, &|| {})
+}
+
+/// [`replay_accel`], calling `alive` as the samples go by (the daemon's watchdog).
+pub fn replay_accel_alive(
+    cfg: &Config,
+    capture: &Path,
+    alive: &dyn Fn(),
+) -> anyhow::Result<(Stage1Outcome, CalibrationResult)> {
     let meta = CaptureMeta::load_for(capture)
         .with_context(|| format!("reading the sidecar of {}", capture.display()))?
         .with_context(|| {
@@ -60,8 +69,10 @@ pub fn replay_accel(cfg: &Config, capture: &Path) -> anyhow::Result<(Stage1Outco
     let positions = super::positions_from_sidecar(&meta.extra)
         .with_context(|| format!("{}: not a stage-1 recording", capture.display()))?;
     let (samples, err) = capture_samples(capture)?;
+    let samples = crate::daemon::with_alive(samples, alive);
     let outcome =
         super::run_replay(cfg, samples, positions).with_context(|| format!("stage 1 over {}", capture.display()));
+    alive();
     if let Some(e) = err.borrow().as_ref() {
         anyhow::bail!("reading {}: {e}", capture.display());
     }

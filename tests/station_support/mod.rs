@@ -1,5 +1,7 @@
 //! One whole run through the station, as the daemon does it, for the tests
 //! that only need its outcome.
+// Each test binary that includes this module uses part of it.
+#![allow(dead_code)]
 
 use std::path::Path;
 use std::time::Duration;
