@@ -4,7 +4,6 @@
 //! (pure calibration engine), `result` (the ICD result file). Drivers and
 //! the simulator are in the `station-drivers` crate.
 
-pub mod capture_samples;
 pub mod cli;
 pub mod config;
 pub mod control;
@@ -13,6 +12,7 @@ pub mod engine;
 pub mod export;
 pub mod logging;
 pub mod path;
+pub mod replay;
 pub mod report;
 pub mod result;
 pub mod simrun;

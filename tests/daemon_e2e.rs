@@ -112,7 +112,7 @@ fn a_table_run_over_ptys_completes_and_is_stored() {
     assert_eq!((counters.crc_errors, counters.lost_samples), (0, 0), "{counters:?}");
     assert!(capture.with_extension("bin.json").exists());
     // The stored result is the replay of the capture: the same numbers again.
-    let replayed = station::daemon::replay_capture(&cfg, &capture).unwrap();
+    let replayed = station::replay::stage2_file(&cfg, &capture).unwrap();
     // As JSON: an unobservable parameter is NaN (null), which never equals itself.
     assert_eq!(serde_json::to_string(&replayed.gyro).unwrap(), serde_json::to_string(&Some(g)).unwrap());
 }
@@ -352,7 +352,7 @@ fn sigterm_mid_run_leaves_an_interrupted_run_whose_capture_replays() {
     let (frames, counters) = capture_frames(&capture);
     assert!(frames > 60 * 2000, "{frames}");
     assert_eq!(counters.crc_errors, 0);
-    let replayed = station::daemon::replay_capture(&cfg, &capture).unwrap();
+    let replayed = station::replay::stage2_file(&cfg, &capture).unwrap();
     assert!(replayed.gyro.is_some());
 }
 

@@ -59,9 +59,17 @@ fn replay_twice_gives_identical_result_files() {
             .output()
             .unwrap();
         let stdout = String::from_utf8_lossy(&o.stdout);
-        assert!(o.status.success(), "replay failed: {stdout}\n{}", String::from_utf8_lossy(&o.stderr));
-        assert!(stdout.contains("bias x (deg/h)") && stdout.contains("observability"), "{stdout}");
-        outs.push(std::fs::read(&out).unwrap());
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(stdout.contains("bias x (deg/h)") && stdout.contains("observability"), "{stdout}\n{stderr}");
+        let bytes = std::fs::read(&out).unwrap();
+        // The exit code tells the spec's verdict (README, "Exit codes"): this
+        // short path leaves parameters unobservable, so it is out of spec.
+        let result: CalibrationResult = serde_json::from_slice(&bytes).unwrap();
+        let failures = station::report::spec_failures(&result, &cfg.spec);
+        assert!(!failures.is_empty());
+        assert_eq!(o.status.code(), Some(3), "{stdout}\n{stderr}");
+        assert!(stderr.contains("out of spec") && stderr.contains(&failures[0]), "{stderr}");
+        outs.push(bytes);
     }
     assert_eq!(outs[0], outs[1], "two replays of one capture differ");
     let r: serde_json::Value = serde_json::from_slice(&outs[0]).unwrap();

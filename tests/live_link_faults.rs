@@ -66,7 +66,7 @@ fn a_live_run_on_a_lossy_link_stays_within_its_sigmas_and_replays_bit_identicall
     while r.next_sample().unwrap().is_some() {}
     let c = r.counters();
     assert!(c.crc_errors > 0 && c.lost_samples > 0 && c.bytes_skipped > 0, "{c:?}");
-    let replayed = station::daemon::replay_capture(&cfg, &capture).unwrap();
+    let replayed = station::replay::stage2_file(&cfg, &capture).unwrap();
     assert_eq!(serde_json::to_string(&replayed.gyro).unwrap(), serde_json::to_string(&live.gyro).unwrap());
     assert_eq!(serde_json::to_string(&replayed.accel).unwrap(), serde_json::to_string(&live.accel).unwrap());
 }

@@ -40,7 +40,12 @@ fn short_path() -> PathConfig {
 
 fn replay(args: &[&str]) -> CalibrationResult {
     let o = Command::new(env!("CARGO_BIN_EXE_station")).arg("replay").args(args).arg("--quiet").output().unwrap();
-    assert!(o.status.success(), "replay {args:?} failed: {}", String::from_utf8_lossy(&o.stderr));
+    // 0, or 3 when the short path leaves the result out of spec: a result either way.
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.code() == Some(0) || (o.status.code() == Some(3) && err.contains("out of spec")),
+        "replay {args:?} failed: {err}"
+    );
     let out = args[args.iter().position(|a| *a == "--out").unwrap() + 1];
     serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap()
 }

@@ -4,9 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use station_drivers::imu::capture::{CaptureFormat, CaptureMeta};
 
-use crate::capture_samples::CaptureSamples;
 use crate::config::Config;
 use crate::engine::{observability_of, Event};
 use crate::result::CalibrationResult;
@@ -43,44 +41,22 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if args.stage == crate::stage1::cli::StageArg::Accel {
         return crate::stage1::cli::replay_cmd(&cfg, &args.capture, &args.out, args.quiet);
     }
-    let meta = CaptureMeta::load_for(&args.capture).ok().flatten();
+    let capture = crate::replay::Capture::open(&args.capture, args.can)?;
     // Stage 2 applies the unit's newest stored stage-1 parameters.
-    let serial = meta.as_ref().map_or(cfg.imu.serial_number.clone(), |m| m.unit.serial_number.clone());
+    let serial = capture.serial_number().map_or(cfg.imu.serial_number.clone(), str::to_string);
     let stage1 = crate::stage1::cli::stage1_for(&cfg, &serial)?;
-    let can = args.can || meta.as_ref().is_some_and(|m| m.format == CaptureFormat::Candump);
-    let mut cfg = cfg;
-    if can {
-        // A candump capture came over CAN whatever the config's live interface
-        // is: the unit stripped its dither (ICD section 2), so the default
-        // becomes no stripping unless `interface.strip_dither` says otherwise.
-        cfg.interface.kind = crate::config::InterfaceKind::Can;
-    }
     let passes = args.passes.unwrap_or(cfg.filter.passes).max(1);
-    let error = std::rc::Rc::new(std::cell::RefCell::new(None));
     let mut warnings = Vec::new();
-    let mut lost_last = 0;
-    // The last pass's convergence history goes into the result (run.convergence).
-    let result = crate::report::calibrate_recorded(
-        &cfg,
-        stage1.as_ref().map(|r| r.params()),
-        passes,
-        |_pass| {
-            let can = can.then_some((cfg.interface.can.id_base, cfg.imu.sample_rate_hz));
-            CaptureSamples::open(&args.capture, can, error.clone())
-        },
-        &mut |pass, e| match e {
-            Event::Warning { t_s, message } if pass == passes => warnings.push(format!("t = {t_s:.1} s: {message}")),
-            Event::Progress { lost_samples, .. } => lost_last = *lost_samples,
-            _ => {}
-        },
-    )
-    .with_context(|| format!("replaying {}", args.capture.display()))?;
-    if let Some(e) = error.borrow().as_ref() {
-        anyhow::bail!("reading {}: {e}", args.capture.display());
-    }
-    let _ = lost_last;
+    let mut on_event = |pass: u32, e: &Event| {
+        if let Event::Warning { t_s, message } = e {
+            if pass == passes {
+                warnings.push(format!("t = {t_s:.1} s: {message}"));
+            }
+        }
+    };
+    let result =
+        crate::replay::stage2(&cfg, &capture, stage1.as_ref().map(|r| r.params()), passes, &mut on_event, &|| {})?;
     let mut result = result;
-    result.run.insert("capture".into(), serde_json::json!(args.capture.display().to_string()));
     result.run.insert("config_digest".into(), serde_json::json!(cfg.digest()));
     if let Some(r) = &stage1 {
         r.mark_applied(&mut result);

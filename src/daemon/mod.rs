@@ -503,9 +503,14 @@ impl Station {
             let path = capture_path.clone();
             let s1 = stage1.as_ref().map(|r| r.params().clone());
             let notifier = self.notifier.clone();
-            tokio::task::spawn_blocking(move || replay_capture_alive(&cfg, &path, s1.as_ref(), &|| notifier.watchdog()))
-                .await
-                .map_err(|e| RunError::Engine(e.to_string()))??
+            // The same computation as `station replay`, the watchdog fed as it moves.
+            tokio::task::spawn_blocking(move || {
+                let alive = || notifier.watchdog();
+                let capture = crate::replay::Capture::open(&path, false)?;
+                crate::replay::stage2(&cfg, &capture, s1.as_ref(), cfg.filter.passes, &mut |_, _| alive(), &alive)
+            })
+            .await
+            .map_err(|e| RunError::Engine(e.to_string()))??
         };
         result.imu = spec.unit.clone();
         if let Some(r) = &stage1 {
@@ -538,11 +543,10 @@ impl Station {
         let cfg = &self.cfg;
         let (c, p, notifier) = (cfg.clone(), capture.to_path_buf(), self.notifier.clone());
         let (_, mut result) = tokio::task::spawn_blocking(move || {
-            crate::stage1::cli::replay_accel_alive(&c, &p, &|| notifier.watchdog())
+            crate::replay::stage1(&c, &crate::replay::Capture::open(&p, false)?, &|| notifier.watchdog())
         })
         .await
-        .map_err(|e| RunError::Engine(e.to_string()))?
-        .map_err(|e| RunError::Setup(format!("{e:#}")))?;
+        .map_err(|e| RunError::Engine(e.to_string()))??;
         result.run.insert("mode".into(), mode.name().into());
         if let Some(t) = table {
             result.run.insert("table".into(), t.into());
@@ -708,61 +712,6 @@ fn stage1_thread(
     Ok(())
 }
 
-/// The multi-pass engine over a capture: what `station replay` computes
-/// (with the convergence history of the last pass in `run.convergence`).
-pub fn replay_capture(cfg: &Config, capture: &Path) -> Result<CalibrationResult, RunError> {
-    replay_capture_with(cfg, capture, None)
-}
-
-/// [`replay_capture`] with stage-1 accelerometer compensation.
-pub fn replay_capture_with(
-    cfg: &Config,
-    capture: &Path,
-    stage1: Option<&crate::result::AccelStage1Result>,
-) -> Result<CalibrationResult, RunError> {
-    replay_capture_alive(cfg, capture, stage1, &|| {})
-}
-
-/// Samples between two calls of a long computation's `alive`.
-const ALIVE_EVERY_SAMPLES: u64 = 1 << 16;
-
-/// `samples`, calling `alive` every [`ALIVE_EVERY_SAMPLES`]: a computation
-/// over a capture tells the watchdog it moves, sample by sample, so a stuck
-/// one is still caught.
-pub fn with_alive<'a, I: Iterator<Item = Sample> + 'a>(
-    samples: I,
-    alive: &'a dyn Fn(),
-) -> impl Iterator<Item = Sample> + 'a {
-    samples.enumerate().map(move |(i, s)| {
-        if i as u64 % ALIVE_EVERY_SAMPLES == 0 {
-            alive();
-        }
-        s
-    })
-}
-
-/// [`replay_capture_with`], calling `alive` as the passes move (the
-/// daemon's `WATCHDOG=1`).
-pub fn replay_capture_alive(
-    cfg: &Config,
-    capture: &Path,
-    stage1: Option<&crate::result::AccelStage1Result>,
-    alive: &dyn Fn(),
-) -> Result<CalibrationResult, RunError> {
-    // A CAN run's capture is a candump log.
-    let can = (cfg.interface.kind == InterfaceKind::Can).then_some((cfg.interface.can.id_base, cfg.imu.sample_rate_hz));
-    let error = std::rc::Rc::new(std::cell::RefCell::new(None::<String>));
-    let open = |_pass: u32| {
-        crate::capture_samples::CaptureSamples::open(capture, can, error.clone()).map(|s| with_alive(s, alive))
-    };
-    let r = crate::report::calibrate_recorded(cfg, stage1, cfg.filter.passes, open, &mut |_, _| alive())
-        .map_err(|e| RunError::Engine(e.to_string()));
-    if let Some(e) = error.borrow().as_ref() {
-        return Err(RunError::Engine(format!("reading {}: {e}", capture.display())));
-    }
-    r
-}
-
 fn write_result(cfg: &Config, run_id: i64, result: &CalibrationResult) -> Result<PathBuf, String> {
     let dir = &cfg.store.results_dir;
     std::fs::create_dir_all(dir).map_err(|e| format!("store.results_dir {}: {e}", dir.display()))?;
@@ -788,6 +737,8 @@ pub enum RunError {
     Exec(#[from] ExecError),
     #[error("engine: {0}")]
     Engine(String),
+    #[error(transparent)]
+    Replay(#[from] crate::replay::ReplayError),
     #[error("aborted")]
     Aborted,
 }

@@ -6,8 +6,6 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use station_drivers::imu::capture::{CaptureMeta, SerialCaptureReader};
-use station_drivers::imu::Sample;
 use tokio_util::sync::CancellationToken;
 
 use super::store::{self, Stage1Record};
@@ -27,66 +25,10 @@ pub struct AccelRun {
     pub record: Stage1Record,
 }
 
-/// The samples of a serial capture; a read error ends the stream and is
-/// kept for the caller.
-fn capture_samples(
-    path: &Path,
-) -> anyhow::Result<(impl Iterator<Item = Sample>, std::rc::Rc<std::cell::RefCell<Option<String>>>)> {
-    let mut reader = SerialCaptureReader::open(path).with_context(|| format!("opening {}", path.display()))?;
-    let err = std::rc::Rc::new(std::cell::RefCell::new(None));
-    let e2 = err.clone();
-    let it = std::iter::from_fn(move || match reader.next_sample() {
-        Ok(s) => s,
-        Err(e) => {
-            *e2.borrow_mut() = Some(e.to_string());
-            None
-        }
-    });
-    Ok((it, err))
-}
-
 /// Stage 1 over a recording whose sidecar carries the table-reported
 /// positions (`stage1_positions`): what `station replay --stage accel` does.
 pub fn replay_accel(cfg: &Config, capture: &Path) -> anyhow::Result<(Stage1Outcome, CalibrationResult)> {
-    replay_accel_alive(cfg, capture, &|| {})
-}
-
-/// [`replay_accel`], calling `alive` as the samples go by (the daemon's watchdog).
-pub fn replay_accel_alive(
-    cfg: &Config,
-    capture: &Path,
-    alive: &dyn Fn(),
-) -> anyhow::Result<(Stage1Outcome, CalibrationResult)> {
-    let meta = CaptureMeta::load_for(capture)
-        .with_context(|| format!("reading the sidecar of {}", capture.display()))?
-        .with_context(|| {
-            format!(
-                "{} has no sidecar ({}): a stage-1 recording needs the table-reported positions it carries",
-                capture.display(),
-                station_drivers::imu::capture::sidecar_path(capture).display()
-            )
-        })?;
-    let positions = super::positions_from_sidecar(&meta.extra)
-        .with_context(|| format!("{}: not a stage-1 recording", capture.display()))?;
-    let (samples, err) = capture_samples(capture)?;
-    let samples = crate::daemon::with_alive(samples, alive);
-    let outcome =
-        super::run_replay(cfg, samples, positions).with_context(|| format!("stage 1 over {}", capture.display()));
-    alive();
-    if let Some(e) = err.borrow().as_ref() {
-        anyhow::bail!("reading {}: {e}", capture.display());
-    }
-    let outcome = outcome?;
-    let mut result = outcome.to_result(cfg);
-    result.imu.serial_number = meta.unit.serial_number.clone();
-    result.imu.model = meta.unit.model.clone();
-    result.run.insert("capture".into(), capture.display().to_string().into());
-    for k in ["run", "simulated", "sim_seed"] {
-        if let Some(v) = meta.extra.get(k) {
-            result.run.insert(if k == "run" { "run_id".into() } else { k.into() }, v.clone());
-        }
-    }
-    Ok((outcome, result))
+    Ok(crate::replay::stage1(cfg, &crate::replay::Capture::open(capture, false)?, &|| {})?)
 }
 
 /// `station run --stage accel` as a library call (no terminal, no

@@ -1,0 +1,278 @@
+//! The one place a capture becomes a result: `station replay`, the daemon's
+//! final passes (stage 1 and 2) and the tests all come here, so "live
+//! equals replay" is one code path.
+//!
+//! A capture is raw serial bytes (ICD section 1) or a candump log (ICD
+//! sections 2 and 3). Its format comes from the caller's `--can`, else its
+//! sidecar, else its first bytes. A read error ends the stream and is the
+//! replay's error, never a short result.
+
+use std::cell::Cell;
+use std::path::{Path, PathBuf};
+
+use station_drivers::imu::can::CanAssembler;
+use station_drivers::imu::capture::{
+    parse_candump_line, sidecar_path, CandumpLine, CandumpReader, CaptureError, CaptureFormat, CaptureMeta,
+    SerialCaptureReader,
+};
+use station_drivers::imu::Sample;
+
+use crate::config::{Config, InterfaceKind};
+
+use crate::engine::{EngineError, Event};
+use crate::result::{AccelStage1Result, CalibrationResult};
+use crate::stage1::{Stage1Error, Stage1Outcome};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    // The capture's own errors name its file already.
+    #[error("{source}")]
+    Open { path: PathBuf, source: CaptureError },
+    #[error("reading {path}: {source}")]
+    Read { path: PathBuf, source: CaptureError },
+    #[error("{source}")]
+    Sidecar { path: PathBuf, source: CaptureError },
+    #[error("{path} has no sidecar ({sidecar}): a stage-1 recording needs the table-reported positions it carries")]
+    NoSidecar { path: PathBuf, sidecar: PathBuf },
+    #[error("{path}: not a stage-1 recording: {source}")]
+    NotStage1 { path: PathBuf, source: Stage1Error },
+    #[error("replaying {path}: {source}")]
+    Engine { path: PathBuf, source: EngineError },
+    #[error("stage 1 over {path}: {source}")]
+    Stage1 { path: PathBuf, source: Stage1Error },
+}
+
+/// A capture on disk, its format known.
+#[derive(Debug, Clone)]
+pub struct Capture {
+    pub path: PathBuf,
+    pub format: CaptureFormat,
+    /// The station's sidecar (unit, config digest, stage-1 positions), if any.
+    pub meta: Option<CaptureMeta>,
+}
+
+impl Capture {
+    /// `candump`: the caller says it is a candump log (`--can`). A sidecar
+    /// that cannot be read is a warning for stage 2 (the bytes are what
+    /// count), an error for stage 1 (its positions are in it).
+    pub fn open(path: &Path, candump: bool) -> Result<Self, ReplayError> {
+        let meta = match CaptureMeta::load_for(path) {
+            Ok(m) => m,
+            Err(e) => {
+                tracing::warn!("{}: the sidecar cannot be read ({e}); replaying the bytes alone", path.display());
+                None
+            }
+        };
+        let format = if candump {
+            CaptureFormat::Candump
+        } else if let Some(m) = &meta {
+            m.format
+        } else {
+            sniff(path)?
+        };
+        Ok(Self { path: path.to_path_buf(), format, meta })
+    }
+
+    /// The unit's serial number from the sidecar.
+    pub fn serial_number(&self) -> Option<&str> {
+        self.meta.as_ref().map(|m| m.unit.serial_number.as_str())
+    }
+
+    /// A fresh pass over the samples (CAN ones assembled per ICD section 2
+    /// with `cfg`'s id base and rate).
+    pub fn samples(&self, cfg: &Config) -> Result<Samples, ReplayError> {
+        let open = |source| ReplayError::Open { path: self.path.clone(), source };
+        Ok(Samples(Box::new(match self.format {
+            CaptureFormat::Serial => Inner::Serial(SerialCaptureReader::open(&self.path).map_err(open)?),
+            CaptureFormat::Candump => Inner::Can {
+                reader: CandumpReader::open(&self.path).map_err(open)?,
+                assembler: CanAssembler::new(cfg.interface.can.id_base, cfg.imu.sample_rate_hz),
+                ready: std::collections::VecDeque::new(),
+                finished: false,
+            },
+        })))
+    }
+
+    /// `cfg` as this capture needs it: a candump capture came over CAN
+    /// whatever the live interface is, so the unit stripped its dither
+    /// (ICD section 2) and the default is no stripping unless
+    /// `interface.strip_dither` says otherwise.
+    pub fn config_for(&self, cfg: &Config) -> Config {
+        let mut cfg = cfg.clone();
+        if self.format == CaptureFormat::Candump {
+            cfg.interface.kind = InterfaceKind::Can;
+        }
+        cfg
+    }
+}
+
+/// A capture without a sidecar: a candump log starts with a candump line;
+/// anything else is taken for serial bytes (whose decoder resynchronises).
+fn sniff(path: &Path) -> Result<CaptureFormat, ReplayError> {
+    use std::io::Read;
+    let mut head = Vec::with_capacity(512);
+    std::fs::File::open(path).and_then(|f| f.take(512).read_to_end(&mut head)).map_err(|source| ReplayError::Open {
+        path: path.to_path_buf(),
+        source: CaptureError::Open { path: path.to_path_buf(), source },
+    })?;
+    let first = head.split(|&b| b == b'\n').next().and_then(|l| std::str::from_utf8(l).ok());
+    Ok(match first.map(parse_candump_line) {
+        Some(CandumpLine::Frame(_)) | Some(CandumpLine::Ignored) => CaptureFormat::Candump,
+        _ => CaptureFormat::Serial,
+    })
+}
+
+/// One pass over a capture's samples; a read error is an `Err` item, after
+/// which the stream ends.
+pub struct Samples(Box<Inner>);
+
+// Boxed whole in `Samples`: one allocation per pass.
+#[allow(clippy::large_enum_variant)]
+enum Inner {
+    Serial(SerialCaptureReader),
+    Can { reader: CandumpReader, assembler: CanAssembler, ready: std::collections::VecDeque<Sample>, finished: bool },
+}
+
+impl Iterator for Samples {
+    type Item = Result<Sample, CaptureError>;
+    fn next(&mut self) -> Option<Self::Item> {
+        match &mut *self.0 {
+            Inner::Serial(r) => r.next_sample().transpose(),
+            Inner::Can { reader, assembler, ready, finished } => {
+                while ready.is_empty() && !*finished {
+                    match reader.next_frame() {
+                        Ok(Some(f)) => assembler.push(&f, &mut |s| ready.push_back(s)),
+                        Ok(None) => {
+                            assembler.finish(&mut |s| ready.push_back(s));
+                            *finished = true;
+                        }
+                        Err(e) => {
+                            *finished = true;
+                            return Some(Err(e));
+                        }
+                    }
+                }
+                ready.pop_front().map(Ok)
+            }
+        }
+    }
+}
+
+/// `samples` up to the first error, which is kept in `error`; `alive` is
+/// called every [`ALIVE_EVERY_SAMPLES`] (the daemon's watchdog: a pass that
+/// moves says so, a stuck one does not).
+fn until_error<'a>(
+    samples: Samples,
+    error: &'a Cell<Option<CaptureError>>,
+    alive: &'a dyn Fn(),
+) -> impl Iterator<Item = Sample> + 'a {
+    let mut n = 0u64;
+    samples
+        .map_while(move |s| match s {
+            Ok(s) => Some(s),
+            Err(e) => {
+                error.set(Some(e));
+                None
+            }
+        })
+        .inspect(move |_| {
+            if n % ALIVE_EVERY_SAMPLES == 0 {
+                alive();
+            }
+            n += 1;
+        })
+}
+
+/// Samples between two calls of a long computation's `alive`.
+pub const ALIVE_EVERY_SAMPLES: u64 = 1 << 16;
+
+/// Stage 2 over a capture: `passes` passes of the engine, pass n+1
+/// compensated by pass n, with stage-1 `stage1` applied; the last pass's
+/// convergence history is in `run.convergence` and `run.capture` names the
+/// capture. `events` sees every engine event; `alive` is called as the
+/// samples go by.
+pub fn stage2(
+    cfg: &Config,
+    capture: &Capture,
+    stage1: Option<&AccelStage1Result>,
+    passes: u32,
+    events: &mut dyn FnMut(u32, &Event),
+    alive: &dyn Fn(),
+) -> Result<CalibrationResult, ReplayError> {
+    let cfg = capture.config_for(cfg);
+    let error = Cell::new(None);
+    let open = |_pass: u32| capture.samples(&cfg).map(|s| until_error(s, &error, alive));
+    let result = crate::report::calibrate_recorded(&cfg, stage1, passes, open, events);
+    if let Some(source) = error.take() {
+        return Err(ReplayError::Read { path: capture.path.clone(), source });
+    }
+    let mut result = result.map_err(|source| ReplayError::Engine { path: capture.path.clone(), source })?;
+    result.run.insert("capture".into(), capture.path.display().to_string().into());
+    Ok(result)
+}
+
+/// [`stage2`] over the capture at `path` with `filter.passes` and no
+/// stage-1 compensation, nothing watched: the shortest way to a result.
+pub fn stage2_file(cfg: &Config, path: &Path) -> Result<CalibrationResult, ReplayError> {
+    stage2(cfg, &Capture::open(path, false)?, None, cfg.filter.passes, &mut |_, _| {}, &|| {})
+}
+
+/// Stage 1 over a recording whose sidecar carries the table-reported
+/// positions (`stage1_positions`); the result names the unit, the capture
+/// and the run as the sidecar does.
+pub fn stage1(
+    cfg: &Config,
+    capture: &Capture,
+    alive: &dyn Fn(),
+) -> Result<(Stage1Outcome, CalibrationResult), ReplayError> {
+    let path = || capture.path.clone();
+    let meta = match &capture.meta {
+        Some(m) => m,
+        // Told apart from "no sidecar": one that cannot be read says why.
+        None => {
+            return Err(match CaptureMeta::load_for(&capture.path) {
+                Err(source) => ReplayError::Sidecar { path: path(), source },
+                Ok(_) => ReplayError::NoSidecar { path: path(), sidecar: sidecar_path(&capture.path) },
+            })
+        }
+    };
+    let positions = crate::stage1::positions_from_sidecar(&meta.extra)
+        .map_err(|source| ReplayError::NotStage1 { path: path(), source })?;
+    let error = Cell::new(None);
+    let samples = until_error(capture.samples(cfg)?, &error, alive);
+    let outcome = crate::stage1::run_replay(cfg, samples, positions);
+    alive();
+    if let Some(source) = error.take() {
+        return Err(ReplayError::Read { path: path(), source });
+    }
+    let outcome = outcome.map_err(|source| ReplayError::Stage1 { path: path(), source })?;
+    let mut result = outcome.to_result(cfg);
+    result.imu.serial_number = meta.unit.serial_number.clone();
+    result.imu.model = meta.unit.model.clone();
+    result.run.insert("capture".into(), capture.path.display().to_string().into());
+    for k in ["run", "simulated", "sim_seed"] {
+        if let Some(v) = meta.extra.get(k) {
+            result.run.insert(if k == "run" { "run_id".into() } else { k.into() }, v.clone());
+        }
+    }
+    Ok((outcome, result))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_capture_without_sidecar_is_told_by_its_first_bytes() {
+        let dir = tempfile::tempdir().unwrap();
+        let log = dir.path().join("bus.log");
+        std::fs::write(&log, "(1700000000.000100) can0 180#0011223344556677\n").unwrap();
+        assert_eq!(Capture::open(&log, false).unwrap().format, CaptureFormat::Candump);
+        let bin = dir.path().join("port.bin");
+        std::fs::write(&bin, [0xAA, 0x55, 0x01, 0x22]).unwrap();
+        assert_eq!(Capture::open(&bin, false).unwrap().format, CaptureFormat::Serial);
+        // The caller's word wins.
+        assert_eq!(Capture::open(&bin, true).unwrap().format, CaptureFormat::Candump);
+        assert!(matches!(Capture::open(&dir.path().join("none"), false), Err(ReplayError::Open { .. })));
+    }
+}
