@@ -2,7 +2,7 @@
 //!
 //! Every key has a default that suits the simulated station; unknown keys are
 //! refused by serde (`deny_unknown_fields`), and values are range-checked
-//! after parsing with the full key name in the error (ICD section 4).
+//! after parsing with the full key name in the error (docs/icd.md section 4).
 //! Each section's type lives beside the code that uses it; this file only
 //! assembles them and owns the sections that have no other home.
 

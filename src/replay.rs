@@ -2,7 +2,7 @@
 //! final passes (stage 1 and 2) and the tests all come here, so "live
 //! equals replay" is one code path.
 //!
-//! A capture is raw serial bytes (ICD section 1) or a candump log (ICD
+//! A capture is raw serial bytes (docs/icd.md section 1) or a candump log (ICD
 //! sections 2 and 3). Its format comes from the caller's `--can`, else its
 //! sidecar, else its first bytes. A read error ends the stream and is the
 //! replay's error, never a short result.
@@ -78,7 +78,7 @@ impl Capture {
         self.meta.as_ref().map(|m| m.unit.serial_number.as_str())
     }
 
-    /// A fresh pass over the samples (CAN ones assembled per ICD section 2
+    /// A fresh pass over the samples (CAN ones assembled per docs/icd.md section 2
     /// with `cfg`'s id base and rate).
     pub fn samples(&self, cfg: &Config) -> Result<Samples, ReplayError> {
         let open = |source| ReplayError::Open { path: self.path.clone(), source };
@@ -95,7 +95,7 @@ impl Capture {
 
     /// `cfg` as this capture needs it: a candump capture came over CAN
     /// whatever the live interface is, so the unit stripped its dither
-    /// (ICD section 2) and the default is no stripping unless
+    /// (docs/icd.md section 2) and the default is no stripping unless
     /// `interface.strip_dither` says otherwise.
     pub fn config_for(&self, cfg: &Config) -> Config {
         let mut cfg = cfg.clone();

@@ -1,4 +1,4 @@
-//! The result file, `schema = "station.result/1"` (ICD section 5).
+//! The result file, `schema = "station.result/1"` (docs/icd.md section 5).
 //!
 //! The field names and units here are a public contract: outside tools parse
 //! them. Add optional fields freely; never rename one without a new schema.

@@ -27,7 +27,7 @@ pub struct Args {
 pub enum Command {
     /// The station's state, run and progress.
     Status,
-    /// The last run's full result (JSON, ICD section 5), as the daemon holds it.
+    /// The last run's full result (JSON, docs/icd.md section 5), as the daemon holds it.
     Result {
         /// Refuse unless the last run is this one.
         #[arg(long)]

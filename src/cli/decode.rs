@@ -10,9 +10,9 @@ use station_drivers::imu::Sample;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The capture: raw serial bytes (ICD section 1), or a candump log with --can.
+    /// The capture: raw serial bytes (docs/icd.md section 1), or a candump log with --can.
     pub capture: PathBuf,
-    /// The capture is a candump log of the CAN interface (ICD section 2).
+    /// The capture is a candump log of the CAN interface (docs/icd.md section 2).
     /// Without it, a capture whose sidecar says candump is read as one.
     #[arg(long)]
     pub can: bool,

@@ -11,15 +11,15 @@ use crate::result::CalibrationResult;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The capture: raw serial bytes (ICD section 1), or a candump log with --can.
+    /// The capture: raw serial bytes (docs/icd.md section 1), or a candump log with --can.
     pub capture: PathBuf,
     /// The station config the capture was made with (imu, site, filter).
     #[arg(long)]
     pub config: PathBuf,
-    /// Where to write the result (ICD section 5 JSON).
+    /// Where to write the result (docs/icd.md section 5 JSON).
     #[arg(long)]
     pub out: PathBuf,
-    /// The capture is a candump log (ICD section 2).
+    /// The capture is a candump log (docs/icd.md section 2).
     #[arg(long)]
     pub can: bool,
     /// Passes over the capture (default: filter.passes, 2): pass n+1 applies

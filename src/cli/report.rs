@@ -34,11 +34,11 @@ pub fn load_config(path: Option<&Path>) -> anyhow::Result<Config> {
     super::run::load_config(path)
 }
 
-/// Read a result file (ICD section 5).
+/// Read a result file (docs/icd.md section 5).
 pub fn read_result(path: &Path) -> anyhow::Result<CalibrationResult> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read result file {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| {
-        format!("{} is not a station result file (ICD section 5, schema station.result/1)", path.display())
+        format!("{} is not a station result file (docs/icd.md section 5, schema station.result/1)", path.display())
     })
 }
 

@@ -2,7 +2,7 @@
 //!
 //! - `station sim --config FILE --out CAPTURE.bin [--truth TRUTH.json]` runs
 //!   the configured path offline at full speed and writes a serial capture
-//!   (ICD section 1 frames, plus its sidecar) and the true parameters.
+//!   (docs/icd.md section 1 frames, plus its sidecar) and the true parameters.
 //! - `station sim serve [--config FILE]` serves the mock IMU on a pty and the
 //!   simulated rate table on loopback TCP and a pty, until Ctrl-C.
 

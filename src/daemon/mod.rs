@@ -296,7 +296,7 @@ impl Station {
         std::fs::create_dir_all(&cfg.capture.dir)
             .map_err(|e| RunError::Setup(format!("capture.dir {}: {e}", cfg.capture.dir.display())))?;
         let stamp = crate::store::now_rfc3339().replace([':', '-'], "").replace('.', "_");
-        // A CAN capture is a candump log (ICD section 3).
+        // A CAN capture is a candump log (docs/icd.md section 3).
         let can = cfg.interface.kind == InterfaceKind::Can;
         let capture_path = cfg.capture.dir.join(format!(
             "{}-run{run_id}-{}.{}",

@@ -7,8 +7,8 @@ use std::path::Path;
 
 use crate::config::{Config, InterfaceKind};
 
-/// Bytes of capture per IMU sample: a 40-byte serial frame (ICD section 1),
-/// or three candump lines of about 45 bytes (ICD section 3).
+/// Bytes of capture per IMU sample: a 40-byte serial frame (docs/icd.md section 1),
+/// or three candump lines of about 45 bytes (docs/icd.md section 3).
 fn capture_bytes_per_sample(cfg: &Config) -> f64 {
     match cfg.interface.kind {
         InterfaceKind::Can => 3.03 * 45.0,

@@ -1,4 +1,4 @@
-//! The Earth model: WGS-84 normal gravity (ICD section 4), Earth rate, radii.
+//! The Earth model: WGS-84 normal gravity (docs/icd.md section 4), Earth rate, radii.
 
 use nalgebra::Vector3;
 
@@ -20,7 +20,7 @@ pub const WGS84_K: f64 = 0.001_931_852_652_41;
 pub const WGS84_M: f64 = 0.003_449_786_506_84;
 
 /// WGS-84 normal gravity: Somigliana's formula with the second-order height
-/// correction, exactly as ICD section 4 writes it.
+/// correction, exactly as docs/icd.md section 4 writes it.
 pub fn normal_gravity_m_s2(latitude_rad: f64, height_m: f64) -> f64 {
     let s2 = latitude_rad.sin().powi(2);
     let g0 = WGS84_GE_M_S2 * (1.0 + WGS84_K * s2) / (1.0 - WGS84_E2 * s2).sqrt();

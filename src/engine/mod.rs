@@ -4,7 +4,7 @@
 //! Pipeline: front-end (pulses -> dither-stripped, decimated increments with
 //! a stillness verdict) -> [`nav::NavCore`] (coarse alignment, strapdown,
 //! 21-state Kalman filter with zero-velocity updates while still, closed-loop
-//! feedback) -> events and the result (ICD section 5).
+//! feedback) -> events and the result (docs/icd.md section 5).
 
 pub mod align;
 mod config;

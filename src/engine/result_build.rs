@@ -1,4 +1,4 @@
-//! The result file (ICD section 5) from the filter: estimates, 1-sigma from
+//! The result file (docs/icd.md section 5) from the filter: estimates, 1-sigma from
 //! `P` (plus, with a stage-1 record applied, that record's own uncertainty:
 //! `P + S Var_c S^T`, see `filter::kalman::Consider`), and the `run` block
 //! (observability per step, lost samples, degraded steps, passes, and

@@ -183,7 +183,7 @@ impl Compensation {
         line("#          dv_corr = C * (dv_meas - b * dt)           (m/s)");
         line("#   The matrices are dimensionless.");
         line("#");
-        line("# Sign convention (ICD section 5, docs/conventions.md): the unit measures");
+        line("# Sign convention (docs/icd.md section 5, docs/conventions.md): the unit measures");
         line("#   w_meas = w + eps + (dK + M) w      so  C_gyro = (I + dK + M)^-1,  b_gyro = eps");
         line("#   dK = diag(scale factor errors), M = misalignments (zero diagonal, M_xy = row x, col y).");
         match (&source.accel, &source.accel_stage1) {

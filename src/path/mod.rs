@@ -356,7 +356,7 @@ fn horizontal_turns(n_half: usize, revolutions_deg: f64, dwell_s: f64) -> Vec<Tu
 }
 
 /// The default path for the default two-axis table (inner axis at 45 deg
-/// between body x and y, z up at zero), after METHOD.md, tuned with the
+/// between body x and y, z up at zero), after docs/method.md, tuned with the
 /// covariance analysis (`station path check`; the variants compared are in
 /// `examples/path_tune.rs` prints them). About 27 minutes nominal.
 ///

@@ -522,7 +522,7 @@ pub fn render(result: &CalibrationResult, spec: &SpecConfig, meta: &RunMeta) -> 
     let stab = steps_table(result);
     let notes = [
         "Values and 1-sigma from the Kalman filter's covariance, in the paper's units: gyro bias deg/h, scale factor ppm, misalignment arcsec; accelerometer bias m/s^2.",
-        "Error model (ICD section 5): w_meas = w + eps + dK w + M w, M_xy = row x (sensing axis), column y; f_meas = f + nabla.",
+        "Error model (docs/icd.md section 5): w_meas = w + eps + dK w + M w, M_xy = row x (sensing axis), column y; f_meas = f + nabla.",
         "Verdict: FAIL (value) when |value| exceeds the spec's max_abs, FAIL (sigma) when the 1-sigma exceeds max_sigma, FAIL (unobservable) when the path left the parameter unobservable. Limits from the [spec] section of the station config.",
         "Observability: per state, the percentage of its variance at the start of each step that the step removed.",
         "Plots: estimate (line) and 1-sigma band against IMU time from the first event; grey vertical lines mark the path steps; bands wider than the axis are clipped.",

@@ -83,7 +83,7 @@ pub enum Stage1Error {
     Sim(String),
 }
 
-/// WGS-84 normal gravity (ICD section 4) unless the site gives a measured one.
+/// WGS-84 normal gravity (docs/icd.md section 4) unless the site gives a measured one.
 pub fn site_gravity_m_s2(site: &SiteConfig) -> f64 {
     crate::engine::earth::Earth::new(site).gravity_m_s2
 }

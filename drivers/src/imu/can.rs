@@ -1,4 +1,4 @@
-//! The IMU over CAN (ICD section 2): frames in, samples out.
+//! The IMU over CAN (docs/icd.md section 2): frames in, samples out.
 //!
 //! Three 8-byte frames per sample at ids base+0..2, byte 0 of each the
 //! sample's `seq & 0xFF`; base+3 (every 100th sample) carries temperature
@@ -62,7 +62,7 @@ const I24_MAX: i32 = (1 << 23) - 1;
 
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum CanEncodeError {
-    #[error("{field} = {value} does not fit the 24-bit CAN field (ICD section 2: at most 8388607 counts per sample)")]
+    #[error("{field} = {value} does not fit the 24-bit CAN field (docs/icd.md section 2: at most 8388607 counts per sample)")]
     OutOfRange { field: &'static str, value: i32 },
 }
 
@@ -104,7 +104,7 @@ fn get_i24(b: &[u8]) -> i32 {
     (i32::from_le_bytes([b[0], b[1], b[2], 0]) << 8) >> 8
 }
 
-/// The CAN frames of `s` (ICD section 2), ids from `id_base`.
+/// The CAN frames of `s` (docs/icd.md section 2), ids from `id_base`.
 pub fn encode_can_sample(s: &Sample, id_base: u16, with_time: bool) -> Result<CanSampleFrames, CanEncodeError> {
     let q = s.seq as u8;
     let [st_lo, st_hi] = s.status.to_le_bytes();
@@ -130,7 +130,7 @@ pub fn encode_can_sample(s: &Sample, id_base: u16, with_time: bool) -> Result<Ca
 // ---------------------------------------------------------------------------
 // Assembly.
 
-/// ICD section 2 counters.
+/// docs/icd.md section 2 counters.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct CanCounters {
     /// Complete samples.

@@ -1,4 +1,4 @@
-//! The ICD section 1 frame codec: no I/O, no allocation per frame.
+//! The docs/icd.md section 1 frame codec: no I/O, no allocation per frame.
 //!
 //! Envelope of every frame type: `AA 55 | type | len | len payload bytes | crc`,
 //! the CRC-16/CCITT-FALSE (little-endian on the wire) over type, len and
@@ -143,7 +143,7 @@ fn sample_of(f: &[u8; SAMPLE_FRAME_LEN]) -> Sample {
     }
 }
 
-/// The ICD section 1 integrity counters.
+/// The docs/icd.md section 1 integrity counters.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct DecodeCounters {
     /// Good type-1 frames.
@@ -158,7 +158,7 @@ pub struct DecodeCounters {
     pub resyncs: u64,
     /// Bytes not part of any good frame.
     pub bytes_skipped: u64,
-    /// Good frames of other types, skipped by `len` (not in ICD section 1).
+    /// Good frames of other types, skipped by `len` (not in docs/icd.md section 1).
     pub other_frames: u64,
 }
 
@@ -292,7 +292,7 @@ impl State {
 /// and one more frame's worth is appended before the next decision.
 const PENDING_CAP: usize = 4 * MAX_FRAME_LEN;
 
-/// Streaming ICD section 1 decoder. See the module docs.
+/// Streaming docs/icd.md section 1 decoder. See the module docs.
 #[derive(Debug, Clone)]
 pub struct FrameDecoder {
     state: State,

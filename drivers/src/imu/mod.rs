@@ -8,7 +8,7 @@ pub mod serial;
 
 pub use frame::{encode_sample, DecodeCounters, FrameDecoder};
 
-/// One inertial sample as the unit reports it (ICD section 1), before any
+/// One inertial sample as the unit reports it (docs/icd.md section 1), before any
 /// scaling. Pulse counts are exact integers of the unit's counters.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Sample {
@@ -27,7 +27,7 @@ pub struct Sample {
     pub status: u16,
 }
 
-/// Status bits of [`Sample::status`] (ICD section 1).
+/// Status bits of [`Sample::status`] (docs/icd.md section 1).
 pub mod status {
     pub const GYRO_X_VALID: u16 = 1 << 0;
     pub const GYRO_Y_VALID: u16 = 1 << 1;

@@ -6,7 +6,7 @@
 //! - [`geometry`]: table geometry, the table's own attitude error, axis profiles.
 //! - [`imu`]: [`SimImu`], one `Sample` per step from any [`Motion`].
 //! - [`timeline`]: a whole path laid out in time (table or operator), offline.
-//! - [`table`]: [`SimTable`], the ICD section 6 dialect (`handle_line`) moving the axes.
+//! - [`table`]: [`SimTable`], the docs/icd.md section 6 dialect (`handle_line`) moving the axes.
 //! - [`server`]: [`SimServer`], the IMU on a pty and the table on TCP and a pty.
 //! - [`faults`]: dropped samples, corrupted bytes, garbage bursts (counted).
 //!

@@ -1,4 +1,4 @@
-//! The simulated rate table: ICD section 6 (ACUTROL-style) in one place,
+//! The simulated rate table: docs/icd.md section 6 (ACUTROL-style) in one place,
 //! [`SimTable::handle_line`], driving the world's axes.
 //!
 //! Time is the IMU clock: the owner calls [`SimTable::set_time`] as the IMU

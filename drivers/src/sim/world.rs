@@ -12,7 +12,7 @@ pub const DEG_RAD: f64 = std::f64::consts::PI / 180.0;
 /// Standard gravity, for ug conversions only (not the site's gravity).
 pub const G0_M_S2: f64 = 9.806_65;
 
-/// WGS-84 normal gravity (ICD section 4): Somigliana with the second-order
+/// WGS-84 normal gravity (docs/icd.md section 4): Somigliana with the second-order
 /// height correction.
 pub fn normal_gravity_m_s2(latitude_deg: f64, height_m: f64) -> f64 {
     const GE: f64 = 9.780_325_335_9;

@@ -1,4 +1,4 @@
-//! The ACUTROL3000-style dialect of ICD section 6: the one place that knows
+//! The ACUTROL3000-style dialect of docs/icd.md section 6: the one place that knows
 //! the command words and the reply format.
 
 use super::{AxisSel, AxisStatus, Command, Dialect, Interlock, Mode, Reply, TableError};
@@ -31,7 +31,7 @@ pub fn status_from_bits(raw: u32) -> AxisStatus {
 
 impl Dialect for Acutrol {
     fn name(&self) -> &'static str {
-        "ACUTROL-style (ICD section 6)"
+        "ACUTROL-style (docs/icd.md section 6)"
     }
 
     fn encode(&self, cmd: &Command) -> String {

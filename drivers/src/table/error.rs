@@ -14,7 +14,7 @@ pub enum TableError {
     NoReply { command: String, timeout: Duration },
     #[error("the rate table refused `{command}`: ERR {code} {text}")]
     Refused { command: String, code: String, text: String },
-    #[error("the rate table answered `{command}` with `{reply}`, which this driver does not understand; is this an ICD section 6 controller?")]
+    #[error("the rate table answered `{command}` with `{reply}`, which this driver does not understand; is this an docs/icd.md section 6 controller?")]
     BadReply { command: String, reply: String },
     #[error("rate table axis {axis} latched a fault (status {:#x}) during `{during}`; the table was stopped (:MODE:OFF ALL); clear the cause at the table, the next run resets the interlock", status.raw)]
     Fault { axis: Axis, status: AxisStatus, during: String },

@@ -1,4 +1,4 @@
-//! The rate-table client (ICD section 6).
+//! The rate-table client (docs/icd.md section 6).
 //!
 //! Three layers, each replaceable on its own:
 //! - [`transport`]: one command line out, one reply line back, over TCP, a
@@ -22,7 +22,7 @@ pub use transport::{LineTransport, MockLink, StreamLink};
 
 use std::fmt;
 
-/// A table axis. `Inner` is 1, `Outer` is 2 (ICD section 6).
+/// A table axis. `Inner` is 1, `Outer` is 2 (docs/icd.md section 6).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Axis {

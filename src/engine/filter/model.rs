@@ -6,7 +6,7 @@
 //!   `C_b^n_computed = (I - [phi x]) C_b^n_true`.
 //! * Velocity error: `dV = V_computed - V_true` (ENU, m/s). The base does not
 //!   translate, so `V_true = 0` while still and `dV = V_computed`.
-//! * Sensor errors are "measured minus true" (ICD section 5):
+//! * Sensor errors are "measured minus true" (docs/icd.md section 5):
 //!   `w_meas = w + eps + dK w + M w`, `f_meas = f + nabla`.
 //! * Parameter states are the residuals left by the compensation in use:
 //!   `x = p_true - p_compensated` (so the estimate is `p_comp + x_hat`), and
@@ -88,7 +88,7 @@ impl StateRange {
     }
 }
 
-// The state layout: the one table (order per METHOD.md).
+// The state layout: the one table (order per docs/method.md).
 pub const DV: StateRange = StateRange { name: "dV", start: 0, len: 3, unit: "m/s" };
 pub const PHI: StateRange = StateRange { name: "phi", start: 3, len: 3, unit: "rad" };
 pub const NABLA: StateRange = StateRange { name: "nabla", start: 6, len: 3, unit: "m/s^2" };
