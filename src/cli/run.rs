@@ -185,6 +185,10 @@ async fn foreground(cfg: Config, args: Args) -> anyhow::Result<ExitCode> {
                 }
                 Some(r) => {
                     print!("{}", result_table(r));
+                    // The simulator knows the answer: how close is it?
+                    if cfg.interface.kind == crate::config::InterfaceKind::Sim {
+                        print!("{}", truth_table(r, &crate::simrun::truth(&cfg)));
+                    }
                     println!("{}", crate::stage1::cli::applied_line_of(r));
                 }
                 None => {}
@@ -353,6 +357,42 @@ pub fn result_table(r: &CalibrationResult) -> String {
     s
 }
 
+/// Each estimated parameter beside the simulated unit's true value, with
+/// its error in reported sigmas, and the worst of them in one line.
+pub fn truth_table(r: &CalibrationResult, truth: &CalibrationResult) -> String {
+    use crate::report::params::parameters;
+    let truths: std::collections::BTreeMap<String, f64> = parameters(truth).iter().map(|p| (p.id(), p.value)).collect();
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "  {:<28} {:>12} {:>12} {:>12}",
+        "against the simulated truth", "true value", "error", "error/sigma"
+    );
+    let (mut worst, mut n) = (0.0f64, 0);
+    for p in parameters(r) {
+        let Some(&t) = truths.get(&p.id()) else { continue };
+        if !(p.value.is_finite() && p.sigma > 0.0) {
+            let _ = writeln!(s, "  {:<28} {:>12}", format!("{} ({})", p.symbol(), p.unit), "unobservable");
+            continue;
+        }
+        let (err, z) = (p.value - t, (p.value - t) / p.sigma);
+        worst = worst.max(z.abs());
+        n += 1;
+        let _ = writeln!(
+            s,
+            "  {:<28} {:>12} {:>12} {:>12.2}",
+            format!("{} ({})", p.symbol(), p.unit),
+            format!("{t:.6}").trim_end_matches('0').trim_end_matches('.'),
+            format!("{err:+.3e}"),
+            z
+        );
+    }
+    if n > 0 {
+        let _ = writeln!(s, "all {n} within {:.1} sigma of the simulated truth", worst);
+    }
+    s
+}
+
 #[derive(Clone, Copy)]
 enum CellFormat {
     Fixed(usize),
@@ -376,6 +416,31 @@ fn row(s: &mut String, label: &str, value: f64, sigma: f64, fmt: CellFormat) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_truth_table_gives_each_error_in_sigmas_and_the_worst() {
+        let unit = UnitIdent { model: "M".into(), serial_number: "S".into() };
+        let mut truth = CalibrationResult::new(unit.clone());
+        truth.gyro = Some(crate::result::GyroResult { bias_deg_h: [0.1, 0.2, 0.3], ..Default::default() });
+        let mut r = CalibrationResult::new(unit);
+        r.gyro = Some(crate::result::GyroResult {
+            bias_deg_h: [0.11, 0.17, 0.3],
+            bias_sigma_deg_h: [0.01, 0.01, 0.01],
+            scale_factor_sigma_ppm: [1.0; 3],
+            misalignment_sigma_arcsec: crate::result::Misalignment {
+                xy: 1.0,
+                xz: 1.0,
+                yx: 1.0,
+                yz: 1.0,
+                zx: 1.0,
+                zy: 1.0,
+            },
+            ..Default::default()
+        });
+        let t = truth_table(&r, &truth);
+        assert!(t.contains("eps_y (deg/h)") && t.contains("-3.00"), "{t}");
+        assert!(t.lines().any(|l| l.starts_with("all 12 within 3.0 sigma")), "{t}");
+    }
     use crate::result::GyroResult;
 
     #[test]
