@@ -106,3 +106,24 @@ fn what_a_store_holds_reaches_the_terminal_escaped() {
         assert!(shown.contains("SN\\u{1b}[2J"), "{args:?}: {shown}");
     }
 }
+
+#[test]
+fn path_check_prints_every_sigma_with_significant_digits() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = station(dir.path(), &[], &["path", "check"]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let printed = text(&out.stdout);
+    let sigmas: Vec<(String, f64)> = printed
+        .lines()
+        .skip_while(|l| !l.starts_with("predicted 1-sigma"))
+        .skip(1)
+        .take_while(|l| l.starts_with("  "))
+        .map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            (f[0].to_string(), f[1].parse::<f64>().unwrap())
+        })
+        .collect();
+    assert_eq!(sigmas.len(), 15, "{printed}");
+    // The accelerometer biases (about 4e-6 m/s^2) are not printed as 0.
+    assert!(sigmas.iter().all(|(_, s)| *s > 0.0), "{sigmas:?}");
+}

@@ -41,7 +41,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 cfg.imu.arw_deg_rth, cfg.imu.vrw_ug_rthz
             );
             for o in &p.observability {
-                println!("  {:8} {:>12.5} {}", o.state, o.sigma, o.unit);
+                // Two significant digits whatever the unit (an accel bias is ~4e-6 m/s^2).
+                let d = crate::report::decimals_for(o.sigma);
+                println!("  {:8} {:>12} {}", o.state, format!("{:.d$}", o.sigma), o.unit);
             }
             print!("{}", observability_of(&p.result));
             if let Some(out) = out {

@@ -104,7 +104,7 @@ pub fn compensation_objections(result: &CalibrationResult, spec: &SpecConfig) ->
 }
 
 /// Decimals that show the sigma with two significant digits.
-pub(crate) fn decimals_for(sigma: f64) -> usize {
+pub fn decimals_for(sigma: f64) -> usize {
     if !(sigma.is_finite() && sigma > 0.0) {
         return 6;
     }
