@@ -174,11 +174,13 @@ fn print_message(msg: &Message, live: bool) {
             }
         }
         Message::Progress(p) if live => {
-            print!("{clear}{} {}", bar(p.fraction, 30), super::run::progress_line(p, ""));
+            let line = format!("{} {}", bar(p.fraction, 30), super::run::progress_line(p, ""));
+            print!("{clear}{}", super::fit_line(&line, super::terminal_columns()));
         }
         Message::Progress(p) => println!("{}", super::run::progress_line(p, "")),
         Message::Estimate(e) if live => {
-            print!("{clear}1-sigma at t = {:.0} s: {}", e.t_s, super::run::sigma_summary(&e.estimate));
+            let line = format!("1-sigma at t = {:.0} s: {}", e.t_s, super::run::sigma_summary(&e.estimate));
+            print!("{clear}{}", super::fit_line(&line, super::terminal_columns()));
         }
         Message::Estimate(e) => println!("1-sigma at t = {:.0} s: {}", e.t_s, super::run::sigma_summary(&e.estimate)),
         Message::Prompt(p) => {

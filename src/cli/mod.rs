@@ -24,6 +24,30 @@ pub fn printable(s: &str) -> std::borrow::Cow<'_, str> {
     )
 }
 
+/// The width of the terminal on stdout, in columns (`$COLUMNS`, else 80,
+/// when it cannot be asked).
+pub fn terminal_columns() -> usize {
+    let mut ws: libc::winsize = unsafe { std::mem::zeroed() };
+    // SAFETY: TIOCGWINSZ writes one winsize into `ws`; fd 1 may be anything.
+    let asked = unsafe { libc::ioctl(libc::STDOUT_FILENO, libc::TIOCGWINSZ, &mut ws) } == 0;
+    if asked && ws.ws_col > 0 {
+        return ws.ws_col as usize;
+    }
+    std::env::var("COLUMNS").ok().and_then(|c| c.parse().ok()).filter(|&c| c > 0).unwrap_or(80)
+}
+
+/// `line` cut to fit `columns - 1` characters (a status line redrawn in
+/// place must never wrap: `\r` would clear only its last row).
+pub fn fit_line(line: &str, columns: usize) -> std::borrow::Cow<'_, str> {
+    let room = columns.saturating_sub(1).max(1);
+    if line.chars().count() <= room {
+        return std::borrow::Cow::Borrowed(line);
+    }
+    let mut cut: String = line.chars().take(room.saturating_sub(1)).collect();
+    cut.push('~');
+    std::borrow::Cow::Owned(cut)
+}
+
 /// [`printable`] for text of several lines: newlines kept.
 pub fn printable_text(s: &str) -> String {
     s.split('\n').map(printable).collect::<Vec<_>>().join("\n")
@@ -36,5 +60,14 @@ mod tests {
         assert_eq!(super::printable("SN1"), "SN1");
         assert_eq!(super::printable("a\u{1b}[2Jb\r"), "a\\u{1b}[2Jb\\r");
         assert_eq!(super::printable_text("x\u{7}\ny"), "x\\u{7}\ny");
+    }
+
+    #[test]
+    fn a_status_line_fits_its_terminal() {
+        assert_eq!(super::fit_line("short", 80), "short");
+        let long = "x".repeat(130);
+        let fitted = super::fit_line(&long, 80);
+        assert_eq!(fitted.chars().count(), 79);
+        assert!(fitted.ends_with('~'));
     }
 }

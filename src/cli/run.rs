@@ -250,7 +250,8 @@ async fn print_events(hub: Arc<Hub>, tty: bool) {
             Message::Progress(p) => {
                 let line = progress_line(&p, &sigma);
                 if tty {
-                    let _ = write!(out, "\r\x1b[2K{line}");
+                    // Asked each time: the operator may resize the window.
+                    let _ = write!(out, "\r\x1b[2K{}", super::fit_line(&line, super::terminal_columns()));
                 } else {
                     // One line per change of activity, not a stream of updates.
                     let key = format!("{} {}", p.step, p.activity);
