@@ -130,6 +130,19 @@ fn run_stores_replay_reproduces_and_stage2_applies_the_newest() {
         );
     }
 
+    // The user chooses: the older record by file, or none at all.
+    let rec1_path = rec1.path.to_str().unwrap();
+    let (ok, o, e) =
+        station(dir, &["replay", "s2.bin", "--config", "station.toml", "--out", "s2a.json", "--stage1", rec1_path]);
+    assert!(ok, "{o}\n{e}");
+    assert!(o.contains(&format!("stage-1 compensation applied: stage-1 record {}", rec1.id)), "{o}");
+    assert_eq!(read_result(&dir.join("s2a.json")).run["stage1_applied"]["id"], rec1.id.as_str());
+    let (ok, o, e) =
+        station(dir, &["replay", "s2.bin", "--config", "station.toml", "--out", "s2n.json", "--stage1", "none"]);
+    assert!(ok, "{o}\n{e}");
+    assert!(o.contains("stage-1 compensation: none (--stage1 none)"), "{o}");
+    assert_eq!(read_result(&dir.join("s2n.json")).run["stage1_applied"], false);
+
     // Another unit has no record: stage 2 says so and applies none.
     let mut c = cfg.clone();
     c.imu.serial_number = "SN0002".into();
@@ -140,6 +153,11 @@ fn run_stores_replay_reproduces_and_stage2_applies_the_newest() {
     assert!(ok, "{o}\n{e}");
     assert!(o.contains("stage-1 compensation: none stored for this unit"), "{o}");
     assert_eq!(read_result(&dir.join("o.json")).run["stage1_applied"], false);
+    // And another unit's record is refused by name.
+    let (ok, o, e) =
+        station(dir, &["replay", "o.bin", "--config", "other.toml", "--out", "x.json", "--stage1", rec1_path]);
+    assert!(!ok, "{o}");
+    assert!(e.contains("it is unit SN0001's, and the capture is unit SN0002's"), "{e}");
 }
 
 #[test]

@@ -34,6 +34,10 @@ pub struct Args {
     /// newest stored stage-1 record of the unit.
     #[arg(long, value_enum, default_value = "gyro")]
     pub stage: crate::stage1::cli::StageArg,
+    /// Stage 2's stage-1 compensation: `latest` (the unit's newest stored
+    /// record under store.results_dir), `none`, or a record FILE.
+    #[arg(long, value_name = "latest|none|FILE", default_value = "latest")]
+    pub stage1: String,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -44,7 +48,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let capture = crate::replay::Capture::open(&args.capture, args.can)?;
     // Stage 2 applies the unit's newest stored stage-1 parameters.
     let serial = capture.serial_number().map_or(cfg.imu.serial_number.clone(), str::to_string);
-    let stage1 = crate::stage1::cli::stage1_for(&cfg, &serial)?;
+    let stage1 = match args.stage1.as_str() {
+        "latest" => crate::stage1::cli::stage1_for(&cfg, &serial)?,
+        "none" => None,
+        file => Some(crate::stage1::store::load_for_unit(std::path::Path::new(file), &serial)?),
+    };
     let passes = args.passes.unwrap_or(cfg.filter.passes).max(1);
     let mut warnings = Vec::new();
     let mut on_event = |pass: u32, e: &Event| {
@@ -66,7 +74,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         for w in &warnings {
             println!("warning: {w}");
         }
-        println!("{}", crate::stage1::cli::applied_line(stage1.as_ref()));
+        match (&stage1, args.stage1.as_str()) {
+            (None, "none") => println!("stage-1 compensation: none (--stage1 none)"),
+            _ => println!("{}", crate::stage1::cli::applied_line(stage1.as_ref())),
+        }
         print!("{}", summary(&result));
         println!("result written to {}", args.out.display());
     }

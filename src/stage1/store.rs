@@ -120,8 +120,30 @@ pub fn save(results_dir: &Path, result: &CalibrationResult, date: &str) -> Resul
     Ok(Stage1Record { id, date: date.to_string(), path, result })
 }
 
-/// Read one record file.
+/// Read one record file of the store (its directory names its unit).
 pub fn load(path: &Path) -> Result<Stage1Record, Stage1StoreError> {
+    load_checked(path, true)
+}
+
+/// A record file named by the user (`station replay --stage1 FILE`), from
+/// anywhere: it must be unit `serial`'s.
+pub fn load_for_unit(path: &Path, serial: &str) -> Result<Stage1Record, Stage1StoreError> {
+    let rec = load_checked(path, false)?;
+    if rec.result.imu.serial_number != serial {
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        return Err(Stage1StoreError::Bad {
+            path: path.to_path_buf(),
+            dir,
+            reason: format!(
+                "it is unit {}'s, and the capture is unit {serial}'s",
+                crate::cli::printable(&rec.result.imu.serial_number)
+            ),
+        });
+    }
+    Ok(rec)
+}
+
+fn load_checked(path: &Path, in_store: bool) -> Result<Stage1Record, Stage1StoreError> {
     let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
     let bad = |reason: String| Stage1StoreError::Bad { path: path.to_path_buf(), dir: dir.clone(), reason };
     let text = std::fs::read_to_string(path).map_err(io(path))?;
@@ -139,7 +161,7 @@ pub fn load(path: &Path) -> Result<Stage1Record, Stage1StoreError> {
     let (Some(id), Some(date)) = (field("id"), field("date")) else {
         return Err(bad("it has no run.stage1_record {id, date}".into()));
     };
-    if dir.file_name().is_some_and(|d| d != result.imu.serial_number.as_str()) {
+    if in_store && dir.file_name().is_some_and(|d| d != result.imu.serial_number.as_str()) {
         return Err(bad(format!("it is unit {}'s, not this directory's", result.imu.serial_number)));
     }
     Ok(Stage1Record { id, date, path: path.to_path_buf(), result })
