@@ -1,3 +1,4 @@
+pub mod atomic;
 pub mod imu;
 pub mod sim;
 pub mod table;

@@ -716,15 +716,10 @@ fn write_result(cfg: &Config, run_id: i64, result: &CalibrationResult) -> Result
     let dir = &cfg.store.results_dir;
     std::fs::create_dir_all(dir).map_err(|e| format!("store.results_dir {}: {e}", dir.display()))?;
     let path = dir.join(format!("{}-run{run_id}.json", result.imu.serial_number));
-    let tmp = path.with_extension("json.tmp");
     // Written whole or not at all, and no temporary file left either way.
-    let written = std::fs::write(&tmp, result.to_json_pretty())
-        .map_err(|e| format!("{}: {e}", tmp.display()))
-        .and_then(|()| std::fs::rename(&tmp, &path).map_err(|e| format!("{}: {e}", path.display())));
-    if written.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    written.map(|()| path)
+    station_drivers::atomic::write_atomically(&path, result.to_json_pretty().as_bytes())
+        .map_err(|e| format!("{}: {e}", path.display()))
+        .map(|()| path)
 }
 
 #[derive(Debug, thiserror::Error)]

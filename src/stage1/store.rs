@@ -113,9 +113,7 @@ pub fn save(results_dir: &Path, result: &CalibrationResult, date: &str) -> Resul
     let id = format!("{compact}-{}", &digest[..12]);
     result.run.insert("stage1_record".into(), serde_json::json!({ "id": id, "date": date }));
     let path = dir.join(format!("{id}.json"));
-    let tmp = dir.join(format!(".{id}.json.tmp"));
-    std::fs::write(&tmp, result.to_json_pretty()).map_err(io(&tmp))?;
-    std::fs::rename(&tmp, &path).map_err(io(&path))?;
+    station_drivers::atomic::write_atomically(&path, result.to_json_pretty().as_bytes()).map_err(io(&path))?;
     tracing::info!(serial = %result.imu.serial_number, id, path = %path.display(), "stage-1 parameters stored");
     Ok(Stage1Record { id, date: date.to_string(), path, result })
 }
