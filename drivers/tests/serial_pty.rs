@@ -148,6 +148,88 @@ async fn every_sample_arrives_through_a_pty() {
     assert_eq!(*run.raw.lock().unwrap(), bytes);
 }
 
+/// The source reads in batches: after a short read it lets the port fill
+/// (`READ_COALESCE`), after a long one it reads again at once. A unit that
+/// trickles frames in odd pieces, then a burst, then a trickle again: every
+/// sample arrives, in order, whole across the read boundaries, and the tee
+/// holds exactly the bytes written.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_trickle_and_a_burst_arrive_whole_and_in_order_across_batched_reads() {
+    let dir = tempfile::tempdir().unwrap();
+    let link = link_in(&dir);
+    let mut master = plug(&link);
+    let mut run = start(&link, FirstOpen::FailFast);
+    until(&mut run.events, |e| matches!(e, SourceEvent::Connected { .. })).await;
+
+    let n = 3000u32;
+    let bytes = frames(0..n);
+    let third = bytes.len() / 3;
+    let writer = tokio::spawn(async move {
+        // Pieces that cut frames anywhere: 1 byte, less than a frame, a frame
+        // and a bit, several frames.
+        let sizes = [1usize, 7, 39, 40, 41, 97, 200, 13];
+        let trickle = |from: usize, to: usize| {
+            let mut pieces = Vec::new();
+            let (mut at, mut i) = (from, 0);
+            while at < to {
+                let end = (at + sizes[i % sizes.len()]).min(to);
+                pieces.push(at..end);
+                at = end;
+                i += 1;
+            }
+            pieces
+        };
+        for r in trickle(0, third) {
+            master.write_all(&bytes[r]).await.unwrap();
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+        master.write_all(&bytes[third..2 * third]).await.unwrap();
+        for r in trickle(2 * third, bytes.len()) {
+            master.write_all(&bytes[r]).await.unwrap();
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+        master.flush().await.unwrap();
+        (master, bytes)
+    });
+    let got = take(&mut run.samples, n as usize).await;
+    let (_master, bytes) = writer.await.unwrap();
+    assert_eq!(got, (0..n).map(sample).collect::<Vec<_>>());
+
+    run.cancel.cancel();
+    let stats = tokio::time::timeout(WAIT, run.task).await.unwrap().unwrap().unwrap();
+    assert_eq!(stats.decode.frames, u64::from(n));
+    assert_eq!((stats.decode.lost_samples, stats.decode.bytes_skipped, stats.decode.crc_errors), (0, 0, 0));
+    assert_eq!(stats.bytes, bytes.len() as u64);
+    assert_eq!(*run.raw.lock().unwrap(), bytes, "the tee holds exactly the bytes written");
+}
+
+/// Bytes that sat in the port before the source opened it (what a previous
+/// reader left unread: a pty keeps them) are not delivered: the first
+/// sample of a connection is the first one written after it opened.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn input_from_before_the_open_is_not_delivered() {
+    let dir = tempfile::tempdir().unwrap();
+    let link = link_in(&dir);
+    let (mut master, keeper) = SerialStream::pair().expect("pty pair");
+    point(&link, Path::new(&keeper.name().unwrap()));
+    // Stale frames, held in the slave's input queue by the (unread) keeper.
+    master.write_all(&frames(0..10)).await.unwrap();
+    master.flush().await.unwrap();
+    tokio::time::timeout(WAIT, keeper.readable()).await.unwrap().unwrap();
+
+    let mut run = start(&link, FirstOpen::FailFast);
+    until(&mut run.events, |e| matches!(e, SourceEvent::Connected { .. })).await;
+    master.write_all(&frames(100..110)).await.unwrap();
+    master.flush().await.unwrap();
+    let got = take(&mut run.samples, 10).await;
+    assert_eq!(got, (100..110).map(sample).collect::<Vec<_>>());
+    run.cancel.cancel();
+    let stats = tokio::time::timeout(WAIT, run.task).await.unwrap().unwrap().unwrap();
+    assert_eq!((stats.decode.frames, stats.decode.lost_samples), (10, 0));
+    assert_eq!(*run.raw.lock().unwrap(), frames(100..110));
+    drop(keeper);
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn closing_and_reopening_the_far_end_is_survived_and_counted() {
     let dir = tempfile::tempdir().unwrap();

@@ -1,26 +1,27 @@
 //! The IMU on a serial port (RS-422 adapter, ICD section 1).
 //!
-//! [`SerialSource`] opens the device, frames the bytes with [`FrameCodec`]
-//! (a `tokio_util` codec on [`FrameDecoder`]), sends every sample on a
-//! channel, tees the raw bytes to an optional [`RawSink`] (the capture),
-//! reports [`SourceEvent`]s, and reconnects with backoff when the device
-//! vanishes or errors, until cancelled.
+//! [`SerialSource`] opens the device, reads it in batches (after a short
+//! read the port fills for [`READ_COALESCE`] before the next, so the
+//! station wakes per batch, not per frame), frames the bytes with
+//! [`FrameCodec`] (a `tokio_util` codec on [`FrameDecoder`]), sends every
+//! sample on a channel, tees the raw bytes to an optional [`RawSink`] (the
+//! capture), reports [`SourceEvent`]s, and reconnects with backoff when the
+//! device vanishes or errors, until cancelled.
 //!
 //! A pty master that closes looks like an unplugged adapter: the slave
 //! reads end-of-file, unread input is discarded, and the `/dev/pts/N` node
 //! disappears at once (measured; see the pty tests).
 
 use std::io;
+use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use bytes::{Bytes, BytesMut};
-use futures::StreamExt;
 use serde::Serialize;
 use tokio::sync::mpsc;
 use tokio::time::Instant;
-use tokio_serial::SerialPortBuilderExt;
-use tokio_util::codec::{Decoder, FramedRead};
+use tokio_util::codec::Decoder;
 use tokio_util::sync::CancellationToken;
 
 use super::capture::RawSink;
@@ -278,7 +279,14 @@ pub struct SerialSource {
     device: PathBuf,
     baud: u32,
     opts: SourceOptions,
+    coalesce: Duration,
 }
+
+/// How long the port fills after a short read before the next one: at
+/// 2000 Hz (80 kB/s) 40 frames a read, where reading as each frame arrives
+/// woke the station 2000 times a second (about what a USB serial adapter's
+/// latency timer does anyway: 16 ms on an FTDI by default).
+pub const READ_COALESCE: Duration = Duration::from_millis(20);
 
 impl SourceBuilder for SerialSource {
     fn options(&mut self) -> &mut SourceOptions {
@@ -288,17 +296,117 @@ impl SourceBuilder for SerialSource {
 
 impl SerialSource {
     pub fn new(device: impl Into<PathBuf>, baud: u32) -> Self {
-        Self { device: device.into(), baud, opts: SourceOptions::default() }
+        Self { device: device.into(), baud, opts: SourceOptions::default(), coalesce: READ_COALESCE }
     }
 
-    fn open(&self) -> Result<tokio_serial::SerialStream, SerialError> {
-        tokio_serial::new(self.device.to_string_lossy(), self.baud)
+    /// The pause after a short read (default [`READ_COALESCE`], at least
+    /// 1 ms). A read that finds a backlog is followed by the next at once.
+    pub fn with_read_coalesce(mut self, pause: Duration) -> Self {
+        self.coalesce = pause.max(Duration::from_millis(1));
+        self
+    }
+
+    /// Open the port for [`Self::pump`]: exclusive (TIOCEXCL and flock, as
+    /// `serialport` opens it), its reads non-blocking, and its input queue
+    /// emptied: bytes from before the open (what a previous reader left
+    /// unread; a pty keeps them across a close) are not this connection's
+    /// data, and would start it with a `seq` gap back to that reader's.
+    fn open(&self) -> Result<impl AsRawFd, SerialError> {
+        let port = tokio_serial::new(self.device.to_string_lossy(), self.baud)
             .data_bits(tokio_serial::DataBits::Eight)
             .parity(tokio_serial::Parity::None)
             .stop_bits(tokio_serial::StopBits::One)
             .flow_control(tokio_serial::FlowControl::None)
-            .open_native_async()
-            .map_err(|e| SerialError::from_open(&self.device, self.baud, e))
+            .open_native()
+            .map_err(|e| SerialError::from_open(&self.device, self.baud, e))?;
+        let fd = port.as_raw_fd();
+        // SAFETY: tcflush on the tty fd `port` owns.
+        unsafe { libc::tcflush(fd, libc::TCIFLUSH) };
+        set_nonblocking(fd).map_err(|e| SerialError::Open {
+            device: self.device.clone(),
+            baud: self.baud,
+            message: e.to_string(),
+        })?;
+        Ok(port)
+    }
+
+    /// Read one open port in batches until it ends or fails (the reason),
+    /// or until `cancel` or the sample receiver goes away (`None`).
+    ///
+    /// The port is read without waiting on it: a read takes whatever has
+    /// arrived (up to 64 KiB), and after a short one the port fills for
+    /// `coalesce` before the next; nothing is registered with the reactor,
+    /// so the station wakes once per batch, not once per frame the device
+    /// writes (2000 a second at 2000 Hz). An empty read doubles the pause,
+    /// up to [`IDLE_PAUSE_MAX`]; data resets it. The kernel holds the bytes
+    /// meanwhile (at 2000 Hz, 20 ms is 1600 bytes).
+    #[allow(clippy::too_many_arguments)]
+    async fn pump(
+        &mut self,
+        port: &impl AsRawFd,
+        codec: &mut FrameCodec,
+        stats: &mut SourceStats,
+        tick: &mut tokio::time::Interval,
+        samples: &mpsc::Sender<Sample>,
+        cancel: &CancellationToken,
+        emit: &impl Fn(SourceEvent),
+    ) -> Option<String> {
+        let dev = self.device.display().to_string();
+        let fd = port.as_raw_fd();
+        let mut buf = vec![0u8; READ_BUF];
+        let mut pause = Duration::ZERO;
+        loop {
+            let on_tick = || {
+                stats.decode = codec.counters();
+                emit(SourceEvent::Stats(*stats));
+            };
+            if !pause_for(pause, cancel, tick, on_tick).await {
+                self.drain(fd, &mut buf, codec, stats, samples, emit);
+                return None;
+            }
+            match read_fd(fd, &mut buf) {
+                Ok(0) => return Some(format!("serial device {dev}: end of stream (device closed or unplugged)")),
+                Ok(n) => {
+                    let batch = take_chunk(codec, &mut self.opts, stats, BytesMut::from(&buf[..n]), emit);
+                    if !send_all(samples, batch, cancel).await {
+                        return None;
+                    }
+                    pause = if n < COALESCE_BELOW { self.coalesce } else { Duration::ZERO };
+                }
+                Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
+                    pause = (pause * 2).clamp(self.coalesce, IDLE_PAUSE_MAX.max(self.coalesce));
+                }
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => pause = Duration::ZERO,
+                Err(e) => return Some(SerialError::from_read(&self.device, &e).to_string()),
+            }
+        }
+    }
+
+    /// Stopped: the bytes that have arrived still go to the capture and (as
+    /// far as the receiver takes them) on as samples, as a reader that never
+    /// paused would have had them; none are left in the port for whoever
+    /// opens it next. A few reads at most: a device that keeps writing does
+    /// not hold up the stop.
+    fn drain(
+        &mut self,
+        fd: std::os::fd::RawFd,
+        buf: &mut [u8],
+        codec: &mut FrameCodec,
+        stats: &mut SourceStats,
+        samples: &mpsc::Sender<Sample>,
+        emit: &impl Fn(SourceEvent),
+    ) {
+        for _ in 0..4 {
+            let n = match read_fd(fd, buf) {
+                Ok(n) if n > 0 => n,
+                _ => return,
+            };
+            for s in take_chunk(codec, &mut self.opts, stats, BytesMut::from(&buf[..n]), emit) {
+                if samples.try_send(s).is_err() {
+                    break;
+                }
+            }
+        }
     }
 
     /// Read until `cancel`, or until the sample receiver is dropped. Returns
@@ -311,7 +419,7 @@ impl SerialSource {
         cancel: CancellationToken,
     ) -> Result<SourceStats, SerialError> {
         let dev = self.device.display().to_string();
-        let mut codec = Some(FrameCodec::new());
+        let mut codec = FrameCodec::new();
         let mut stats = SourceStats::default();
         let mut backoff = self.opts.backoff_initial();
         let mut failed_attempts = 0u32;
@@ -347,35 +455,10 @@ impl SerialSource {
             failed_attempts = 0;
             backoff = self.opts.backoff_initial();
 
-            let mut framed = FramedRead::with_capacity(port, codec.take().unwrap_or_default(), 16 * 1024);
-            let reason = loop {
-                tokio::select! {
-                    biased;
-                    _ = cancel.cancelled() => {
-                        codec = Some(framed.into_parts().codec);
-                        break 'outer;
-                    }
-                    _ = stats_tick.tick() => {
-                        stats.decode = framed.decoder().counters();
-                        emit(SourceEvent::Stats(stats));
-                    }
-                    item = framed.next() => match item {
-                        Some(Ok(chunk)) => {
-                            stats.bytes += chunk.raw.len() as u64;
-                            self.opts.tee(&chunk.raw, &emit);
-                            if !send_all(&samples, chunk.samples, &cancel).await {
-                                codec = Some(framed.into_parts().codec);
-                                break 'outer;
-                            }
-                        }
-                        Some(Err(e)) => break SerialError::from_read(&self.device, &e).to_string(),
-                        None => break format!("serial device {dev}: end of stream (device closed or unplugged)"),
-                    }
-                }
-            };
-            let mut c = framed.into_parts().codec;
-            let tail = c.finish();
-            codec = Some(c);
+            let reason = self.pump(&port, &mut codec, &mut stats, &mut stats_tick, &samples, &cancel, &emit).await;
+            drop(port);
+            let Some(reason) = reason else { break 'outer };
+            let tail = codec.finish();
             stats.connected = false;
             lost_at = Some(Instant::now());
             tracing::warn!("{reason}; reconnecting");
@@ -388,19 +471,88 @@ impl SerialSource {
                 _ = tokio::time::sleep(backoff) => {}
             }
         }
-        if let Some(c) = codec.as_mut() {
-            let tail = c.finish();
-            // Best effort: the receiver may be gone at shutdown.
-            for s in tail {
-                if samples.try_send(s).is_err() {
-                    break;
-                }
+        let tail = codec.finish();
+        // Best effort: the receiver may be gone at shutdown.
+        for s in tail {
+            if samples.try_send(s).is_err() {
+                break;
             }
-            stats.decode = c.counters();
         }
+        stats.decode = codec.counters();
         stats.connected = false;
         emit(SourceEvent::Stats(stats));
         Ok(stats)
+    }
+}
+
+/// One read's bytes: counted, teed to the capture, then decoded (the same
+/// bytes, in the same order, reach the capture and the decoder).
+fn take_chunk(
+    codec: &mut FrameCodec,
+    opts: &mut SourceOptions,
+    stats: &mut SourceStats,
+    mut raw: BytesMut,
+    emit: &impl Fn(SourceEvent),
+) -> Vec<Sample> {
+    stats.bytes += raw.len() as u64;
+    opts.tee(&raw, emit);
+    match codec.decode(&mut raw) {
+        Ok(Some(chunk)) => chunk.samples,
+        _ => Vec::new(),
+    }
+}
+
+/// Reads shorter than this are followed by the coalescing pause: the data
+/// is trickling in. A longer one means a backlog (an accelerated simulator,
+/// a burst after a stall): the next read follows at once.
+const COALESCE_BELOW: usize = 2048;
+/// Bytes per read at most.
+const READ_BUF: usize = 64 * 1024;
+/// The longest pause between reads of a port that has sent nothing (each
+/// empty read doubles the pause up to this): a silent port costs a few
+/// wake-ups a second, and the first bytes after a silence wait this at most.
+const IDLE_PAUSE_MAX: Duration = Duration::from_millis(50);
+
+/// Make the port's reads return at once (`WouldBlock` when nothing has arrived).
+fn set_nonblocking(fd: std::os::fd::RawFd) -> io::Result<()> {
+    // SAFETY: fcntl on an open fd; only the file status flags change.
+    unsafe {
+        let flags = libc::fcntl(fd, libc::F_GETFL);
+        if flags < 0 || libc::fcntl(fd, libc::F_SETFL, flags | libc::O_NONBLOCK) < 0 {
+            return Err(io::Error::last_os_error());
+        }
+    }
+    Ok(())
+}
+
+/// One read of what has arrived: `Ok(0)` is end of file.
+fn read_fd(fd: std::os::fd::RawFd, buf: &mut [u8]) -> io::Result<usize> {
+    // SAFETY: reading into a buffer of the given length from an open fd.
+    let n = unsafe { libc::read(fd, buf.as_mut_ptr().cast(), buf.len()) };
+    if n < 0 {
+        Err(io::Error::last_os_error())
+    } else {
+        Ok(n as usize)
+    }
+}
+
+/// Wait `pause` (zero: only a look at `cancel` and the tick), calling
+/// `on_tick` on every tick meanwhile. False on cancellation.
+async fn pause_for(
+    pause: Duration,
+    cancel: &CancellationToken,
+    tick: &mut tokio::time::Interval,
+    mut on_tick: impl FnMut(),
+) -> bool {
+    let sleep = tokio::time::sleep(pause);
+    tokio::pin!(sleep);
+    loop {
+        tokio::select! {
+            biased;
+            _ = cancel.cancelled() => return false,
+            _ = tick.tick() => on_tick(),
+            _ = &mut sleep => return true,
+        }
     }
 }
 
