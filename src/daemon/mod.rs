@@ -46,7 +46,7 @@ pub struct JobSpec {
 /// Samples per batch handed to the engine thread, and batches in flight:
 /// about 2 s of data at 2000 Hz before the source is held back.
 const BATCH: usize = 1024;
-const BATCH_AGE: Duration = Duration::from_millis(20);
+const BATCH_AGE: Duration = Duration::from_millis(40);
 const ENGINE_QUEUE: usize = 4;
 
 /// The mode a config implies when none is asked for.
@@ -808,14 +808,17 @@ async fn sample_loop(
     let mut last_processed = 0;
     let mut link_up = true;
     let mut events_open = true;
-    // Samples go to the engine in batches of up to BATCH or BATCH_AGE old:
-    // at 2000 Hz real time a wakeup per 40 samples, not per read.
-    let mut deadline: Option<tokio::time::Instant> = None;
+    // Samples go to the engine in batches of up to BATCH, or once BATCH_AGE
+    // old when the next read arrives: at 2000 Hz real time a wakeup of the
+    // engine (and of the executor after it) per 80 to 120 samples, on the
+    // source's wake-ups, none of the loop's own. The deadline (twice the
+    // age) only fires when the data stops.
+    let mut first_at: Option<tokio::time::Instant> = None;
     loop {
         let room = BATCH - buf.len();
         let due = async {
-            match deadline {
-                Some(d) => tokio::time::sleep_until(d).await,
+            match first_at {
+                Some(t) => tokio::time::sleep_until(t + 2 * BATCH_AGE).await,
                 None => std::future::pending().await,
             }
         };
@@ -825,9 +828,10 @@ async fn sample_loop(
                     break;
                 }
                 received.fetch_add(n as u64, Ordering::Relaxed);
-                deadline.get_or_insert_with(|| tokio::time::Instant::now() + BATCH_AGE);
-                if buf.len() >= BATCH {
-                    deadline = None;
+                let now = tokio::time::Instant::now();
+                let first = *first_at.get_or_insert(now);
+                if buf.len() >= BATCH || now - first >= BATCH_AGE {
+                    first_at = None;
                     let batch = std::mem::replace(&mut buf, Vec::with_capacity(BATCH));
                     if engine.send(ToEngine::Samples(batch)).await.is_err() {
                         break;
@@ -835,7 +839,7 @@ async fn sample_loop(
                 }
             }
             _ = due => {
-                deadline = None;
+                first_at = None;
                 let batch = std::mem::replace(&mut buf, Vec::with_capacity(BATCH));
                 if engine.send(ToEngine::Samples(batch)).await.is_err() {
                     break;
