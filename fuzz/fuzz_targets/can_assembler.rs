@@ -2,7 +2,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use station_drivers::imu::can::{CanAssembler, RxFrame};
+use station_drivers::imu::can_frame::{CanAssembler, RxFrame};
 use station_drivers::imu::capture::{parse_candump_line, CandumpLine};
 
 fuzz_target!(|data: &[u8]| {

@@ -9,7 +9,7 @@
 use std::io::{self, BufRead, Cursor, Read};
 
 use libfuzzer_sys::fuzz_target;
-use station_drivers::imu::can::{CanAssembler, RxFrame};
+use station_drivers::imu::can_frame::{CanAssembler, RxFrame};
 use station_drivers::imu::capture::{parse_candump_line, CandumpLine, CandumpReader, CandumpStats, CaptureError};
 
 /// A `BufRead` over `data` that hands out chunks of 1..=67 bytes, sizes

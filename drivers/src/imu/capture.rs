@@ -14,9 +14,9 @@ use std::time::SystemTime;
 
 use serde::{Deserialize, Serialize};
 
-use super::can::RxFrame;
+use super::can_frame::RxFrame;
 use super::frame::{DecodeCounters, FrameDecoder};
-use super::Sample;
+use super::sample::Sample;
 
 /// `schema` of the sidecar.
 pub const SIDECAR_SCHEMA: &str = "station.capture/1";

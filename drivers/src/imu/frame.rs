@@ -13,7 +13,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::Sample;
+use super::sample::Sample;
 
 /// The two sync bytes that start every frame.
 pub const SYNC: [u8; 2] = [0xAA, 0x55];
