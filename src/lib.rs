@@ -16,7 +16,8 @@
 //!   used by `station replay` and the daemon's final passes alike.
 //! - `engine`: the pure calibration engine: no I/O, no clock, no tokio;
 //!   samples in, events and a result out (docs/method.md).
-//! - `stage1`: the multi-position accelerometer calibration and its record store.
+//! - `stage1`: the multi-position accelerometer calibration and its record store
+//!   (its command-line side, which runs the station, is `cli::stage1`).
 //! - `report`, `export`: the certificate, history and the files that leave the station.
 //! - `store`: the run database (SQLite) and its one-station lock.
 //! - `config` (station.toml, docs/icd.md section 4), `result` (the result

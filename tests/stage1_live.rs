@@ -114,7 +114,7 @@ fn live_stage1_on_the_simulated_table_is_within_bounds_and_replays_bit_identical
     // gives the same numbers, bit for bit.
     let rec = store::newest(&cfg.store.results_dir, SERIAL).unwrap().expect("a stored record");
     assert_eq!(rec.params(), &est);
-    let (_, replayed) = stage1::cli::replay_accel(&cfg, &capture).unwrap();
+    let (_, replayed) = station::cli::stage1::replay_accel(&cfg, &capture).unwrap();
     assert_eq!(replayed.accel_stage1.as_ref(), Some(&est));
 }
 

@@ -17,11 +17,12 @@
 mod seeds_support;
 
 use serde_json::Value;
+use station::cli::stage1 as cli;
 use station::config::Config;
 use station::engine::calibrate;
 use station::result::{AccelStage1Result, CalibrationResult, Misalignment};
 use station::simrun::simulate;
-use station::stage1::{cli, store};
+use station::stage1::store;
 
 use seeds_support::over_seeds;
 

@@ -33,7 +33,7 @@ pub struct Args {
     /// the table-reported positions). `gyro` (default): stage 2, applying the
     /// newest stored stage-1 record of the unit.
     #[arg(long, value_enum, default_value = "gyro")]
-    pub stage: crate::stage1::cli::StageArg,
+    pub stage: crate::cli::stage1::StageArg,
     /// Stage 2's stage-1 compensation: `latest` (the unit's newest stored
     /// record under store.results_dir), `none`, or a record FILE.
     #[arg(long, value_name = "latest|none|FILE", default_value = "latest")]
@@ -42,14 +42,14 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let cfg = Config::load(&args.config)?;
-    if args.stage == crate::stage1::cli::StageArg::Accel {
-        return crate::stage1::cli::replay_cmd(&cfg, &args.capture, &args.out, args.quiet);
+    if args.stage == crate::cli::stage1::StageArg::Accel {
+        return crate::cli::stage1::replay_cmd(&cfg, &args.capture, &args.out, args.quiet);
     }
     let capture = crate::replay::Capture::open(&args.capture, args.can)?;
     // Stage 2 applies the unit's newest stored stage-1 parameters.
     let serial = capture.serial_number().map_or(cfg.imu.serial_number.clone(), str::to_string);
     let stage1 = match args.stage1.as_str() {
-        "latest" => crate::stage1::cli::stage1_for(&cfg, &serial)?,
+        "latest" => crate::cli::stage1::stage1_for(&cfg, &serial)?,
         "none" => None,
         file => Some(crate::stage1::store::load_for_unit(std::path::Path::new(file), &serial)?),
     };
@@ -76,7 +76,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
         match (&stage1, args.stage1.as_str()) {
             (None, "none") => println!("stage-1 compensation: none (--stage1 none)"),
-            _ => println!("{}", crate::stage1::cli::applied_line(stage1.as_ref())),
+            _ => println!("{}", crate::cli::stage1::applied_line(stage1.as_ref())),
         }
         print!("{}", summary(&result));
         println!("result written to {}", args.out.display());

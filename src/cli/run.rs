@@ -175,8 +175,8 @@ async fn foreground(cfg: Config, args: Args) -> anyhow::Result<ExitCode> {
         "completed" => {
             match &rr.result {
                 Some(r) if r.accel_stage1.is_some() => {
-                    print!("{}", crate::stage1::cli::result_text(r));
-                    match crate::stage1::cli::stored_record(&cfg, r) {
+                    print!("{}", crate::cli::stage1::result_text(r));
+                    match crate::cli::stage1::stored_record(&cfg, r) {
                         Ok(rec) => {
                             println!("stage-1 parameters stored for {}: {}", r.imu.serial_number, rec.describe())
                         }
@@ -189,7 +189,7 @@ async fn foreground(cfg: Config, args: Args) -> anyhow::Result<ExitCode> {
                     if cfg.interface.kind == crate::config::InterfaceKind::Sim {
                         print!("{}", truth_table(r, &crate::simrun::truth(&cfg)));
                     }
-                    println!("{}", crate::stage1::cli::applied_line_of(r));
+                    println!("{}", crate::cli::stage1::applied_line_of(r));
                 }
                 None => {}
             }

@@ -272,7 +272,7 @@ impl Station {
         let sim_cfg = if accel {
             let mut c = cfg.clone();
             c.imu.serial_number = spec.unit.serial_number.clone();
-            crate::stage1::cli::sim_stage1_config(&c)
+            crate::stage1::sim_stage1_config(&c)
         } else {
             crate::stage1::store::sim_unit_for_stage2(cfg, stage1.as_ref())
         };

@@ -16,7 +16,6 @@
 //!
 //! Pure and synchronous like the engine: samples in, a result out.
 
-pub mod cli;
 mod config;
 pub mod estimator;
 pub mod store;
@@ -416,6 +415,16 @@ pub fn run_replay(
 pub fn run_config(cfg: &Config) -> Config {
     let mut c = cfg.clone();
     c.path = cfg.stage1.path();
+    c
+}
+
+/// The config of a stage-1 run on the simulated station: the `[stage1]`
+/// path, rigid mount, gyros off, and the simulated unit's stage-1
+/// accelerometer errors present (stage 2 on the same unit has them too,
+/// see [`store::sim_unit_for_stage2`]).
+pub fn sim_stage1_config(cfg: &Config) -> Config {
+    let mut c = sim_config(cfg);
+    c.sim.accel.stage1_errors = true;
     c
 }
 

@@ -1,6 +1,7 @@
 //! The command-line side of stage 1 (`station run --stage accel`,
 //! `station replay --stage accel`) and of stage 2's use of the stored
-//! stage-1 parameters. CLI code: files, the run database, the clock, anyhow.
+//! stage-1 parameters: files, the run database, the clock, anyhow. The
+//! stage-1 computation itself is `crate::stage1` (pure, synchronous).
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -8,12 +9,12 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use tokio_util::sync::CancellationToken;
 
-use super::store::{self, Stage1Record};
-use super::{PositionReport, Stage1Outcome};
 use crate::config::Config;
 use crate::control::{Hub, Stage};
 use crate::daemon::{JobSpec, Station};
 use crate::result::{AccelStage1Result, CalibrationResult, Misalignment, UnitIdent};
+use crate::stage1::store::{self, Stage1Record};
+use crate::stage1::{PositionReport, Stage1Outcome};
 
 /// A stage-1 run's products.
 #[derive(Debug)]
@@ -85,16 +86,6 @@ pub fn stored_record(cfg: &Config, result: &CalibrationResult) -> anyhow::Result
         .context("the result names no stored stage-1 record")?;
     let path = store::unit_dir(&cfg.store.results_dir, &result.imu.serial_number)?.join(format!("{id}.json"));
     Ok(store::load(&path)?)
-}
-
-/// The config of a stage-1 run on the simulated station: the `[stage1]`
-/// path, rigid mount, gyros off, and the simulated unit's stage-1
-/// accelerometer errors present (stage 2 on the same unit has them too,
-/// see [`store::sim_unit_for_stage2`]).
-pub fn sim_stage1_config(cfg: &Config) -> Config {
-    let mut c = super::sim_config(cfg);
-    c.sim.accel.stage1_errors = true;
-    c
 }
 
 /// The parameters with 1-sigma and the per-position residuals.
