@@ -11,7 +11,8 @@
 //! - **a terminal**: the usual coloured lines, unless `NO_COLOR` is set;
 //! - **anything else** (a pipe, a file): the usual lines with no ANSI escape.
 //!
-//! The filter is `RUST_LOG` in every case, `info` by default.
+//! The filter is `RUST_LOG` in every case, else `info`, or a step per
+//! global `-v` (debug, trace) or `-q` (warn, error).
 
 use std::ffi::OsStr;
 use std::fmt;
@@ -58,7 +59,19 @@ pub fn init() {
 }
 
 fn filter() -> EnvFilter {
-    EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into())
+    EnvFilter::try_from_default_env().unwrap_or_else(|_| default_level(crate::cli::verbosity()).into())
+}
+
+/// The level without `RUST_LOG`: `info`, one step per `-v` (debug, trace)
+/// or `-q` (warn, error).
+pub fn default_level(verbosity: i8) -> &'static str {
+    match verbosity {
+        i8::MIN..=-2 => "error",
+        -1 => "warn",
+        0 => "info",
+        1 => "debug",
+        _ => "trace",
+    }
 }
 
 /// Colour on a terminal only, and not when `NO_COLOR` is set to anything

@@ -3,13 +3,24 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, Parser, Subcommand};
 
 use station::cli;
 
 #[derive(Parser)]
-#[command(name = "station", version, about = "Calibration station for dithered-RLG IMUs")]
+#[command(
+    name = "station",
+    version,
+    about = "Calibration station for dithered-RLG IMUs",
+    after_help = "Examples:\n  station run                          a full calibration on the simulated station (station.toml)\n  station replay run.bin --out r.json  the engine over a capture\n  station results list                 the stored runs\n  station report 1                     the certificate of run 1\n  station -v run                       the same with debug logs (-vv: trace; -q: warnings only)"
+)]
 struct Cli {
+    /// More log output: -v debug, -vv trace (RUST_LOG, when set, decides instead).
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
+    /// Less output: -q prints no result tables and only warnings and errors, -qq only errors.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    quiet: u8,
     #[command(subcommand)]
     command: Command,
 }
@@ -39,6 +50,17 @@ enum Command {
     Report(cli::report::Args),
     /// Check a path before it is run.
     Path(cli::path::Args),
+    /// Print a shell completion script (bash, zsh, fish, elvish, powershell).
+    Completions {
+        #[arg(value_enum)]
+        shell: clap_complete::Shell,
+    },
+    /// Print the man page (station.1), or write one per command into --out DIR.
+    Man {
+        /// A directory for station.1 and station-COMMAND.1 pages.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
 }
 
 #[derive(Subcommand)]
@@ -51,8 +73,10 @@ enum ConfigCommand {
 }
 
 fn main() -> ExitCode {
-    station::logging::init();
     let cli = Cli::parse();
+    let verbosity = i8::try_from(cli.verbose).unwrap_or(i8::MAX) - i8::try_from(cli.quiet).unwrap_or(i8::MAX);
+    cli::set_verbosity(verbosity);
+    station::logging::init();
     if !cli.command.serves_sockets() {
         quiet_on_closed_stdout();
     }
@@ -119,5 +143,33 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Results(args) => cli::results::run(args),
         Command::Report(args) => cli::report::run(args),
         Command::Path(args) => cli::path::run(args),
+        Command::Completions { shell } => {
+            clap_complete::generate(shell, &mut Cli::command(), "station", &mut std::io::stdout());
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Man { out } => man(out),
     }
+}
+
+/// The man pages from the same definitions as `--help`.
+fn man(out: Option<PathBuf>) -> anyhow::Result<ExitCode> {
+    use anyhow::Context;
+    let cmd = Cli::command();
+    let Some(dir) = out else {
+        clap_mangen::Man::new(cmd).render(&mut std::io::stdout())?;
+        return Ok(ExitCode::SUCCESS);
+    };
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let write = |name: String, cmd: clap::Command| -> anyhow::Result<()> {
+        let path = dir.join(format!("{name}.1"));
+        let mut buf = Vec::new();
+        clap_mangen::Man::new(cmd).render(&mut buf)?;
+        std::fs::write(&path, buf).with_context(|| format!("cannot write {}", path.display()))
+    };
+    for sub in cmd.get_subcommands().filter(|s| s.get_name() != "help") {
+        write(format!("station-{}", sub.get_name()), sub.clone().name(format!("station-{}", sub.get_name())))?;
+    }
+    write("station".into(), cmd)?;
+    eprintln!("man pages written to {} (man -l {}/station.1)", dir.display(), dir.display());
+    Ok(ExitCode::SUCCESS)
 }

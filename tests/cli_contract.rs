@@ -10,7 +10,7 @@ use station::store::{NewRun, Store};
 
 fn station(dir: &Path, env: &[(&str, &str)], args: &[&str]) -> Output {
     let mut c = Command::new(env!("CARGO_BIN_EXE_station"));
-    c.current_dir(dir).args(args).env_remove("STATION_CONFIG").env_remove("STATE_DIRECTORY");
+    c.current_dir(dir).args(args).env_remove("STATION_CONFIG").env_remove("STATE_DIRECTORY").env_remove("RUST_LOG");
     for (k, v) in env {
         c.env(k, v);
     }
@@ -126,4 +126,58 @@ fn path_check_prints_every_sigma_with_significant_digits() {
     assert_eq!(sigmas.len(), 15, "{printed}");
     // The accelerometer biases (about 4e-6 m/s^2) are not printed as 0.
     assert!(sigmas.iter().all(|(_, s)| *s > 0.0), "{sigmas:?}");
+}
+
+/// `-v` / `-q` on any command, shell completions and man pages from the
+/// same definitions as `--help`.
+#[test]
+fn verbosity_flags_completions_and_man_pages() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // A capture that does not exist: the error is said at every verbosity,
+    // and -q still prints it (errors are never hidden).
+    let quiet = station(d, &[], &["-q", "decode", "missing.bin"]);
+    assert_eq!(quiet.status.code(), Some(1), "{}", text(&quiet.stderr));
+    assert!(text(&quiet.stderr).contains("missing.bin"), "{}", text(&quiet.stderr));
+    // Logs: info by default, debug with -v, warnings only with -q (the
+    // covariance check logs its alignment at debug).
+    std::fs::write(d.join("station.toml"), "").unwrap();
+    let check = |flags: &[&str]| {
+        let mut args = flags.to_vec();
+        args.extend(["path", "check"]);
+        let o = station(d, &[], &args);
+        assert!(o.status.success(), "{}", text(&o.stderr));
+        text(&o.stderr)
+    };
+    let (plain, verbose) = (check(&[]), check(&["-v"]));
+    assert!(!plain.contains("DEBUG"), "{plain}");
+    assert!(verbose.contains("DEBUG") && verbose.contains("coarse alignment"), "{verbose}");
+    // A candump log with a bad line: a warning, kept by -q, gone with -qq.
+    std::fs::write(d.join("bad.log"), "(1.000000) can0 180#0102030405060708\nnot a candump line\n").unwrap();
+    let decode = |flags: &[&str]| {
+        let mut args = flags.to_vec();
+        args.extend(["decode", "bad.log", "--can"]);
+        text(&station(d, &[], &args).stderr)
+    };
+    let (q, qq) = (decode(&["-q"]), decode(&["-qq"]));
+    assert!(q.contains("WARN") && q.contains("unparseable"), "{q}");
+    assert!(!qq.contains("WARN"), "{qq}");
+    let env = station(d, &[("RUST_LOG", "debug")], &["-q", "path", "check"]);
+    assert!(text(&env.stderr).contains("DEBUG"), "RUST_LOG decides when set: {}", text(&env.stderr));
+
+    let bash = station(d, &[], &["completions", "bash"]);
+    assert!(bash.status.success());
+    let script = text(&bash.stdout);
+    assert!(script.contains("_station()") && script.contains("replay") && script.contains("--stage1"), "{script}");
+    let bad = station(d, &[], &["completions", "tcsh"]);
+    assert_eq!(bad.status.code(), Some(2), "{}", text(&bad.stderr));
+
+    let man = station(d, &[], &["man"]);
+    assert!(man.status.success());
+    assert!(text(&man.stdout).contains(".TH station 1"), "{}", text(&man.stdout));
+    let pages = d.join("man1");
+    let out = station(d, &[], &["man", "--out", pages.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let replay = std::fs::read_to_string(pages.join("station-replay.1")).unwrap();
+    assert!(replay.contains(".TH station-replay 1") && replay.contains("stage1"), "{replay}");
 }

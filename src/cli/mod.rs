@@ -13,6 +13,25 @@ pub mod run;
 pub mod sim;
 pub mod stage1;
 
+use std::sync::atomic::{AtomicI8, Ordering};
+
+static VERBOSITY: AtomicI8 = AtomicI8::new(0);
+
+/// The global `-v` / `-q` count (verbose minus quiet), set once by `main`.
+pub fn set_verbosity(v: i8) {
+    VERBOSITY.store(v, Ordering::Relaxed);
+}
+
+/// Verbose minus quiet: 0 by default, negative with `-q`.
+pub fn verbosity() -> i8 {
+    VERBOSITY.load(Ordering::Relaxed)
+}
+
+/// `-q` given: print no result tables, only what went wrong.
+pub fn quiet() -> bool {
+    verbosity() < 0
+}
+
 /// `s` as it may reach a terminal: control characters (ANSI escapes, bells,
 /// carriage returns) shown escaped, never obeyed. For anything that came
 /// from outside: a serial number from the socket, a reason in the store.

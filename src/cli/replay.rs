@@ -26,9 +26,6 @@ pub struct Args {
     /// pass n's estimates as compensation.
     #[arg(long)]
     pub passes: Option<u32>,
-    /// Print nothing but errors.
-    #[arg(long)]
-    pub quiet: bool,
     /// `accel`: stage 1 over a multi-position recording (its sidecar carries
     /// the table-reported positions). `gyro` (default): stage 2, applying the
     /// newest stored stage-1 record of the unit.
@@ -43,7 +40,7 @@ pub struct Args {
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let cfg = Config::load(&args.config)?;
     if args.stage == crate::cli::stage1::StageArg::Accel {
-        return crate::cli::stage1::replay_cmd(&cfg, &args.capture, &args.out, args.quiet);
+        return crate::cli::stage1::replay_cmd(&cfg, &args.capture, &args.out, crate::cli::quiet());
     }
     let capture = crate::replay::Capture::open(&args.capture, args.can)?;
     // Stage 2 applies the unit's newest stored stage-1 parameters.
@@ -70,7 +67,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         r.mark_applied(&mut result);
     }
     std::fs::write(&args.out, result.to_json_pretty()).with_context(|| format!("writing {}", args.out.display()))?;
-    if !args.quiet {
+    if !crate::cli::quiet() {
         for w in &warnings {
             println!("warning: {w}");
         }

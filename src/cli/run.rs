@@ -174,6 +174,8 @@ async fn foreground(cfg: Config, args: Args) -> anyhow::Result<ExitCode> {
     match rr.status.as_str() {
         "completed" => {
             match &rr.result {
+                // -q: the status lines below only.
+                Some(_) if crate::cli::quiet() => {}
                 Some(r) if r.accel_stage1.is_some() => {
                     print!("{}", crate::cli::stage1::result_text(r));
                     match crate::cli::stage1::stored_record(&cfg, r) {
