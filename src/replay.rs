@@ -82,7 +82,7 @@ impl Capture {
     /// with `cfg`'s id base and rate).
     pub fn samples(&self, cfg: &Config) -> Result<Samples, ReplayError> {
         let open = |source| ReplayError::Open { path: self.path.clone(), source };
-        Ok(Samples(Box::new(match self.format {
+        let decoder = Decoder(Box::new(match self.format {
             CaptureFormat::Serial => Inner::Serial(SerialCaptureReader::open(&self.path).map_err(open)?),
             CaptureFormat::Candump => Inner::Can {
                 reader: CandumpReader::open(&self.path).map_err(open)?,
@@ -90,7 +90,8 @@ impl Capture {
                 ready: std::collections::VecDeque::new(),
                 finished: false,
             },
-        })))
+        }));
+        Samples::read_ahead(decoder).map_err(|e| open(CaptureError::Read { path: self.path.clone(), source: e }))
     }
 
     /// `cfg` as this capture needs it: a candump capture came over CAN
@@ -123,17 +124,79 @@ fn sniff(path: &Path) -> Result<CaptureFormat, ReplayError> {
 }
 
 /// One pass over a capture's samples; a read error is an `Err` item, after
-/// which the stream ends.
-pub struct Samples(Box<Inner>);
+/// which the stream ends. The file is read and decoded on a thread of its
+/// own, [`READ_AHEAD_BLOCK`] samples at a time, a few blocks ahead of the
+/// engine, so that decoding and the filter overlap (the order of the
+/// samples, and so the result, is the same as decoding in line).
+pub struct Samples {
+    blocks: std::sync::mpsc::Receiver<Block>,
+    current: std::vec::IntoIter<Sample>,
+    error: Option<CaptureError>,
+}
 
-// Boxed whole in `Samples`: one allocation per pass.
+/// Samples decoded ahead, and the read error that ended them (if any).
+type Block = (Vec<Sample>, Option<CaptureError>);
+
+/// Samples per block handed from the decoding thread to the engine.
+pub const READ_AHEAD_BLOCK: usize = 8192;
+/// Blocks decoded ahead of the engine at most (about 1.2 MB of samples).
+const READ_AHEAD_BLOCKS: usize = 4;
+
+impl Samples {
+    fn read_ahead(mut decoder: Decoder) -> std::io::Result<Self> {
+        let (tx, blocks) = std::sync::mpsc::sync_channel::<Block>(READ_AHEAD_BLOCKS);
+        let spawned = std::thread::Builder::new().name("capture-decode".into()).spawn(move || loop {
+            let mut block = Vec::with_capacity(READ_AHEAD_BLOCK);
+            let mut error = None;
+            while block.len() < READ_AHEAD_BLOCK {
+                match decoder.next() {
+                    Some(Ok(s)) => block.push(s),
+                    Some(Err(e)) => {
+                        error = Some(e);
+                        break;
+                    }
+                    None => break,
+                }
+            }
+            let last = error.is_some() || block.len() < READ_AHEAD_BLOCK;
+            // The engine stopped reading (its pass ended early): so do we.
+            if tx.send((block, error)).is_err() || last {
+                return;
+            }
+        });
+        spawned?;
+        Ok(Self { blocks, current: Vec::new().into_iter(), error: None })
+    }
+}
+
+impl Iterator for Samples {
+    type Item = Result<Sample, CaptureError>;
+    fn next(&mut self) -> Option<Self::Item> {
+        loop {
+            if let Some(s) = self.current.next() {
+                return Some(Ok(s));
+            }
+            if let Some(e) = self.error.take() {
+                return Some(Err(e));
+            }
+            let (block, error) = self.blocks.recv().ok()?;
+            self.current = block.into_iter();
+            self.error = error;
+        }
+    }
+}
+
+/// The decoding itself, on the read-ahead thread.
+struct Decoder(Box<Inner>);
+
+// Boxed whole in `Decoder`: one allocation per pass.
 #[allow(clippy::large_enum_variant)]
 enum Inner {
     Serial(SerialCaptureReader),
     Can { reader: CandumpReader, assembler: CanAssembler, ready: std::collections::VecDeque<Sample>, finished: bool },
 }
 
-impl Iterator for Samples {
+impl Iterator for Decoder {
     type Item = Result<Sample, CaptureError>;
     fn next(&mut self) -> Option<Self::Item> {
         match &mut *self.0 {
