@@ -3,6 +3,9 @@
 //! pass of the engine (front-end, navigation, filter) over one hour of
 //! simulated 2000 Hz samples of the default path (repeated), without and
 //! with a stage-1 record. Real-time factor = 3600 s / (time per pass).
+//! And `station replay` as a user runs it: the default path's capture
+//! (27 min of 2000 Hz serial frames) from a file, decoded on its thread,
+//! two passes: real-time factor = the capture's duration / (time per replay).
 
 use std::time::Duration;
 
@@ -115,5 +118,30 @@ fn replay(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, filter, replay);
+/// The whole two-pass replay of the default path's capture, from a file.
+fn replay_file(c: &mut Criterion) {
+    use std::io::Write;
+    let cfg = Config::default();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("default-path.bin");
+    let mut out = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
+    let mut n = 0u64;
+    simulate(&cfg, &mut |s| {
+        out.write_all(&station::drivers::imu::encode_sample(s)).unwrap();
+        n += 1;
+    })
+    .expect("simulate");
+    out.flush().unwrap();
+    drop(out);
+    let capture = station::replay::Capture::open(&path, false).unwrap();
+    let mut g = c.benchmark_group("replay file");
+    g.sample_size(10).measurement_time(Duration::from_secs(20));
+    let name = format!("two passes over the default path's capture ({:.0} s of 2000 Hz)", n as f64 / 2000.0);
+    g.bench_function(name, |b| {
+        b.iter(|| black_box(station::replay::stage2(&cfg, &capture, None, 2, &mut |_, _| {}, &|| {}).unwrap()))
+    });
+    g.finish();
+}
+
+criterion_group!(benches, filter, replay, replay_file);
 criterion_main!(benches);
