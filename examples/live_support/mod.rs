@@ -392,20 +392,20 @@ pub fn start_daemon(bin: &Path, dir: &Path, cfg: &Path) -> Proc {
 pub fn start_run(dir: &Path) -> i64 {
     let mut c = Ctl::wait_connect(&dir.join("station.sock"), Duration::from_secs(10));
     c.set_timeout(Some(Duration::from_secs(30)));
+    // The status names the last run until the new one has begun: the new
+    // id is the first one that differs from it.
+    let before = c.call(r#"{"class":"status"}"#).expect("status")["run"].as_i64();
     let reply = c.call(r#"{"class":"start","stage":"gyro"}"#).expect("a reply to start");
     assert_eq!(reply["class"], "status", "start refused: {reply}");
-    // The run id is in the status once the job has begun.
     let t0 = Instant::now();
+    let mut st = reply;
     loop {
-        if let Some(id) = reply["run"].as_i64() {
+        if let Some(id) = st["run"].as_i64().filter(|id| Some(*id) != before) {
             return id;
         }
-        let st = c.call(r#"{"class":"status"}"#).expect("status");
-        if let Some(id) = st["run"].as_i64() {
-            return id;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(30), "no run id in {st}");
+        assert!(t0.elapsed() < Duration::from_secs(30), "no new run id in {st}");
         std::thread::sleep(Duration::from_millis(100));
+        st = c.call(r#"{"class":"status"}"#).expect("status");
     }
 }
 

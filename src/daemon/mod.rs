@@ -512,6 +512,7 @@ impl Station {
             .await
             .map_err(|e| RunError::Engine(e.to_string()))??
         };
+        release_freed_memory();
         result.imu = spec.unit.clone();
         if let Some(r) = &stage1 {
             r.mark_applied(&mut result);
@@ -525,6 +526,19 @@ impl Station {
         result.run.insert("executor".into(), serde_json::to_value(&report).unwrap_or_default());
         let path = write_result(cfg, run_id, &result);
         Ok((result, path))
+    }
+}
+
+/// Hand the final passes' freed memory back to the system. They run on a
+/// blocking-pool thread whose malloc arena keeps what it freed, so without
+/// this a station that had run once stayed at about 38 MB instead of 13 MB
+/// for the rest of its life (measured by examples/soak.rs).
+fn release_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only returns free pages of the allocator's own
+    // heaps to the kernel; it takes no pointers and is thread-safe.
+    unsafe {
+        libc::malloc_trim(0);
     }
 }
 
@@ -547,6 +561,7 @@ impl Station {
         })
         .await
         .map_err(|e| RunError::Engine(e.to_string()))??;
+        release_freed_memory();
         result.run.insert("mode".into(), mode.name().into());
         if let Some(t) = table {
             result.run.insert("table".into(), t.into());
