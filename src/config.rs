@@ -23,6 +23,7 @@ use crate::stage1::Stage1Config;
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
     pub site: SiteConfig,
+    pub station: StationConfig,
     pub imu: ImuConfig,
     pub interface: InterfaceConfig,
     pub table: TableConfig,
@@ -149,6 +150,7 @@ impl Config {
     pub fn check(&self) -> Vec<ConfigIssue> {
         let mut c = Checker::new();
         c.section("site", |c| self.site.check(c));
+        c.section("station", |c| self.station.check(c));
         c.section("imu", |c| self.imu.check(c));
         c.section("interface", |c| self.interface.check(c));
         c.section("table", |c| self.table.check(c));
@@ -448,18 +450,55 @@ impl CaptureConfig {
     }
 }
 
+/// Which back end holds the run history (docs/store.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StoreKind {
+    /// The station's own SQLite file (`database`).
+    #[default]
+    Sqlite,
+    /// A PostgreSQL server shared by many stations (`url`), with the local
+    /// SQLite file as the queue while it is away.
+    Postgres,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct StoreConfig {
-    /// The SQLite run history.
+    /// `sqlite` (default) or `postgres`.
+    pub kind: StoreKind,
+    /// The SQLite run history (with `kind = "postgres"`: this station's
+    /// copy and its queue for the server).
     pub database: PathBuf,
     /// Result files are written here.
     pub results_dir: PathBuf,
+    /// The PostgreSQL server: a `postgresql://user@host/db` URL or
+    /// `host=... dbname=... user=...` pairs, never with the password.
+    pub url: String,
+    /// A file whose first line is the server password (kept out of the config).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub password_file: Option<PathBuf>,
+    /// The name of an environment variable holding the server password.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub password_env: Option<String>,
+    /// Seconds before a connection attempt to the server gives up.
+    pub connect_timeout_s: f64,
+    /// Seconds between delivery attempts of the local queue while the server is away.
+    pub retry_interval_s: f64,
 }
 
 impl Default for StoreConfig {
     fn default() -> Self {
-        Self { database: PathBuf::from("var/station.db"), results_dir: PathBuf::from("var/results") }
+        Self {
+            kind: StoreKind::Sqlite,
+            database: PathBuf::from("var/station.db"),
+            results_dir: PathBuf::from("var/results"),
+            url: String::new(),
+            password_file: None,
+            password_env: None,
+            connect_timeout_s: 3.0,
+            retry_interval_s: 5.0,
+        }
     }
 }
 
@@ -467,6 +506,90 @@ impl StoreConfig {
     fn check(&self, c: &mut Checker) {
         c.non_empty("database", &self.database.to_string_lossy());
         c.non_empty("results_dir", &self.results_dir.to_string_lossy());
+        c.range("connect_timeout_s", self.connect_timeout_s, 0.1, 60.0, "s");
+        c.range("retry_interval_s", self.retry_interval_s, 0.1, 3600.0, "s");
+        if self.kind == StoreKind::Postgres {
+            if self.url.trim().is_empty() {
+                c.fail("url", "kind = \"postgres\" needs the server, e.g. \"host=db.lab dbname=station user=station\"");
+            } else if let Err(e) = self.url.parse::<tokio_postgres::Config>() {
+                c.fail("url", format!("not a PostgreSQL connection string: {e}"));
+            } else if self.url.parse::<tokio_postgres::Config>().is_ok_and(|u| u.get_password().is_some()) {
+                c.fail(
+                    "url",
+                    "holds a password, which would be in the config snapshot: use password_file or password_env",
+                );
+            }
+        }
+        if self.password_file.is_some() && self.password_env.is_some() {
+            c.fail("password_file", "give password_file or password_env, not both");
+        }
+        if let Some(v) = &self.password_env {
+            if v.is_empty() || v.contains('=') || v.contains('\0') {
+                c.fail("password_env", "must be the name of an environment variable");
+            }
+        }
+    }
+
+    /// The server password, from `password_file` (its first line) or the
+    /// variable `password_env` names; none when neither is set.
+    pub fn password(&self) -> Result<Option<String>, String> {
+        if let Some(f) = &self.password_file {
+            let text = std::fs::read_to_string(f)
+                .map_err(|e| format!("store.password_file {}: {e}; check the file and its permissions", f.display()))?;
+            return Ok(Some(text.lines().next().unwrap_or("").to_string()));
+        }
+        if let Some(v) = &self.password_env {
+            return match std::env::var(v) {
+                Ok(p) => Ok(Some(p)),
+                Err(_) => Err(format!("store.password_env names ${v}, which is not set; set it or fix the key")),
+            };
+        }
+        Ok(None)
+    }
+}
+
+/// This station among many (runs on a shared store carry its name).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StationConfig {
+    /// Unique within a fleet; default: the host name.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+}
+
+impl StationConfig {
+    fn check(&self, c: &mut Checker) {
+        if let Some(n) = &self.name {
+            let ok = !n.is_empty()
+                && n.len() <= 64
+                && n.chars().all(|ch| ch.is_ascii_alphanumeric() || matches!(ch, '.' | '_' | '-'));
+            if !ok {
+                c.fail("name", "1 to 64 of A-Z a-z 0-9 . _ -");
+            }
+        }
+    }
+
+    /// `name`, else the host name.
+    pub fn resolved_name(&self) -> String {
+        self.name.clone().unwrap_or_else(host_name)
+    }
+}
+
+/// The machine's host name (`station` when it has none).
+pub fn host_name() -> String {
+    let mut buf = [0u8; 256];
+    // SAFETY: gethostname writes at most buf.len() bytes into buf.
+    let ok = unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) } == 0;
+    let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
+    let name: String = String::from_utf8_lossy(&buf[..end])
+        .chars()
+        .map(|ch| if ch.is_ascii_alphanumeric() || matches!(ch, '.' | '_' | '-') { ch } else { '_' })
+        .take(64)
+        .collect();
+    if ok && !name.is_empty() {
+        name
+    } else {
+        "station".into()
     }
 }
 

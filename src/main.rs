@@ -39,6 +39,8 @@ enum Command {
     Report(cli::report::Args),
     /// Check a path before it is run.
     Path(cli::path::Args),
+    /// The run store: check it, migrate a SQLite history into the shared store.
+    Store(cli::store::Args),
 }
 
 #[derive(Subcommand)]
@@ -108,6 +110,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let (cfg, found) = cli::locate::load_located(file.as_deref())?;
             eprintln!("# {}", found.describe());
             print!("{}", cfg.to_toml());
+            if cfg.station.name.is_none() {
+                println!("# station.name defaults to the host name: {}", cfg.station.resolved_name());
+            }
             Ok(ExitCode::SUCCESS)
         }
         Command::Decode(args) => cli::decode::run(args),
@@ -119,5 +124,6 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Results(args) => cli::results::run(args),
         Command::Report(args) => cli::report::run(args),
         Command::Path(args) => cli::path::run(args),
+        Command::Store(args) => cli::store::run(args),
     }
 }

@@ -118,6 +118,10 @@ pub fn resolve_paths(cfg: &mut Config, base: &Path, state: Option<&Path>, runtim
     rebase(&mut cfg.store.database, data_base);
     rebase(&mut cfg.store.results_dir, data_base);
     rebase(&mut cfg.control.socket, runtime.unwrap_or(base));
+    // A secret beside the config file, not in the state directory.
+    if let Some(p) = &mut cfg.store.password_file {
+        rebase(p, base);
+    }
 }
 
 #[cfg(test)]

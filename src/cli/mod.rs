@@ -11,6 +11,7 @@ pub mod report;
 pub mod results;
 pub mod run;
 pub mod sim;
+pub mod store;
 
 /// `s` as it may reach a terminal: control characters (ANSI escapes, bells,
 /// carriage returns) shown escaped, never obeyed. For anything that came

@@ -8,7 +8,6 @@ use anyhow::Context;
 use crate::config::Config;
 use crate::report::{render, RunMeta, SpecConfig};
 use crate::result::CalibrationResult;
-use crate::store::Store;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -61,14 +60,13 @@ pub fn resolve(run: &str, cfg: &Config, explicit_config: bool) -> anyhow::Result
         let mut meta = RunMeta::default();
         meta.push("Result file", p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
         let name = p.file_stem().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "result".into());
+        store_queued_note(&result, &mut meta);
         return Ok(Source { result, meta, spec: cfg.spec.clone(), name });
     }
     let Ok(id) = run.parse::<i64>() else {
         anyhow::bail!("'{run}' is neither a result file nor a run id (see `station results list`)");
     };
-    let store = Store::open_existing(&cfg.store.database).with_context(|| {
-        format!("no run history at {} (store.database): pass a result file instead", cfg.store.database.display())
-    })?;
+    let store = crate::cli::results::open_history(cfg, "pass a result file instead")?;
     let rec = store.get(id)?;
     let Some(value) = rec.result.clone() else {
         anyhow::bail!("run {id} has no result ({}): nothing to report; replay its capture to make one", rec.status());
@@ -89,6 +87,9 @@ pub fn resolve(run: &str, cfg: &Config, explicit_config: bool) -> anyhow::Result
     let s = &rec.summary;
     let mut meta = RunMeta::default();
     meta.push("Run id", s.id.to_string());
+    if !s.station.is_empty() {
+        meta.push("Station", s.station.clone());
+    }
     meta.push("Status", rec.status().to_string());
     meta.push("Started", s.started.clone());
     meta.push("Ended", s.ended.clone().unwrap_or_else(|| "-".into()));
@@ -98,6 +99,10 @@ pub fn resolve(run: &str, cfg: &Config, explicit_config: bool) -> anyhow::Result
     if let Some(c) = &rec.capture_path {
         meta.push("Capture", c.display().to_string());
     }
+    if let Some(sha) = &rec.capture_sha256 {
+        meta.push("Capture SHA-256", format!("{sha} ({} bytes)", rec.capture_size.unwrap_or(0)));
+    }
+    store_queued_note(&result, &mut meta);
     Ok(Source { result, meta, spec, name: format!("run-{id}") })
 }
 
@@ -136,4 +141,18 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         if passed { "PASS" } else { "FAIL (see the report)" }
     );
     Ok(ExitCode::from(if passed { super::exit::SUCCESS } else { super::exit::OUT_OF_SPEC }))
+}
+
+/// The certificate says when the shared store was away as the run ended.
+fn store_queued_note(result: &CalibrationResult, meta: &mut RunMeta) {
+    if let Some(q) = result.run.get("store_queued") {
+        let why = q.get("reason").and_then(|v| v.as_str()).unwrap_or("unreachable");
+        meta.push(
+            "Shared store",
+            format!(
+                "away when the run ended ({}): the run was kept in the station's local queue and delivered when the server returned",
+                crate::cli::printable(why)
+            ),
+        );
+    }
 }

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 
-use crate::store::{RunRecord, Store};
+use crate::store::{RunHistory, RunRecord};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -19,9 +19,9 @@ pub struct Args {
 
 #[derive(Debug, clap::Subcommand)]
 pub enum Command {
-    /// All runs, newest first.
+    /// All runs, newest first (on a shared store: every station's).
     List {
-        /// A JSON array: id, serial_number, stage, status, started, ...
+        /// A JSON array: id, station, serial_number, stage, status, started, ...
         #[arg(long)]
         json: bool,
     },
@@ -37,7 +37,12 @@ pub enum Command {
     /// parameter) or the compensation file for the navigation computer.
     Export {
         /// A run id, or a result file.
-        run: String,
+        #[arg(required_unless_present = "serial", conflicts_with = "serial")]
+        run: Option<String>,
+        /// The unit's newest valid calibration (completed, stage 2, within
+        /// its spec, not degraded), from any station of the store.
+        #[arg(long)]
+        serial: Option<String>,
         #[arg(long, value_parser = ["json", "csv", "comp"])]
         format: String,
         /// Write here instead of standard output.
@@ -65,22 +70,71 @@ pub enum Command {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let cfg = super::run::load_config(args.config.as_deref())?;
-    if let Command::Export { run, format, out, force } = &args.command {
+    if let Command::Export { run, serial, format, out, force } = &args.command {
+        let run = match (run, serial) {
+            (_, Some(serial)) => newest_valid(&cfg, serial)?.to_string(),
+            (Some(run), None) => run.clone(),
+            (None, None) => unreachable!("clap requires a run or --serial"),
+        };
         // A result file needs no store.
-        return export(&cfg, args.config.is_some(), run, format, out.as_deref(), *force);
+        return export(&cfg, args.config.is_some(), &run, format, out.as_deref(), *force);
     }
-    let store = Store::open_existing(&cfg.store.database).with_context(|| {
-        format!("no run history at {} (store.database) yet: run `station run` first", cfg.store.database.display())
-    })?;
+    let store = open_history(&cfg, "run `station run` first")?;
+    let store = &*store;
     match args.command {
-        Command::List { json } => list(&store, json),
-        Command::Show { run, json } => show(&store, run, json),
-        Command::History { serial, json, plot } => history(&store, &serial, json, plot),
+        Command::List { json } => list(store, json),
+        Command::Show { run, json } => show(store, run, json),
+        Command::History { serial, json, plot } => history(store, &serial, json, plot),
         Command::Export { .. } => unreachable!("handled above"),
     }
 }
 
-fn list(store: &Store, json: bool) -> anyhow::Result<ExitCode> {
+/// The run history of `[store]`: the shared store, or this station's SQLite
+/// file (which must exist; `hint` says what to do when it does not).
+pub fn open_history(cfg: &crate::config::Config, hint: &str) -> anyhow::Result<Box<dyn RunHistory>> {
+    if cfg.store.kind == crate::config::StoreKind::Sqlite && !cfg.store.database.exists() {
+        anyhow::bail!("no run history at {} (store.database) yet: {hint}", cfg.store.database.display());
+    }
+    Ok(crate::store::open_history(cfg)?)
+}
+
+/// The id of `serial`'s newest run whose compensation may leave the
+/// station: completed, stage 2, within its own config's spec, not degraded.
+fn newest_valid(cfg: &crate::config::Config, serial: &str) -> anyhow::Result<i64> {
+    crate::result::check_serial_number(serial).map_err(anyhow::Error::msg)?;
+    let store = open_history(cfg, "run `station run` first")?;
+    let mut refused = Vec::new();
+    // Newest first.
+    for s in store.list()?.into_iter().filter(|s| s.serial_number == serial && s.stage == "gyro") {
+        if s.status != "completed" {
+            continue;
+        }
+        let rec = store.get(s.id)?;
+        let Some(result) = rec.result.and_then(|v| serde_json::from_value::<crate::result::CalibrationResult>(v).ok())
+        else {
+            continue;
+        };
+        let spec = crate::config::Config::from_toml_str(&rec.config_toml, std::path::Path::new("(snapshot)"))
+            .map(|c| c.spec)
+            .unwrap_or_else(|_| cfg.spec.clone());
+        let problems = crate::report::compensation_objections(&result, &spec);
+        if problems.is_empty() {
+            tracing::info!(run = s.id, station = %s.station, "newest valid calibration of {serial}");
+            return Ok(s.id);
+        }
+        refused.push(format!("run {} ({}): {}", s.id, s.station, problems.join("; ")));
+    }
+    if refused.is_empty() {
+        anyhow::bail!("no completed stage-2 calibration of '{serial}' in {}", store.describe());
+    }
+    anyhow::bail!(
+        "no valid compensation of '{serial}' in {}: {}; export one of them by run id with --force to have it anyway",
+        store.describe(),
+        refused.join("; ")
+    )
+}
+
+fn list(store: &dyn RunHistory, json: bool) -> anyhow::Result<ExitCode> {
     let runs = store.list()?;
     if json {
         println!("{}", serde_json::to_string_pretty(&runs)?);
@@ -90,9 +144,13 @@ fn list(store: &Store, json: bool) -> anyhow::Result<ExitCode> {
         println!("no runs yet");
         return Ok(ExitCode::SUCCESS);
     }
-    println!("{:>5}  {:<24}  {:<12}  {:<5}  {:<8}  status", "id", "started", "serial", "stage", "mode");
-    // A run still `running` with no live station on the store was cut off.
-    let live = crate::store::StoreLock::is_held(store.path());
+    println!(
+        "{:>5}  {:<12}  {:<24}  {:<12}  {:<5}  {:<8}  status",
+        "id", "station", "started", "serial", "stage", "mode"
+    );
+    // A run still `running` with no live station on the store was cut off
+    // (on a shared store the other stations' locks are not here to ask).
+    let live = store.local_database().is_none_or(crate::store::StoreLock::is_held);
     for r in runs {
         let status = match &r.reason {
             Some(reason) => format!("{}: {reason}", r.status),
@@ -103,14 +161,16 @@ fn list(store: &Store, json: bool) -> anyhow::Result<ExitCode> {
             None => r.status.clone(),
         };
         // What a store holds may have come from anywhere: shown, never obeyed.
-        let line =
-            format!("{:>5}  {:<24}  {:<12}  {:<5}  {:<8}  {status}", r.id, r.started, r.serial_number, r.stage, r.mode);
+        let line = format!(
+            "{:>5}  {:<12}  {:<24}  {:<12}  {:<5}  {:<8}  {status}",
+            r.id, r.station, r.started, r.serial_number, r.stage, r.mode
+        );
         println!("{}", super::printable(&line));
     }
     Ok(ExitCode::SUCCESS)
 }
 
-fn show(store: &Store, id: i64, json: bool) -> anyhow::Result<ExitCode> {
+fn show(store: &dyn RunHistory, id: i64, json: bool) -> anyhow::Result<ExitCode> {
     let rec = store.get(id)?;
     if json {
         println!("{}", serde_json::to_string_pretty(&rec)?);
@@ -123,6 +183,7 @@ fn show(store: &Store, id: i64, json: bool) -> anyhow::Result<ExitCode> {
 fn print_record(rec: &RunRecord) {
     let s = &rec.summary;
     let mut text = format!("run {}: {} {} (stage {}, {} mode)\n", s.id, s.model, s.serial_number, s.stage, s.mode);
+    text += &format!("  station  {}\n", s.station);
     let one_line = |x: String| super::printable(&x).into_owned();
     text += &format!("  status   {}\n", one_line(rec.status().to_string()));
     text += &format!("  started  {}\n", s.started);
@@ -130,6 +191,9 @@ fn print_record(rec: &RunRecord) {
     text += &format!("  config   sha256 {}\n", rec.config_digest);
     let path = |p: &Option<PathBuf>| p.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "-".into());
     text += &format!("  capture  {}\n", one_line(path(&rec.capture_path)));
+    if let Some(sha) = &rec.capture_sha256 {
+        text += &format!("           sha256 {sha}, {} bytes\n", rec.capture_size.unwrap_or(0));
+    }
     text += &format!("  result   {}\n", one_line(path(&rec.result_path)));
     if let Some(result) = rec.result.as_ref().and_then(|v| serde_json::from_value(v.clone()).ok()) {
         text += "\n";
@@ -177,7 +241,7 @@ fn export(
     Ok(ExitCode::SUCCESS)
 }
 
-fn history(store: &Store, serial: &str, json: bool, plot: Option<PathBuf>) -> anyhow::Result<ExitCode> {
+fn history(store: &dyn RunHistory, serial: &str, json: bool, plot: Option<PathBuf>) -> anyhow::Result<ExitCode> {
     use crate::report::history::{analyse, HistoryEntry};
     // It names the plot's file.
     crate::result::check_serial_number(serial).map_err(anyhow::Error::msg)?;
@@ -191,7 +255,7 @@ fn history(store: &Store, serial: &str, json: bool, plot: Option<PathBuf>) -> an
         }
     }
     if entries.is_empty() {
-        anyhow::bail!("no calibration of '{serial}' with a result in {}", store.path().display());
+        anyhow::bail!("no calibration of '{serial}' with a result in {}", store.describe());
     }
     let h = analyse(serial, &entries);
     let plot = plot.unwrap_or_else(|| PathBuf::from("var/reports").join(format!("history-{serial}.svg")));

@@ -32,7 +32,7 @@ use crate::engine::{Engine, Event};
 use crate::path::executor::{ExecError, Executor, ImuState, OperatorHands, Stage1Live, Stage1Shared};
 use crate::path::Op;
 use crate::result::{CalibrationResult, UnitIdent};
-use crate::store::{NewRun, RunStatus, Store};
+use crate::store::{NewRun, RunStatus, RunStore};
 
 pub use notify::Notifier;
 
@@ -65,7 +65,7 @@ pub fn default_mode(cfg: &Config) -> RunMode {
 pub struct Station {
     pub cfg: Config,
     pub hub: Arc<Hub>,
-    pub store: Arc<Mutex<Store>>,
+    pub store: Arc<Mutex<Box<dyn RunStore>>>,
     pub notifier: Arc<Notifier>,
     /// Confirm prompts automatically once the unit is still (a dry run on
     /// the simulator, where the simulated operator does the moving).
@@ -89,7 +89,7 @@ impl Station {
     pub fn open(cfg: Config, hub: Arc<Hub>) -> Result<Self, DaemonError> {
         // First: nothing (a run row, the table, the socket) before the store is ours.
         let lock = crate::store::StoreLock::acquire(&cfg.store.database)?;
-        let store = Store::open(&cfg.store.database)?;
+        let store = crate::store::open_station(&cfg)?;
         let cut_off = store.mark_interrupted()?;
         if !cut_off.is_empty() {
             tracing::warn!(runs = ?cut_off, "runs cut off by a crash or power loss are marked interrupted");
@@ -104,9 +104,14 @@ impl Station {
         })
     }
 
-    fn store<T>(&self, f: impl FnOnce(&Store) -> Result<T, crate::store::StoreError>) -> Result<T, String> {
+    fn store<T>(&self, f: impl FnOnce(&dyn RunStore) -> Result<T, crate::store::StoreError>) -> Result<T, String> {
         let s = self.store.lock().unwrap_or_else(|e| e.into_inner());
-        f(&s).map_err(|e| e.to_string())
+        f(&**s).map_err(|e| e.to_string())
+    }
+
+    /// The store's state for `status`: its kind, the local queue, the server.
+    pub fn store_health(&self) -> crate::store::StoreHealth {
+        self.store.lock().unwrap_or_else(|e| e.into_inner()).health()
     }
 
     /// One whole run. Never panics on device or data trouble: the outcome
@@ -192,6 +197,24 @@ impl Station {
             Some(Err(why)) => (None, Some(why)),
             None => (None, None),
         };
+        if let Some(p) = &capture_path {
+            self.record_capture_digest(run_id, p).await;
+        }
+        let mut result = result;
+        if let Some(r) = &mut result {
+            // The certificate says when the shared store was away at the end of the run.
+            let health = self.store_health();
+            if let Some(why) = &health.server_error {
+                r.run.insert(
+                    "store_queued".into(),
+                    serde_json::json!({
+                        "queued": health.queued,
+                        "reason": why,
+                        "note": "stored in the station's local queue; delivered to the shared store when it is back",
+                    }),
+                );
+            }
+        }
         let json = result.as_ref().map(|r| r.to_json_pretty());
         // The row always ends: a store that failed once is tried again.
         let mut stored = self.store(|s| s.finish(run_id, &status, json.as_deref(), result_path.as_deref()));
@@ -266,7 +289,8 @@ impl Station {
         let stage1 = if accel {
             None
         } else {
-            crate::stage1::store::for_stage2(cfg, &spec.unit.serial_number)
+            let store = self.store.lock().unwrap_or_else(|e| e.into_inner());
+            crate::stage1::store::for_stage2_from(cfg, &**store, &spec.unit.serial_number)
                 .map_err(|e| RunError::Setup(e.to_string()))?
         };
         let sim_cfg = if accel {
@@ -529,6 +553,22 @@ impl Station {
 }
 
 impl Station {
+    /// The capture's size and SHA-256 into the run's row (the capture stays here).
+    async fn record_capture_digest(&self, run_id: i64, capture: &Path) {
+        let p = capture.to_path_buf();
+        match tokio::task::spawn_blocking(move || crate::store::file_digest(&p)).await {
+            Ok(Ok((size, sha))) => {
+                if let Err(e) = self.store(|s| s.set_capture_digest(run_id, size, &sha)) {
+                    tracing::warn!(run = run_id, "cannot record the capture's digest: {e}");
+                }
+            }
+            Ok(Err(e)) => {
+                tracing::warn!(run = run_id, capture = %capture.display(), "cannot read the capture for its digest: {e}")
+            }
+            Err(e) => tracing::warn!(run = run_id, "capture digest: {e}"),
+        }
+    }
+
     /// Stage 1's final pass: stage 1 over the recorded capture (what
     /// `station replay --stage accel` computes, so both give the same
     /// numbers), stored for the unit.
@@ -556,6 +596,10 @@ impl Station {
         // written the result is still kept (in the store) and the run says so.
         match crate::stage1::store::save(&cfg.store.results_dir, &result, &crate::store::now_rfc3339()) {
             Ok(record) => {
+                let row = crate::stage1::store::to_row(&record, &cfg.station.resolved_name());
+                if let Err(e) = self.store(|s| s.save_stage1(&row)) {
+                    tracing::warn!("the stage-1 record is in {} but not in the store: {e}", record.path.display());
+                }
                 let result = record.result;
                 let path = write_result(cfg, run_id, &result);
                 Ok((result, path))

@@ -221,3 +221,77 @@ pub fn sim_unit_for_stage2(cfg: &crate::config::Config, applied: Option<&Stage1R
     }
     c
 }
+
+/// A record as the run store keeps it (the shared store of a fleet, where
+/// stage 2 on any station finds it).
+pub fn to_row(rec: &Stage1Record, station: &str) -> crate::store::Stage1Row {
+    crate::store::Stage1Row {
+        serial_number: rec.result.imu.serial_number.clone(),
+        id: rec.id.clone(),
+        date: rec.date.clone(),
+        station: station.to_string(),
+        result_json: rec.result.to_json_pretty(),
+    }
+}
+
+/// A record read back from the run store, checked as a file would be.
+pub fn from_row(row: &crate::store::Stage1Row) -> Result<Stage1Record, Stage1StoreError> {
+    // Where it came from, for `describe` and `run.stage1_applied.path`.
+    let path = PathBuf::from(format!("store:{}/{}/{}", row.station, row.serial_number, row.id));
+    let bad = |reason: String| Stage1StoreError::Bad {
+        path: path.clone(),
+        dir: PathBuf::from(format!("the store's stage-1 records of {}", row.serial_number)),
+        reason,
+    };
+    let result: CalibrationResult =
+        serde_json::from_str(&row.result_json).map_err(|e| bad(format!("not a result file: {e}")))?;
+    let Some(a) = &result.accel_stage1 else {
+        return Err(bad("it has no accel_stage1 block".into()));
+    };
+    let finite =
+        a.bias_m_s2.iter().chain(&a.scale_factor_ppm).chain(&a.misalignment_arcsec.to_array()).all(|v| v.is_finite());
+    if !finite {
+        return Err(bad("its stage-1 parameters are not all finite".into()));
+    }
+    if result.imu.serial_number != row.serial_number {
+        return Err(bad(format!("it is unit {}'s", crate::cli::printable(&result.imu.serial_number))));
+    }
+    Ok(Stage1Record { id: row.id.clone(), date: row.date.clone(), path, result })
+}
+
+/// [`for_stage2`] for a station on its store: on a shared store the newest
+/// record of the unit from any station; with the server away, the newest
+/// this station knows (its files), said in the log. On SQLite, the files.
+pub fn for_stage2_from(
+    cfg: &crate::config::Config,
+    store: &dyn crate::store::RunStore,
+    serial: &str,
+) -> Result<Option<Stage1Record>, Stage1StoreError> {
+    if cfg.store.kind != crate::config::StoreKind::Postgres {
+        return for_stage2(cfg, serial);
+    }
+    crate::result::check_serial_number(serial).map_err(Stage1StoreError::BadSerial)?;
+    match store.stage1_records(serial) {
+        Ok(rows) => {
+            let newest = match rows.last() {
+                Some(row) => Some(from_row(row)?),
+                None => None,
+            };
+            match &newest {
+                Some(rec) => tracing::info!(serial, "applying {} (shared store)", rec.describe()),
+                None => tracing::warn!(
+                    serial,
+                    "no stage-1 record for this unit in the shared store: stage 2 runs without stage-1 accelerometer compensation (run `station run --stage accel` first)"
+                ),
+            }
+            Ok(newest)
+        }
+        Err(e) => {
+            tracing::warn!(
+                serial,
+                "the shared store cannot be asked for the unit's stage-1 record ({e}); using this station's own"
+            );
+            for_stage2(cfg, serial)
+        }
+    }
+}

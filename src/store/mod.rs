@@ -1,44 +1,46 @@
-//! The run history: runs and results in SQLite (WAL mode).
+//! The run history behind one interface, [`RunStore`] (writes) over
+//! [`RunHistory`] (reads), with two back ends chosen by `store.kind`:
 //!
-//! One row per run: unit, stage, mode, start and end (RFC 3339, UTC), status
-//! (running, completed, failed with a reason, aborted, interrupted), the
-//! config snapshot and digest, the raw capture's path and the result JSON.
-//! A run still `running` when the store is opened by the daemon was cut off
-//! by a crash or power loss: [`Store::mark_interrupted`] marks it, and its
-//! capture stays on disk to be replayed.
+//! - `sqlite` (default): the station's own embedded database
+//!   (`store.database`, WAL mode), [`Store`]; one station, nothing to install.
+//! - `postgres`: a PostgreSQL server many stations share ([`FleetStore`]).
+//!   Every write goes first into the station's own SQLite database, in the
+//!   same transaction as an entry of its outbox, and a delivery thread
+//!   takes the outbox to the server in order, each entry exactly once
+//!   (keyed by station number and outbox sequence). With the server away
+//!   the station keeps calibrating; the queue waits, survives a restart,
+//!   and is delivered when the server is back. Reads come from the server:
+//!   every station's runs and stage-1 records.
+//!
+//! One row per run: station, unit, stage, mode, start and end (RFC 3339,
+//! UTC), status (running, completed, failed with a reason, aborted,
+//! interrupted), the config snapshot and digest, the raw capture's path,
+//! size and SHA-256 (the capture stays on the station's disk), the result
+//! JSON. A run still `running` when the store is opened by a station was
+//! cut off by a crash or power loss: [`RunStore::mark_interrupted`] marks it.
+//! Both back ends have the same versioned schema (`migrate`), refused when
+//! the database is newer than the binary.
 
 mod lock;
+mod migrate;
+mod postgres;
+mod queue;
+mod sqlite;
 
 pub use lock::{lock_path, LockError, StoreLock};
+pub use migrate::{migrate_history, MigrateReport, SCHEMA_VERSION};
+pub use postgres::PgStore;
+pub(crate) use queue::register;
+pub use queue::FleetStore;
+pub use sqlite::{Store, RUN_ID_BLOCK};
 
 use std::fmt;
 use std::path::{Path, PathBuf};
-use std::time::{Duration, SystemTime};
+use std::time::SystemTime;
 
-use rusqlite::{params, Connection, ErrorCode, OptionalExtension};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
-/// The schema version this build writes (`PRAGMA user_version`).
-pub const SCHEMA_VERSION: i64 = 1;
-
-/// Each entry migrates from version `i` to `i + 1`.
-const MIGRATIONS: &[&str] = &["CREATE TABLE runs (
-        id            INTEGER PRIMARY KEY AUTOINCREMENT,
-        model         TEXT NOT NULL,
-        serial_number TEXT NOT NULL,
-        stage         TEXT NOT NULL,
-        mode          TEXT NOT NULL,
-        started       TEXT NOT NULL,
-        ended         TEXT,
-        status        TEXT NOT NULL,
-        reason        TEXT,
-        config_toml   TEXT NOT NULL,
-        config_digest TEXT NOT NULL,
-        capture_path  TEXT,
-        result_path   TEXT,
-        result_json   TEXT
-    );
-    CREATE INDEX runs_serial ON runs (serial_number, started);"];
+use crate::config::{Config, StoreKind};
 
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
@@ -56,10 +58,22 @@ pub enum StoreError {
     Sqlite { path: PathBuf, source: rusqlite::Error },
     #[error("no run {0} in the run database; `station results list` shows the runs")]
     NoSuchRun(i64),
+    #[error("the shared store ({target}) has schema version {found}, newer than this station understands ({SCHEMA_VERSION}); upgrade the station (the runs made meanwhile wait in its local queue)")]
+    ServerTooNew { target: String, found: i64 },
+    #[error("the shared store ({target}) is unreachable: {message}; check store.url, that the server runs, and the password (store.password_file / store.password_env)")]
+    Unreachable { target: String, message: String },
+    #[error("the shared store ({target}): {message}")]
+    Server { target: String, message: String },
+    #[error("store config: {0}")]
+    Config(String),
+    #[error("station name '{name}' is already used in the shared store by another station (registered {since}); give this one its own [station] name")]
+    NameTaken { name: String, since: String },
+    #[error("this station has never reached the shared store ({target}), so it has no station number for its run ids yet ({message}); start it once with the server reachable")]
+    NeverRegistered { target: String, message: String },
 }
 
 /// Where a run ended up.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(tag = "status", content = "reason", rename_all = "snake_case")]
 pub enum RunStatus {
     Running,
@@ -122,9 +136,11 @@ pub struct NewRun {
 }
 
 /// One row of `station results list`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RunSummary {
     pub id: i64,
+    /// The station that made the run (`[station] name`).
+    pub station: String,
     pub model: String,
     pub serial_number: String,
     pub stage: String,
@@ -137,13 +153,17 @@ pub struct RunSummary {
 }
 
 /// A whole run.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RunRecord {
     #[serde(flatten)]
     pub summary: RunSummary,
     pub config_digest: String,
     pub config_toml: String,
     pub capture_path: Option<PathBuf>,
+    /// Bytes of the raw capture at the end of the run.
+    pub capture_size: Option<i64>,
+    /// SHA-256 of the raw capture (hex) at the end of the run.
+    pub capture_sha256: Option<String>,
     pub result_path: Option<PathBuf>,
     /// The ICD result file, when the run produced one.
     pub result: Option<serde_json::Value>,
@@ -155,207 +175,172 @@ impl RunRecord {
     }
 }
 
-/// Now, RFC 3339 UTC with milliseconds.
-pub fn now_rfc3339() -> String {
-    humantime::format_rfc3339_millis(SystemTime::now()).to_string()
+/// A run row exactly as stored (the result as its text): what the outbox
+/// carries and `store migrate` copies, so that no field changes on the way.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunRow {
+    pub id: i64,
+    pub station: String,
+    pub model: String,
+    pub serial_number: String,
+    pub stage: String,
+    pub mode: String,
+    pub started: String,
+    pub ended: Option<String>,
+    pub status: String,
+    pub reason: Option<String>,
+    pub config_toml: String,
+    pub config_digest: String,
+    pub capture_path: Option<String>,
+    pub capture_size: Option<i64>,
+    pub capture_sha256: Option<String>,
+    pub result_path: Option<String>,
+    pub result_json: Option<String>,
 }
 
-pub struct Store {
-    conn: Connection,
-    path: PathBuf,
+impl RunRow {
+    pub fn summary(&self) -> RunSummary {
+        RunSummary {
+            id: self.id,
+            station: self.station.clone(),
+            model: self.model.clone(),
+            serial_number: self.serial_number.clone(),
+            stage: self.stage.clone(),
+            mode: self.mode.clone(),
+            status: self.status.clone(),
+            reason: self.reason.clone(),
+            started: self.started.clone(),
+            ended: self.ended.clone(),
+        }
+    }
+
+    pub fn record(&self) -> RunRecord {
+        RunRecord {
+            summary: self.summary(),
+            config_digest: self.config_digest.clone(),
+            config_toml: self.config_toml.clone(),
+            capture_path: self.capture_path.as_ref().map(PathBuf::from),
+            capture_size: self.capture_size,
+            capture_sha256: self.capture_sha256.clone(),
+            result_path: self.result_path.as_ref().map(PathBuf::from),
+            result: self.result_json.as_deref().and_then(|s| serde_json::from_str(s).ok()),
+        }
+    }
 }
 
-impl Store {
-    /// Open (creating if needed) and migrate the database.
-    pub fn open(path: &Path) -> Result<Self, StoreError> {
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(|source| StoreError::Dir { path: dir.to_path_buf(), source })?;
-        }
-        let conn = Connection::open(path).map_err(|e| classify(path, e))?;
-        let store = Self { conn, path: path.to_path_buf() };
-        store.conn.busy_timeout(Duration::from_secs(3)).map_err(|e| store.err(e))?;
-        // journal_mode returns a row; it is also the first read of the file.
-        let _mode: String =
-            store.conn.query_row("PRAGMA journal_mode = WAL", [], |r| r.get(0)).map_err(|e| store.err(e))?;
-        store.conn.pragma_update(None, "synchronous", "NORMAL").map_err(|e| store.err(e))?;
-        store.migrate()?;
-        Ok(store)
-    }
+/// One stage-1 record as the store keeps it: the whole stage-1 result file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Stage1Row {
+    pub serial_number: String,
+    /// `<date compact>-<digest>` (`stage1::store`).
+    pub id: String,
+    /// RFC 3339 UTC.
+    pub date: String,
+    /// The station that measured it.
+    pub station: String,
+    pub result_json: String,
+}
 
-    /// Open an existing database for reading only (no file is created).
-    pub fn open_existing(path: &Path) -> Result<Self, StoreError> {
-        if !path.exists() {
-            return Err(StoreError::Sqlite {
-                path: path.to_path_buf(),
-                source: rusqlite::Error::InvalidPath(path.to_path_buf()),
-            });
-        }
-        Self::open(path)
-    }
+/// What `status` and `station store check` say about the store.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct StoreHealth {
+    /// "sqlite" or "postgres".
+    pub kind: String,
+    /// Records waiting in the local queue for the shared store.
+    pub queued: u64,
+    /// Why the last delivery failed, while the shared store is away.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub server_error: Option<String>,
+}
 
-    pub fn path(&self) -> &Path {
-        &self.path
+/// Reading the history: every station's runs (a shared store) or this
+/// station's (SQLite).
+pub trait RunHistory: Send {
+    /// For messages: the database file or the server.
+    fn describe(&self) -> String;
+    /// All runs, newest first.
+    fn list(&self) -> Result<Vec<RunSummary>, StoreError>;
+    fn get(&self, id: i64) -> Result<RunRecord, StoreError>;
+    /// A unit's stage-1 records, oldest first (by date, then id).
+    fn stage1_records(&self, serial: &str) -> Result<Vec<Stage1Row>, StoreError>;
+    /// The SQLite file whose instance lock says whether a station is live
+    /// on it (none for a shared store).
+    fn local_database(&self) -> Option<&Path> {
+        None
     }
+}
 
-    fn err(&self, e: rusqlite::Error) -> StoreError {
-        classify(&self.path, e)
-    }
-
-    fn migrate(&self) -> Result<(), StoreError> {
-        let version: i64 = self.conn.query_row("PRAGMA user_version", [], |r| r.get(0)).map_err(|e| self.err(e))?;
-        if version > SCHEMA_VERSION {
-            return Err(StoreError::TooNew { path: self.path.clone(), found: version });
-        }
-        for (v, sql) in MIGRATIONS.iter().enumerate().skip(version.max(0) as usize) {
-            let next = v as i64 + 1;
-            let batch = format!("BEGIN IMMEDIATE; {sql}; PRAGMA user_version = {next}; COMMIT;");
-            if let Err(e) = self.conn.execute_batch(&batch) {
-                let _ = self.conn.execute_batch("ROLLBACK");
-                return Err(self.err(e));
-            }
-            tracing::info!(db = %self.path.display(), version = next, "run database migrated");
-        }
-        Ok(())
-    }
-
+/// What a station writes.
+pub trait RunStore: RunHistory {
+    /// The station's name, recorded with every run.
+    fn station(&self) -> &str;
     /// Runs left `running` by a crash or power loss become `interrupted`.
-    /// Returns their ids.
-    pub fn mark_interrupted(&self) -> Result<Vec<i64>, StoreError> {
-        let mut stmt = self.conn.prepare("SELECT id FROM runs WHERE status = 'running'").map_err(|e| self.err(e))?;
-        let ids: Vec<i64> = stmt
-            .query_map([], |r| r.get(0))
-            .map_err(|e| self.err(e))?
-            .collect::<Result<_, _>>()
-            .map_err(|e| self.err(e))?;
-        for id in &ids {
-            self.finish(*id, &RunStatus::Interrupted, None, None)?;
-            tracing::warn!(
-                run = id,
-                "run was cut off (crash or power loss): marked interrupted; its capture can be replayed"
-            );
-        }
-        Ok(ids)
-    }
-
-    pub fn begin(&self, run: &NewRun) -> Result<i64, StoreError> {
-        self.conn
-            .execute(
-                "INSERT INTO runs (model, serial_number, stage, mode, started, status, config_toml, config_digest, capture_path)
-                 VALUES (?1, ?2, ?3, ?4, ?5, 'running', ?6, ?7, ?8)",
-                params![
-                    run.model,
-                    run.serial_number,
-                    run.stage,
-                    run.mode,
-                    now_rfc3339(),
-                    run.config_toml,
-                    run.config_digest,
-                    run.capture_path.as_ref().map(|p| p.to_string_lossy().into_owned()),
-                ],
-            )
-            .map_err(|e| self.err(e))?;
-        Ok(self.conn.last_insert_rowid())
-    }
-
+    fn mark_interrupted(&self) -> Result<Vec<i64>, StoreError>;
+    fn begin(&self, run: &NewRun) -> Result<i64, StoreError>;
     /// Set the capture path once it is known.
-    pub fn set_capture(&self, id: i64, capture: &Path) -> Result<(), StoreError> {
-        self.conn
-            .execute("UPDATE runs SET capture_path = ?2 WHERE id = ?1", params![id, capture.to_string_lossy()])
-            .map_err(|e| self.err(e))?;
-        Ok(())
-    }
-
+    fn set_capture(&self, id: i64, capture: &Path) -> Result<(), StoreError>;
+    /// The capture's size and SHA-256 once it is closed.
+    fn set_capture_digest(&self, id: i64, size: u64, sha256: &str) -> Result<(), StoreError>;
     /// End a run: its status, and the result when there is one.
-    pub fn finish(
+    fn finish(
         &self,
         id: i64,
         status: &RunStatus,
         result_json: Option<&str>,
         result_path: Option<&Path>,
-    ) -> Result<(), StoreError> {
-        let n = self
-            .conn
-            .execute(
-                "UPDATE runs SET status = ?2, reason = ?3, ended = ?4,
-                    result_json = COALESCE(?5, result_json), result_path = COALESCE(?6, result_path)
-                 WHERE id = ?1",
-                params![
-                    id,
-                    status.name(),
-                    status.reason(),
-                    now_rfc3339(),
-                    result_json,
-                    result_path.map(|p| p.to_string_lossy().into_owned()),
-                ],
-            )
-            .map_err(|e| self.err(e))?;
-        if n == 0 {
-            return Err(StoreError::NoSuchRun(id));
-        }
-        Ok(())
-    }
-
-    /// All runs, newest first.
-    pub fn list(&self) -> Result<Vec<RunSummary>, StoreError> {
-        let mut stmt = self
-            .conn
-            .prepare(
-                "SELECT id, model, serial_number, stage, mode, status, reason, started, ended
-                 FROM runs ORDER BY started DESC, id DESC",
-            )
-            .map_err(|e| self.err(e))?;
-        let rows = stmt.query_map([], summary_from_row).map_err(|e| self.err(e))?;
-        rows.collect::<Result<_, _>>().map_err(|e| self.err(e))
-    }
-
-    pub fn get(&self, id: i64) -> Result<RunRecord, StoreError> {
-        let row = self
-            .conn
-            .query_row(
-                "SELECT id, model, serial_number, stage, mode, status, reason, started, ended,
-                        config_digest, config_toml, capture_path, result_path, result_json
-                 FROM runs WHERE id = ?1",
-                [id],
-                |r| {
-                    let summary = summary_from_row(r)?;
-                    let result_json: Option<String> = r.get(13)?;
-                    Ok(RunRecord {
-                        summary,
-                        config_digest: r.get(9)?,
-                        config_toml: r.get(10)?,
-                        capture_path: r.get::<_, Option<String>>(11)?.map(PathBuf::from),
-                        result_path: r.get::<_, Option<String>>(12)?.map(PathBuf::from),
-                        result: result_json.and_then(|s| serde_json::from_str(&s).ok()),
-                    })
-                },
-            )
-            .optional()
-            .map_err(|e| self.err(e))?;
-        row.ok_or(StoreError::NoSuchRun(id))
+    ) -> Result<(), StoreError>;
+    fn save_stage1(&self, rec: &Stage1Row) -> Result<(), StoreError>;
+    fn health(&self) -> StoreHealth;
+    /// Deliver what waits for the shared store now (the delivery thread
+    /// does it by itself); returns the records new to the server.
+    fn flush(&self) -> Result<usize, StoreError> {
+        Ok(0)
     }
 }
 
-fn summary_from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<RunSummary> {
-    Ok(RunSummary {
-        id: r.get(0)?,
-        model: r.get(1)?,
-        serial_number: r.get(2)?,
-        stage: r.get(3)?,
-        mode: r.get(4)?,
-        status: r.get(5)?,
-        reason: r.get(6)?,
-        started: r.get(7)?,
-        ended: r.get(8)?,
-    })
+/// Now, RFC 3339 UTC with milliseconds.
+pub fn now_rfc3339() -> String {
+    humantime::format_rfc3339_millis(SystemTime::now()).to_string()
 }
 
-fn classify(path: &Path, e: rusqlite::Error) -> StoreError {
-    let path = path.to_path_buf();
-    match e.sqlite_error_code() {
-        Some(ErrorCode::NotADatabase | ErrorCode::DatabaseCorrupt) => {
-            StoreError::Corrupt { path, message: e.to_string() }
-        }
-        Some(ErrorCode::DatabaseBusy | ErrorCode::DatabaseLocked) => StoreError::Locked { path },
-        _ => StoreError::Sqlite { path, source: e },
+/// The store a station writes to (`station run`, `station daemon`), with
+/// its runs left `running` not yet marked (the caller holds the lock).
+pub fn open_station(cfg: &Config) -> Result<Box<dyn RunStore>, StoreError> {
+    let name = cfg.station.resolved_name();
+    match cfg.store.kind {
+        StoreKind::Sqlite => Ok(Box::new(Store::open_for_station(&cfg.store.database, &name)?)),
+        StoreKind::Postgres => Ok(Box::new(FleetStore::open(cfg, &name)?)),
     }
+}
+
+/// The history to read (`station results`, `station report`): the shared
+/// store, or the station's SQLite file, which must exist.
+pub fn open_history(cfg: &Config) -> Result<Box<dyn RunHistory>, StoreError> {
+    match cfg.store.kind {
+        StoreKind::Sqlite => Ok(Box::new(Store::open_existing(&cfg.store.database)?)),
+        StoreKind::Postgres => {
+            let pg = PgStore::from_config(&cfg.store)?;
+            pg.check_version()?;
+            Ok(Box::new(pg))
+        }
+    }
+}
+
+/// SHA-256 (hex) and size of a file, read in pieces.
+pub fn file_digest(path: &Path) -> std::io::Result<(u64, String)> {
+    use sha2::{Digest, Sha256};
+    use std::io::Read;
+    let mut f = std::fs::File::open(path)?;
+    let mut h = Sha256::new();
+    let mut buf = vec![0u8; 1 << 16];
+    let mut n = 0u64;
+    loop {
+        let k = f.read(&mut buf)?;
+        if k == 0 {
+            break;
+        }
+        h.update(&buf[..k]);
+        n += k as u64;
+    }
+    Ok((n, h.finalize().iter().map(|b| format!("{b:02x}")).collect()))
 }

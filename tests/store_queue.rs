@@ -1,0 +1,222 @@
+//! A station on the shared store when the server goes away and comes back:
+//! what it stores waits in its local queue, survives a restart, and reaches
+//! the server in order, exactly once. Also: stations writing at once, and
+//! `station store migrate|check`. Each test starts its own throwaway
+//! PostgreSQL cluster (`pg_support`).
+
+mod pg_support;
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use pg_support::PgCluster;
+use station::config::{Config, StoreKind};
+use station::store::{self, FleetStore, NewRun, RunHistory, RunStatus, RunStore, StoreError};
+
+fn config(dir: &Path, station: &str, url: &str) -> Config {
+    let mut cfg = Config::default();
+    cfg.station.name = Some(station.into());
+    cfg.store.kind = StoreKind::Postgres;
+    cfg.store.database = dir.join(format!("{station}.db"));
+    cfg.store.results_dir = dir.join(format!("results-{station}"));
+    cfg.store.url = url.into();
+    cfg.store.retry_interval_s = 0.2;
+    cfg.store.connect_timeout_s = 1.0;
+    assert!(cfg.check().is_empty(), "{:?}", cfg.check());
+    cfg
+}
+
+fn new_run(serial: &str) -> NewRun {
+    NewRun {
+        model: "RLG-IMU".into(),
+        serial_number: serial.into(),
+        stage: "gyro".into(),
+        mode: "table".into(),
+        config_toml: "[imu]\n".into(),
+        config_digest: "ab".repeat(32),
+        capture_path: None,
+    }
+}
+
+/// Rows a station's outbox put on the server (each applied once).
+fn applied_ops(url: &str) -> i64 {
+    query_i64(url, "SELECT COUNT(*) FROM applied_ops")
+}
+
+fn query_i64(url: &str, sql: &str) -> i64 {
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    rt.block_on(async {
+        let (client, conn) = tokio_postgres::connect(url, tokio_postgres::NoTls).await.unwrap();
+        tokio::spawn(conn);
+        client.query_one(sql, &[]).await.unwrap().get::<_, i64>(0)
+    })
+}
+
+/// Wait for the delivery thread to empty the queue by itself.
+fn wait_delivered(s: &dyn RunStore) -> Duration {
+    let t0 = Instant::now();
+    while s.health().queued > 0 {
+        assert!(t0.elapsed() < Duration::from_secs(60), "the queue was not delivered: {:?}", s.health());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    t0.elapsed()
+}
+
+#[test]
+fn the_server_stopped_mid_run_gets_the_run_once_in_order_when_back() {
+    let mut server = PgCluster::start();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), "lab-a", &server.url());
+    let s = store::open_station(&cfg).unwrap();
+    let id = s.begin(&new_run("SN1")).unwrap();
+    s.flush().unwrap();
+    assert_eq!(s.get(id).unwrap().status(), RunStatus::Running);
+
+    server.stop();
+    // The station carries on: every write lands locally and waits.
+    s.set_capture(id, Path::new("captures/SN1.bin")).unwrap();
+    s.set_capture_digest(id, 99, &"0f".repeat(32)).unwrap();
+    s.finish(id, &RunStatus::Completed, Some(r#"{"x": 1}"#), None).unwrap();
+    let err = s.flush().expect_err("the server is away");
+    assert!(matches!(err, StoreError::Unreachable { .. }), "{err}");
+    let h = s.health();
+    assert_eq!(h.queued, 3, "{h:?}");
+    assert!(h.server_error.as_deref().unwrap_or("").contains("unreachable"), "{h:?}");
+    assert!(s.list().is_err(), "reads come from the server");
+
+    server.start_again();
+    let took = wait_delivered(&*s);
+    eprintln!("queue of 3 delivered {took:?} after the server came back (delivery thread, retry every 0.2 s)");
+    assert!(s.health().server_error.is_none());
+    let rec = s.get(id).unwrap();
+    // The last write wins only if the entries went in order.
+    assert_eq!(rec.status(), RunStatus::Completed);
+    assert_eq!(rec.capture_size, Some(99));
+    assert_eq!(rec.result.unwrap()["x"], 1);
+    assert_eq!(s.list().unwrap().len(), 1);
+    assert_eq!(applied_ops(&cfg.store.url), 4, "begin + 3 queued, each applied once");
+}
+
+#[test]
+fn a_station_restarted_with_a_full_queue_delivers_it_once() {
+    let mut server = PgCluster::start();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), "lab-a", &server.url());
+    // Registered once while the server answers.
+    drop(store::open_station(&cfg).unwrap());
+    server.stop();
+
+    let (a, b) = {
+        let s = store::open_station(&cfg).expect("the station opens with the server away");
+        let a = s.begin(&new_run("SN1")).unwrap();
+        s.finish(a, &RunStatus::Completed, Some("{}"), None).unwrap();
+        let b = s.begin(&new_run("SN2")).unwrap();
+        assert_eq!(s.health().queued, 3);
+        (a, b)
+        // The station stops (or dies) with the run b still running.
+    };
+    let s = store::open_station(&cfg).unwrap();
+    assert_eq!(s.health().queued, 3, "the queue survives the restart");
+    assert_eq!(s.mark_interrupted().unwrap(), vec![b]);
+    let c = s.begin(&new_run("SN3")).unwrap();
+    assert!(c > b, "run ids go on from the queue's: {b} then {c}");
+    assert_eq!(s.health().queued, 5);
+
+    server.start_again();
+    wait_delivered(&*s);
+    let runs = s.list().unwrap();
+    let ids: Vec<i64> = runs.iter().map(|r| r.id).collect();
+    assert_eq!(ids.len(), 3, "{ids:?}");
+    assert!(ids.contains(&a) && ids.contains(&b) && ids.contains(&c));
+    assert_eq!(s.get(b).unwrap().status(), RunStatus::Interrupted);
+    assert_eq!(applied_ops(&cfg.store.url), 5);
+}
+
+#[test]
+fn an_entry_sent_twice_is_applied_once() {
+    let server = PgCluster::start();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), "lab-a", &server.url());
+    let s = FleetStore::open(&cfg, "lab-a").unwrap();
+    let id = RunStore::begin(&s, &new_run("SN1")).unwrap();
+    RunStore::finish(&s, id, &RunStatus::Completed, Some("{}"), None).unwrap();
+    // What a crash between the server's commit and the local delete leaves:
+    // the entries delivered, and still in the outbox.
+    let conn = rusqlite::Connection::open(&cfg.store.database).unwrap();
+    conn.execute_batch("CREATE TEMP TABLE keep AS SELECT * FROM outbox").unwrap();
+    let n = s.deliver_now().unwrap();
+    let left: i64 = conn.query_row("SELECT COUNT(*) FROM outbox", [], |r| r.get(0)).unwrap();
+    assert!(n <= 2 && left == 0);
+    conn.execute_batch("INSERT INTO outbox SELECT * FROM keep").unwrap();
+    assert_eq!(s.health().queued, 2);
+    assert_eq!(s.deliver_now().unwrap(), 0, "both already applied");
+    assert_eq!(s.health().queued, 0);
+    assert_eq!(applied_ops(&cfg.store.url), 2);
+    assert_eq!(query_i64(&cfg.store.url, "SELECT COUNT(*) FROM runs"), 1);
+    assert_eq!(RunHistory::get(&s, id).unwrap().status(), RunStatus::Completed);
+}
+
+#[test]
+fn stations_writing_at_once_never_collide() {
+    let server = PgCluster::start();
+    let dir = tempfile::tempdir().unwrap();
+    const STATIONS: usize = 4;
+    const RUNS: usize = 40;
+    let cfgs: Vec<Config> = (0..STATIONS).map(|k| config(dir.path(), &format!("lab-{k}"), &server.url())).collect();
+    let ids: Vec<Vec<i64>> = std::thread::scope(|sc| {
+        let handles: Vec<_> = cfgs
+            .iter()
+            .map(|cfg| {
+                sc.spawn(move || {
+                    let s = store::open_station(cfg).unwrap();
+                    let mut ids = Vec::new();
+                    for i in 0..RUNS {
+                        let id = s.begin(&new_run(&format!("SN{i}"))).unwrap();
+                        s.finish(id, &RunStatus::Completed, Some("{}"), None).unwrap();
+                        ids.push(id);
+                    }
+                    s.flush().unwrap();
+                    ids
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    let h = store::open_history(&cfgs[0]).unwrap();
+    let runs = h.list().unwrap();
+    assert_eq!(runs.len(), STATIONS * RUNS);
+    let mut all: Vec<i64> = ids.iter().flatten().copied().collect();
+    all.sort();
+    all.dedup();
+    assert_eq!(all.len(), STATIONS * RUNS, "run ids unique across stations");
+    for (k, station_ids) in ids.iter().enumerate() {
+        for id in station_ids {
+            let r = runs.iter().find(|r| r.id == *id).expect("every run is there");
+            assert_eq!(r.station, format!("lab-{k}"));
+            assert_eq!(r.status, "completed");
+        }
+    }
+}
+
+#[test]
+fn a_second_station_with_the_same_name_is_refused() {
+    let server = PgCluster::start();
+    let dir = tempfile::tempdir().unwrap();
+    let a = config(&dir.path().join("a"), "lab", &server.url());
+    let b = config(&dir.path().join("b"), "lab", &server.url());
+    drop(store::open_station(&a).unwrap());
+    let err = store::open_station(&b).err().expect("two stations, one name");
+    assert!(matches!(err, StoreError::NameTaken { .. }), "{err}");
+    assert!(err.to_string().contains("[station] name"), "{err}");
+}
+
+#[test]
+fn a_station_that_never_reached_the_server_says_so() {
+    let mut server = PgCluster::start();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), "lab-a", &server.url());
+    server.stop();
+    let err = store::open_station(&cfg).err().expect("no station number yet");
+    assert!(matches!(err, StoreError::NeverRegistered { .. }), "{err}");
+    assert!(err.to_string().contains("start it once with the server reachable"), "{err}");
+}
