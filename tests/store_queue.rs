@@ -5,6 +5,7 @@
 //! PostgreSQL cluster (`pg_support`).
 
 mod pg_support;
+mod report_support;
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -219,4 +220,149 @@ fn a_station_that_never_reached_the_server_says_so() {
     let err = store::open_station(&cfg).err().expect("no station number yet");
     assert!(matches!(err, StoreError::NeverRegistered { .. }), "{err}");
     assert!(err.to_string().contains("start it once with the server reachable"), "{err}");
+}
+
+fn station_cmd(args: &[&str], config: &Path) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_station")).args(args).arg("--config").arg(config).output().unwrap()
+}
+
+fn write_config(dir: &Path, cfg: &Config) -> std::path::PathBuf {
+    let p = dir.join(format!("{}.toml", cfg.station.name.as_deref().unwrap()));
+    std::fs::write(&p, cfg.to_toml()).unwrap();
+    p
+}
+
+#[test]
+fn export_by_serial_gives_the_newest_valid_compensation_from_any_station() {
+    let server = PgCluster::start();
+    let dir = tempfile::tempdir().unwrap();
+    let a = config(dir.path(), "lab-a", &server.url());
+    let b = config(dir.path(), "lab-b", &server.url());
+    let store_run = |cfg: &Config, result: &station::result::CalibrationResult| {
+        let s = store::open_station(cfg).unwrap();
+        let mut run = new_run(&result.imu.serial_number);
+        run.config_toml = Config::default().to_toml();
+        let id = s.begin(&run).unwrap();
+        s.finish(id, &RunStatus::Completed, Some(&result.to_json_pretty()), None).unwrap();
+        s.flush().unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+        id
+    };
+    let older = store_run(&a, &report_support::synthetic_run(1));
+    let newest_valid = store_run(&b, &report_support::synthetic_run(2));
+    let mut bad = report_support::synthetic_run(3);
+    bad.gyro.as_mut().unwrap().bias_sigma_deg_h = [0.5; 3];
+    let newest = store_run(&a, &bad);
+    assert!(older < newest);
+
+    let cfg_a = write_config(dir.path(), &a);
+    let by_serial = station_cmd(&["results", "export", "--serial", "SN0001", "--format", "comp"], &cfg_a);
+    assert!(by_serial.status.success(), "{}", String::from_utf8_lossy(&by_serial.stderr));
+    let by_id = station_cmd(&["results", "export", &newest_valid.to_string(), "--format", "comp"], &cfg_a);
+    assert!(by_id.status.success(), "{}", String::from_utf8_lossy(&by_id.stderr));
+    assert_eq!(by_serial.stdout, by_id.stdout, "lab-b's run {newest_valid}, the newest within spec");
+    let by_older = station_cmd(&["results", "export", &older.to_string(), "--format", "comp"], &cfg_a);
+    assert_ne!(by_serial.stdout, by_older.stdout);
+
+    let none = station_cmd(&["results", "export", "--serial", "SN-NONE", "--format", "comp"], &cfg_a);
+    assert_eq!(none.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&none.stderr).contains("no completed stage-2 calibration of 'SN-NONE'"));
+}
+
+#[test]
+fn store_migrate_copies_a_sqlite_history_of_hundreds_of_runs_with_every_field() {
+    let server = PgCluster::start();
+    let dir = tempfile::tempdir().unwrap();
+    // A station's history from before the shared store: SQLite.
+    let mut cfg = config(dir.path(), "lab-old", &server.url());
+    cfg.store.kind = StoreKind::Sqlite;
+    const RUNS: i64 = 300;
+    {
+        let s = store::open_station(&cfg).unwrap();
+        for i in 0..RUNS {
+            let mut run = new_run(&format!("SN{:03}", i % 17));
+            run.stage = if i % 5 == 0 { "accel".into() } else { "gyro".into() };
+            run.mode = ["table", "operator", "mixed"][i as usize % 3].into();
+            run.config_toml = format!("[imu]\nserial_number = \"SN{i}\"\n# run {i}\n");
+            run.config_digest = format!("{i:064x}");
+            let id = s.begin(&run).unwrap();
+            if i % 7 != 0 {
+                s.set_capture(id, Path::new(&format!("captures/run{i}.bin"))).unwrap();
+                s.set_capture_digest(id, 1000 + i as u64, &format!("{:064x}", i * 31)).unwrap();
+            }
+            match i % 4 {
+                0 => s.finish(id, &RunStatus::Failed(format!("reason \u{1b} {i}")), None, None).unwrap(),
+                1 => s.finish(id, &RunStatus::Aborted, None, None).unwrap(),
+                2 => {}
+                _ => s
+                    .finish(
+                        id,
+                        &RunStatus::Completed,
+                        Some(&format!("{{\"v\": {}, \"z\": [1, 2.5e-300]}}", i as f64 / 3.0)),
+                        Some(Path::new(&format!("results/r{i}.json"))),
+                    )
+                    .unwrap(),
+            }
+        }
+        s.save_stage1(&station::store::Stage1Row {
+            serial_number: "SN001".into(),
+            id: "20260101T000000000Z-abc".into(),
+            date: "2026-01-01T00:00:00.000Z".into(),
+            station: "lab-old".into(),
+            result_json: "{\"accel_stage1\": {}}".into(),
+        })
+        .unwrap();
+    }
+    let before = station::store::Store::open_for_station(&cfg.store.database, "lab-old").unwrap().rows().unwrap();
+    assert_eq!(before.len(), RUNS as usize);
+
+    cfg.store.kind = StoreKind::Postgres;
+    let file = write_config(dir.path(), &cfg);
+    let out = station_cmd(&["store", "migrate", "--json"], &file);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let rep: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(rep["runs_copied"], RUNS, "{rep}");
+    assert_eq!(rep["stage1_copied"], 1, "{rep}");
+    let no = rep["station_no"].as_i64().unwrap();
+
+    let pg = store::PgStore::from_config(&cfg.store).unwrap();
+    let after = pg.rows().unwrap();
+    assert_eq!(after.len(), RUNS as usize);
+    for old in &before {
+        let new = after.iter().find(|r| r.id == no * store::RUN_ID_BLOCK + old.id).expect("every run copied");
+        let mut expect = old.clone();
+        expect.id = new.id;
+        assert_eq!(new, &expect, "every field kept, byte for byte");
+    }
+    assert_eq!(pg.stage1_records("SN001").unwrap().len(), 1);
+
+    // Again: nothing twice.
+    let again = station_cmd(&["store", "migrate", "--json"], &file);
+    let rep: serde_json::Value = serde_json::from_slice(&again.stdout).unwrap();
+    assert_eq!((rep["runs_copied"].as_i64(), rep["runs_present"].as_i64()), (Some(0), Some(RUNS)), "{rep}");
+    assert_eq!(pg.rows().unwrap().len(), RUNS as usize);
+
+    // And `store check` says where things stand.
+    let check = station_cmd(&["store", "check", "--json"], &file);
+    assert!(check.status.success(), "{}", String::from_utf8_lossy(&check.stderr));
+    let c: serde_json::Value = serde_json::from_slice(&check.stdout).unwrap();
+    assert_eq!(c["server_schema"], store::SCHEMA_VERSION);
+    assert_eq!(c["queued"], 0);
+}
+
+#[test]
+fn store_check_reports_an_unreachable_server_and_the_queue() {
+    let mut server = PgCluster::start();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), "lab-a", &server.url());
+    {
+        let s = store::open_station(&cfg).unwrap();
+        server.stop();
+        s.begin(&new_run("SN1")).unwrap();
+    }
+    let out = station_cmd(&["store", "check"], &write_config(dir.path(), &cfg));
+    assert_eq!(out.status.code(), Some(1));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("1 record(s) waiting"), "{text}");
+    assert!(text.contains("unreachable"), "{text}");
 }

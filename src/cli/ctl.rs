@@ -164,6 +164,17 @@ fn print_message(msg: &Message, live: bool) {
             if let Some(p) = &s.prompt {
                 println!(">>> {}", p.text);
             }
+            if let Some(st) = &s.store {
+                if st.queued > 0 || st.server_error.is_some() {
+                    let why = st.server_error.as_deref().map(|e| format!(" (server away: {})", super::printable(e)));
+                    println!(
+                        "store: {}, {} record(s) in the local queue{}",
+                        st.kind,
+                        st.queued,
+                        why.unwrap_or_default()
+                    );
+                }
+            }
             if let Some(l) = &s.last {
                 println!(
                     "last run {}: {}{}",

@@ -170,6 +170,10 @@ pub struct Status {
     /// The last run's outcome (without its result: ask `result` for that).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub last: Option<RunResult>,
+    /// The run store: its kind, and on a shared store the local queue and
+    /// why the server is away (docs/store.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub store: Option<crate::store::StoreHealth>,
 }
 
 /// An instruction for the operator (or, in table mode, what the table is doing).

@@ -94,14 +94,16 @@ impl Station {
         if !cut_off.is_empty() {
             tracing::warn!(runs = ?cut_off, "runs cut off by a crash or power loss are marked interrupted");
         }
-        Ok(Self {
+        let station = Self {
             cfg,
             hub,
             store: Arc::new(Mutex::new(store)),
             notifier: Arc::new(Notifier::from_env()),
             auto_confirm: false,
             _lock: lock,
-        })
+        };
+        station.refresh_store_status();
+        Ok(station)
     }
 
     fn store<T>(&self, f: impl FnOnce(&dyn RunStore) -> Result<T, crate::store::StoreError>) -> Result<T, String> {
@@ -112,6 +114,18 @@ impl Station {
     /// The store's state for `status`: its kind, the local queue, the server.
     pub fn store_health(&self) -> crate::store::StoreHealth {
         self.store.lock().unwrap_or_else(|e| e.into_inner()).health()
+    }
+
+    /// Put the store's state into `status` when it changed (the queue
+    /// grows while the server is away and empties when it is back).
+    pub fn refresh_store_status(&self) {
+        let h = self.store_health();
+        if self.hub.status().store.as_ref() != Some(&h) {
+            if let Some(why) = &h.server_error {
+                tracing::warn!(queued = h.queued, "shared store away ({why}): records wait in the local queue");
+            }
+            self.hub.update_status(|s| s.store = Some(h));
+        }
     }
 
     /// One whole run. Never panics on device or data trouble: the outcome
@@ -202,7 +216,10 @@ impl Station {
         }
         let mut result = result;
         if let Some(r) = &mut result {
-            // The certificate says when the shared store was away at the end of the run.
+            // The certificate says when the shared store was away at the end
+            // of the run: asked now (bounded by store.connect_timeout_s).
+            let store = self.store.clone();
+            let _ = tokio::task::spawn_blocking(move || store.lock().unwrap_or_else(|e| e.into_inner()).flush()).await;
             let health = self.store_health();
             if let Some(why) = &health.server_error {
                 r.run.insert(
@@ -265,6 +282,7 @@ impl Station {
             s.state = State::Idle;
             s.prompt = None;
         });
+        self.refresh_store_status();
         self.notifier.status(&format!("idle; run {run_id} {}", status));
         rr
     }
@@ -1026,6 +1044,7 @@ pub async fn serve(cfg: Config, shutdown: CancellationToken) -> Result<(), Daemo
                 if job.is_none() {
                     station.notifier.watchdog();
                 }
+                station.refresh_store_status();
             }
             cmd = commands.recv() => match cmd {
                 None => break,

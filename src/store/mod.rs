@@ -242,14 +242,14 @@ pub struct Stage1Row {
 }
 
 /// What `status` and `station store check` say about the store.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct StoreHealth {
     /// "sqlite" or "postgres".
     pub kind: String,
     /// Records waiting in the local queue for the shared store.
     pub queued: u64,
     /// Why the last delivery failed, while the shared store is away.
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub server_error: Option<String>,
 }
 

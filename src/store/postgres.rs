@@ -13,6 +13,7 @@ use tokio_postgres::NoTls;
 
 use super::migrate::PG_MIGRATIONS;
 use super::queue::Op;
+use super::sqlite::SUMMARY_COLUMNS;
 use super::{RunHistory, RunRecord, RunRow, RunSummary, Stage1Row, StoreError, SCHEMA_VERSION};
 use crate::config::StoreConfig;
 
@@ -323,7 +324,28 @@ impl RunHistory for PgStore {
         format!("the shared store ({})", self.target)
     }
     fn list(&self) -> Result<Vec<RunSummary>, StoreError> {
-        Ok(self.rows()?.iter().map(RunRow::summary).collect())
+        self.call(|pool, target| {
+            Box::pin(async move {
+                let client = get(&pool, &target).await?;
+                let sql = format!("SELECT {SUMMARY_COLUMNS} FROM runs ORDER BY started DESC, id DESC");
+                let rows = client.query(&sql, &[]).await.map_err(|e| pg_err(&target, e))?;
+                Ok(rows
+                    .iter()
+                    .map(|r| RunSummary {
+                        id: r.get(0),
+                        station: r.get(1),
+                        model: r.get(2),
+                        serial_number: r.get(3),
+                        stage: r.get(4),
+                        mode: r.get(5),
+                        started: r.get(6),
+                        ended: r.get(7),
+                        status: r.get(8),
+                        reason: r.get(9),
+                    })
+                    .collect())
+            })
+        })
     }
     fn get(&self, id: i64) -> Result<RunRecord, StoreError> {
         Ok(self.row(id)?.record())

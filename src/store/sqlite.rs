@@ -16,6 +16,10 @@ use super::{
 /// Runs of station number `k` on a shared store have ids `k * RUN_ID_BLOCK + n`.
 pub const RUN_ID_BLOCK: i64 = 1_000_000;
 
+/// The columns of a [`RunSummary`], in its order; [`ROW_COLUMNS`] begins with them.
+pub(crate) const SUMMARY_COLUMNS: &str =
+    "id, station, model, serial_number, stage, mode, started, ended, status, reason";
+
 const ROW_COLUMNS: &str = "id, station, model, serial_number, stage, mode, started, ended, status, reason,
     config_toml, config_digest, capture_path, capture_size, capture_sha256, result_path, result_json";
 
@@ -229,9 +233,29 @@ impl Store {
         Ok(())
     }
 
-    /// All runs, newest first.
+    /// All runs, newest first (without their results and snapshots).
     pub fn list(&self) -> Result<Vec<RunSummary>, StoreError> {
-        Ok(self.rows()?.iter().map(RunRow::summary).collect())
+        let mut stmt = self
+            .conn
+            .prepare(&format!("SELECT {SUMMARY_COLUMNS} FROM runs ORDER BY started DESC, id DESC"))
+            .map_err(|e| self.err(e))?;
+        let rows = stmt
+            .query_map([], |r| {
+                Ok(RunSummary {
+                    id: r.get(0)?,
+                    station: r.get(1)?,
+                    model: r.get(2)?,
+                    serial_number: r.get(3)?,
+                    stage: r.get(4)?,
+                    mode: r.get(5)?,
+                    started: r.get(6)?,
+                    ended: r.get(7)?,
+                    status: r.get(8)?,
+                    reason: r.get(9)?,
+                })
+            })
+            .map_err(|e| self.err(e))?;
+        rows.collect::<Result<_, _>>().map_err(|e| self.err(e))
     }
 
     /// Every run row as stored, newest first.
