@@ -179,3 +179,33 @@ both!(
     stage1_records_newest_last_and_stored_once,
     a_newer_database_is_refused
 );
+
+#[test]
+fn the_password_stays_out_of_the_config_snapshot_and_digest() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config(dir.path(), "lab-a", StoreKind::Postgres, "host=/run/postgresql dbname=station user=station");
+    cfg.store.url = "postgresql://station:hunter2@localhost/station".into();
+    let issues = cfg.check();
+    assert!(issues.iter().any(|i| i.key == "store.url" && i.reason.contains("password")), "{issues:?}");
+    let err = store::PgStore::connect(&cfg.store.url, None, std::time::Duration::from_secs(1)).err().unwrap();
+    assert!(err.to_string().contains("password_file or store.password_env"), "{err}");
+
+    cfg.store.url = "host=/run/postgresql dbname=station user=station".into();
+    cfg.store.password_env = Some("STATION_TEST_DB_PASSWORD".into());
+    let err = cfg.store.password().unwrap_err();
+    assert!(err.contains("STATION_TEST_DB_PASSWORD") && err.contains("not set"), "{err}");
+    let before = (cfg.to_toml(), cfg.digest());
+    std::env::set_var("STATION_TEST_DB_PASSWORD", "s3cret-from-env");
+    assert_eq!(cfg.store.password().unwrap().as_deref(), Some("s3cret-from-env"));
+    assert_eq!((cfg.to_toml(), cfg.digest()), before, "the value is read, never part of the config");
+    assert!(!before.0.contains("s3cret"));
+
+    let file = dir.path().join("db-password");
+    std::fs::write(&file, "s3cret-from-file\n").unwrap();
+    cfg.store.password_env = None;
+    cfg.store.password_file = Some(file);
+    assert_eq!(cfg.store.password().unwrap().as_deref(), Some("s3cret-from-file"));
+    assert!(!cfg.to_toml().contains("s3cret"));
+    cfg.store.password_env = Some("X".into());
+    assert!(cfg.check().iter().any(|i| i.key == "store.password_file"), "not both");
+}
