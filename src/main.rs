@@ -61,6 +61,8 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// The run store: check it, migrate a SQLite history into the shared store.
+    Store(cli::store::Args),
 }
 
 #[derive(Subcommand)]
@@ -132,6 +134,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let (cfg, found) = cli::locate::load_located(file.as_deref())?;
             eprintln!("# {}", found.describe());
             print!("{}", cfg.to_toml());
+            if cfg.station.name.is_none() {
+                println!("# station.name defaults to the host name: {}", cfg.station.resolved_name());
+            }
             Ok(ExitCode::SUCCESS)
         }
         Command::Decode(args) => cli::decode::run(args),
@@ -148,6 +153,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Man { out } => man(out),
+        Command::Store(args) => cli::store::run(args),
     }
 }
 

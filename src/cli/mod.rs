@@ -31,6 +31,7 @@ pub fn verbosity() -> i8 {
 pub fn quiet() -> bool {
     verbosity() < 0
 }
+pub mod store;
 
 /// `s` as it may reach a terminal: control characters (ANSI escapes, bells,
 /// carriage returns) shown escaped, never obeyed. For anything that came
