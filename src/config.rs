@@ -227,6 +227,12 @@ pub struct ImuConfig {
     pub gyro_range_deg_s: f64,
     /// The largest specific force the accelerometer counters can report, m/s^2.
     pub accel_range_m_s2: f64,
+    /// Data sheet: 1-sigma of the accelerometer scale factor and of the
+    /// (lower-triangular) misalignment of an uncalibrated unit. `paper21`
+    /// without a stage-1 record carries them as consider parameters, so its
+    /// gyro sigmas are honest (0: the data sheet claims perfect accelerometers).
+    pub accel_scale_factor_sigma_ppm: f64,
+    pub accel_misalignment_sigma_arcsec: f64,
 }
 
 impl Default for ImuConfig {
@@ -241,6 +247,8 @@ impl Default for ImuConfig {
             vrw_ug_rthz: 10.0,
             gyro_range_deg_s: 1000.0,
             accel_range_m_s2: 200.0,
+            accel_scale_factor_sigma_ppm: 0.0,
+            accel_misalignment_sigma_arcsec: 0.0,
         }
     }
 }
@@ -258,6 +266,8 @@ impl ImuConfig {
         c.range3("accel_pulse_m_s", self.accel_pulse_m_s, 1e-8, 1e-2, "m/s per pulse");
         c.range("arw_deg_rth", self.arw_deg_rth, 1e-6, 1.0, "deg/sqrt(h)");
         c.range("vrw_ug_rthz", self.vrw_ug_rthz, 0.01, 10000.0, "ug/sqrt(Hz)");
+        c.range("accel_scale_factor_sigma_ppm", self.accel_scale_factor_sigma_ppm, 0.0, 1e5, "ppm");
+        c.range("accel_misalignment_sigma_arcsec", self.accel_misalignment_sigma_arcsec, 0.0, 1e5, "arcsec");
         c.range("gyro_range_deg_s", self.gyro_range_deg_s, 1.0, 1.0e5, "deg/s");
         c.range("accel_range_m_s2", self.accel_range_m_s2, 1.0, 1.0e5, "m/s^2");
     }

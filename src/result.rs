@@ -128,13 +128,73 @@ pub struct GyroResult {
     pub misalignment_sigma_arcsec: Misalignment,
 }
 
-/// Stage-2 accelerometer turn-on bias.
+/// The accelerometers' lower-triangular misalignment (the body frame is
+/// theirs: x accelerometer along x, y accelerometer in the x-y plane),
+/// `yx` = row y (the sensing axis), column x.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LowerMisalignment {
+    #[serde(deserialize_with = "nullable::f64")]
+    pub yx: f64,
+    #[serde(deserialize_with = "nullable::f64")]
+    pub zx: f64,
+    #[serde(deserialize_with = "nullable::f64")]
+    pub zy: f64,
+}
+
+impl LowerMisalignment {
+    pub const KEYS: [&'static str; 3] = ["yx", "zx", "zy"];
+
+    pub fn to_array(&self) -> [f64; 3] {
+        [self.yx, self.zx, self.zy]
+    }
+
+    pub fn from_array(a: [f64; 3]) -> Self {
+        Self { yx: a[0], zx: a[1], zy: a[2] }
+    }
+}
+
+/// The size effect: positions of the y and z accelerometers relative to the
+/// x one, body axes, metres. A component the path left unobservable is NaN
+/// (`null` in the file), never a number.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LeverArms {
+    #[serde(deserialize_with = "nullable::f64x3")]
+    pub y: [f64; 3],
+    #[serde(deserialize_with = "nullable::f64x3")]
+    pub z: [f64; 3],
+}
+
+/// Stage-2 accelerometer turn-on bias; with `filter.model = "extended"`
+/// also the scale factor, misalignment, size effect and delay (absent from
+/// the file otherwise).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct AccelResult {
     #[serde(deserialize_with = "nullable::f64x3")]
     pub bias_m_s2: [f64; 3],
     #[serde(deserialize_with = "nullable::f64x3")]
     pub bias_sigma_m_s2: [f64; 3],
+    /// Its keys sit in `accel` itself (`accel.scale_factor_ppm`, ...).
+    #[serde(flatten, default, skip_serializing_if = "Option::is_none")]
+    pub extended: Option<AccelExtended>,
+}
+
+/// The extended model's accelerometer parameters (docs/icd.md section 5).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct AccelExtended {
+    #[serde(deserialize_with = "nullable::f64x3")]
+    pub scale_factor_ppm: [f64; 3],
+    #[serde(deserialize_with = "nullable::f64x3")]
+    pub scale_factor_sigma_ppm: [f64; 3],
+    pub misalignment_arcsec: LowerMisalignment,
+    pub misalignment_sigma_arcsec: LowerMisalignment,
+    pub lever_arms_m: LeverArms,
+    pub lever_arms_sigma_m: LeverArms,
+    #[serde(deserialize_with = "nullable::f64")]
+    pub time_delay_s: f64,
+    #[serde(deserialize_with = "nullable::f64")]
+    pub time_delay_sigma_s: f64,
 }
 
 /// Stage-1 accelerometer parameters (multi-position test on the precise table).

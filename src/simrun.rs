@@ -16,7 +16,10 @@ use station_drivers::sim::{
 
 use crate::config::{Config, ConfigIssue, ImuConfig, SiteConfig, TableConfig, TableKind};
 use crate::path::{compile, BodyAxis, Op, TurnAxis};
-use crate::result::{AccelResult, AccelStage1Result, CalibrationResult, GyroResult, Misalignment, UnitIdent};
+use crate::result::{
+    AccelExtended, AccelResult, AccelStage1Result, CalibrationResult, GyroResult, LeverArms, LowerMisalignment,
+    Misalignment, UnitIdent,
+};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
@@ -30,8 +33,8 @@ pub enum SimError {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SimRun {
     /// The true parameters in the ICD result schema (sigmas 0). `gyro` and
-    /// `accel` are the stage-2 truth; `accel_stage1` the stage-1 truth
-    /// (zeros unless `sim.accel.stage1_errors`).
+    /// `accel` are the stage-2 truth (`accel` with every accelerometer
+    /// error of `[sim.accel]`); `accel_stage1` the stage-1 truth.
     pub truth: CalibrationResult,
     /// Every still dwell, with the table-reported attitude (stage 1).
     pub dwells: Vec<StillDwell>,
@@ -82,16 +85,27 @@ pub fn truth(cfg: &Config) -> CalibrationResult {
         misalignment_arcsec: mis(&s.gyro.misalignment_arcsec),
         ..GyroResult::default()
     });
-    r.accel = Some(AccelResult { bias_m_s2: s.accel.turn_on_bias_m_s2, ..AccelResult::default() });
-    r.accel_stage1 = Some(if s.accel.stage1_errors {
-        AccelStage1Result {
-            bias_m_s2: s.accel.bias_m_s2,
-            scale_factor_ppm: s.accel.scale_factor_ppm,
-            misalignment_arcsec: mis(&s.accel.misalignment_arcsec),
-            ..AccelStage1Result::default()
-        }
-    } else {
-        AccelStage1Result::default()
+    // Whatever any store holds: the unit's own errors.
+    let a = &s.accel;
+    let lower = LowerMisalignment::from_array(a.misalignment_arcsec.to_array());
+    r.accel = Some(AccelResult {
+        bias_m_s2: a.turn_on_bias_m_s2,
+        extended: Some(AccelExtended {
+            scale_factor_ppm: a.scale_factor_ppm,
+            misalignment_arcsec: lower,
+            lever_arms_m: LeverArms { y: a.lever_arm_y_m, z: a.lever_arm_z_m },
+            time_delay_s: a.time_delay_s,
+            ..AccelExtended::default()
+        }),
+        ..AccelResult::default()
+    });
+    // Stage 1's six misalignments: the upper three are zero in the
+    // accelerometers' own frame.
+    r.accel_stage1 = Some(AccelStage1Result {
+        bias_m_s2: a.bias_m_s2,
+        scale_factor_ppm: a.scale_factor_ppm,
+        misalignment_arcsec: Misalignment { yx: lower.yx, zx: lower.zx, zy: lower.zy, ..Misalignment::default() },
+        ..AccelStage1Result::default()
     });
     r.run.insert("truth".into(), serde_json::Value::Bool(true));
     r.run.insert("sim_seed".into(), serde_json::json!(s.seed));

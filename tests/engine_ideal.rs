@@ -17,6 +17,7 @@ fn truth() -> Params {
         eps_rad_s: Vector3::new(0.05, 0.05, 0.05) * DEG_H,
         dk: Vector3::new(100.0, 50.0, 100.0) * PPM,
         mis,
+        ..Params::default()
     }
 }
 

@@ -5,6 +5,7 @@ use station::config::Config;
 use station::engine::frontend::{FrontEnd, NavIncrement};
 use station::simrun::simulate;
 use station::stage1;
+use station_drivers::sim::SimAccelConfig;
 
 /// The first two steps of the lab layout with 15 s dwells: z up and the
 /// x-y diagonal up, half turns about the vertical.
@@ -86,7 +87,7 @@ fn stripped_rate_noise_is_the_angle_random_walk() {
 fn stage1_parameters_applied_in_stage2_remove_the_accelerometer_errors() {
     // Stage 1 on the simulated table ...
     let mut s1cfg = stage1::sim_config(&Config::default());
-    s1cfg.sim.accel.stage1_errors = true;
+    s1cfg.sim.accel = SimAccelConfig::stage1_example();
     s1cfg.stage1.dwell_s = 30.0;
     let (_, dwells, _, _) = station::simrun::lay_out(&s1cfg).unwrap();
     let mut acc = stage1::Stage1Accumulator::new(&s1cfg, stage1::positions_from_dwells(&dwells)).unwrap();
@@ -95,7 +96,7 @@ fn stage1_parameters_applied_in_stage2_remove_the_accelerometer_errors() {
     // ... then stage 2 on the same unit (absorbers, gyros on), no turn-on shift.
     let mut cfg = Config::default();
     short_path(&mut cfg);
-    cfg.sim.accel.stage1_errors = true;
+    cfg.sim.accel = SimAccelConfig::stage1_example();
     cfg.sim.accel.turn_on_bias_m_s2 = [0.0; 3];
     let g = stage1::site_gravity_m_s2(&cfg.site);
     let magnitude_error = |s1: Option<&station::result::AccelStage1Result>| {

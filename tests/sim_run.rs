@@ -64,7 +64,7 @@ fn stage1_gyros_off_and_operator_paths_run() {
     let mut cfg = Config::default();
     cfg.sim.gyros_on = false;
     cfg.sim.rigid_mount = true;
-    cfg.sim.accel.stage1_errors = true;
+    cfg.sim.accel = station_drivers::sim::SimAccelConfig::stage1_example();
     cfg.path.steps.truncate(1);
     let mut zero = true;
     let run = simulate(&cfg, &mut |s| zero &= s.gyro_counts == [0; 3] && s.status == status::ACCELS_VALID).unwrap();

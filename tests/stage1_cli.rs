@@ -55,6 +55,7 @@ fn run_stores_replay_reproduces_and_stage2_applies_the_newest() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     let mut cfg = Config::default();
+    cfg.sim.accel = station_drivers::sim::SimAccelConfig::stage1_example();
     // The live run at 400x real time: seconds, not half a minute.
     cfg.sim.speedup = 400.0;
     write_config(dir, &cfg);
@@ -76,7 +77,7 @@ fn run_stores_replay_reproduces_and_stage2_applies_the_newest() {
     let (m, ms, mt) = (
         est.misalignment_arcsec.to_array(),
         est.misalignment_sigma_arcsec.to_array(),
-        truth.misalignment_arcsec.to_array(),
+        truth.misalignment_arcsec.full_array(),
     );
     for k in 0..6 {
         let e = m[k] - mt[k];

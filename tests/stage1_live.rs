@@ -21,6 +21,7 @@ const SERIAL: &str = "SN-S1";
 
 fn config(dir: &Path) -> Config {
     let mut cfg = Config::default();
+    cfg.sim.accel = station_drivers::sim::SimAccelConfig::stage1_example();
     // 24 positions of 60 s: about 1850 s of IMU time, a few seconds here.
     cfg.sim.speedup = 400.0;
     cfg.capture.dir = dir.join("captures");
@@ -65,7 +66,7 @@ fn assert_within_bounds(est: &AccelStage1Result, cfg: &Config) {
     let (m, ms, mt) = (
         est.misalignment_arcsec.to_array(),
         est.misalignment_sigma_arcsec.to_array(),
-        truth.misalignment_arcsec.to_array(),
+        truth.misalignment_arcsec.full_array(),
     );
     for k in 0..6 {
         let e = m[k] - mt[k];

@@ -12,17 +12,14 @@ use station_drivers::imu::{status, Sample};
 fn stage1_cfg(seed: u64) -> Config {
     let mut cfg = stage1::sim_config(&Config::default());
     cfg.sim.seed = seed;
-    cfg.sim.accel.stage1_errors = true;
     // A different unit every seed.
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xacce1);
     let a = &mut cfg.sim.accel;
     a.bias_m_s2 = [0; 3].map(|_| rng.gen_range(-1e-3..1e-3));
     a.scale_factor_ppm = [0; 3].map(|_| rng.gen_range(-200.0..200.0));
     let mut m = || rng.gen_range(-60.0..60.0);
-    a.misalignment_arcsec.xy = m();
-    a.misalignment_arcsec.xz = m();
+    // Lower-triangular: the accelerometers define the body frame.
     a.misalignment_arcsec.yx = m();
-    a.misalignment_arcsec.yz = m();
     a.misalignment_arcsec.zx = m();
     a.misalignment_arcsec.zy = m();
     cfg
@@ -105,7 +102,7 @@ fn ten_seeds_recover_bias_scale_factor_and_misalignment() {
         }
         let est = r.misalignment_arcsec.to_array();
         let sig = r.misalignment_sigma_arcsec.to_array();
-        let tru = a.misalignment_arcsec.to_array();
+        let tru = a.misalignment_arcsec.full_array();
         for k in 0..6 {
             let e = est[k] - tru[k];
             assert!(

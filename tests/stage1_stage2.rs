@@ -126,6 +126,7 @@ fn run_seed(seed: u64) -> SeedRun {
     let tmp = tempfile::tempdir().unwrap();
     let mut cfg = Config::default();
     cfg.sim.seed = seed;
+    cfg.sim.accel = station_drivers::sim::SimAccelConfig::stage1_example();
     cfg.store.database = tmp.path().join("runs.db");
     cfg.store.results_dir = tmp.path().join("results");
     cfg.capture.dir = tmp.path().join("captures");
@@ -142,8 +143,7 @@ fn run_seed(seed: u64) -> SeedRun {
     assert!(rec.consider_sigmas().iter().all(|s| *s > 0.0), "{:?}", rec.consider_sigmas());
 
     // Stage 2 on the same unit: its stage-1 errors are present.
-    let s2 = store::sim_unit_for_stage2(&cfg, Some(&rec));
-    assert!(s2.sim.accel.stage1_errors);
+    let s2 = cfg.clone();
     let mut samples = Vec::new();
     let sim = simulate(&s2, &mut |s| samples.push(*s)).unwrap();
     let cal = |s1: Option<&AccelStage1Result>| {

@@ -69,9 +69,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
 
 fn offline(config: Option<PathBuf>, out: PathBuf, truth_path: Option<PathBuf>) -> anyhow::Result<ExitCode> {
     let cfg = load_config(config.as_deref())?;
-    // The simulated unit keeps its stage-1 errors once a simulated stage 1 stored parameters for it.
-    let s1 = crate::stage1::store::newest(&cfg.store.results_dir, &cfg.imu.serial_number).ok().flatten();
-    let cfg = crate::stage1::store::sim_unit_for_stage2(&cfg, s1.as_ref());
+    // The simulated unit is `[sim]`, whatever the store holds.
     let meta = CaptureMeta::new(
         UnitInfo { model: cfg.imu.model.clone(), serial_number: cfg.imu.serial_number.clone() },
         cfg.digest(),

@@ -259,10 +259,10 @@ impl Station {
         if accel {
             stage1_preflight(cfg, &spec.unit.serial_number)?;
         }
-        // Stage 2 applies the unit's newest stored stage-1 parameters; the
-        // simulated unit then has the stage-1 errors they compensate. Stage 1
+        // Stage 2 applies the unit's newest stored stage-1 parameters. Stage 1
         // runs the `[stage1]` positions; the simulated unit is bolted rigidly
-        // to the table with its gyros off (the offline stage-1 simulation's unit).
+        // to the table with its gyros off (the offline stage-1 simulation's
+        // unit). Its `[sim.accel]` errors are the same in both stages.
         let stage1 = if accel {
             None
         } else {
@@ -274,7 +274,7 @@ impl Station {
             c.imu.serial_number = spec.unit.serial_number.clone();
             crate::stage1::cli::sim_stage1_config(&c)
         } else {
-            crate::stage1::store::sim_unit_for_stage2(cfg, stage1.as_ref())
+            cfg.clone()
         };
         let exec_cfg = if accel { crate::stage1::run_config(cfg) } else { cfg.clone() };
         // Nothing starts, nothing moves, unless the run can keep its data.

@@ -4,9 +4,33 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::Checker;
 
+/// The stage-2 error model (docs/method.md section 5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FilterModel {
+    /// The paper's 21 states: gyro bias, scale factor, misalignment and the
+    /// accelerometer turn-on bias (the accelerometers otherwise from stage 1).
+    #[default]
+    Paper21,
+    /// The 21 plus the accelerometer scale factor (3), lower-triangular
+    /// misalignment (3), size effect (6) and delay (1): the whole unit.
+    Extended,
+}
+
+impl FilterModel {
+    pub fn name(self) -> &'static str {
+        match self {
+            FilterModel::Paper21 => "paper21",
+            FilterModel::Extended => "extended",
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FilterConfig {
+    /// `"paper21"` or `"extended"`.
+    pub model: FilterModel,
     /// Navigation / filter rate after dither stripping and decimation.
     /// Must divide `imu.sample_rate_hz` by an integer.
     pub nav_rate_hz: f64,
@@ -54,6 +78,12 @@ pub struct FilterConfig {
     pub prior_gyro_bias_deg_h: f64,
     pub prior_scale_factor_ppm: f64,
     pub prior_misalignment_arcsec: f64,
+    /// Extended model: prior 1-sigma of the accelerometer states (without a
+    /// stage-1 record; with one, the record's sigmas).
+    pub prior_accel_scale_factor_ppm: f64,
+    pub prior_accel_misalignment_arcsec: f64,
+    pub prior_accel_lever_arm_m: f64,
+    pub prior_accel_time_delay_s: f64,
     /// Random-walk process noise on the parameter states (slow drift over a
     /// run), per sqrt(hour).
     pub walk_gyro_bias_deg_h_rth: f64,
@@ -75,6 +105,7 @@ pub struct FilterConfig {
 impl Default for FilterConfig {
     fn default() -> Self {
         Self {
+            model: FilterModel::Paper21,
             nav_rate_hz: 200.0,
             fir_passband_hz: 60.0,
             fir_stopband_hz: 300.0,
@@ -96,6 +127,10 @@ impl Default for FilterConfig {
             prior_gyro_bias_deg_h: 0.5,
             prior_scale_factor_ppm: 500.0,
             prior_misalignment_arcsec: 300.0,
+            prior_accel_scale_factor_ppm: 1000.0,
+            prior_accel_misalignment_arcsec: 300.0,
+            prior_accel_lever_arm_m: 0.05,
+            prior_accel_time_delay_s: 1e-3,
             walk_gyro_bias_deg_h_rth: 1e-4,
             walk_accel_bias_m_s2_rth: 1e-7,
             walk_scale_factor_ppm_rth: 0.01,
@@ -147,6 +182,10 @@ impl FilterConfig {
         c.range("prior_gyro_bias_deg_h", self.prior_gyro_bias_deg_h, 1e-5, 100.0, "deg/h");
         c.range("prior_scale_factor_ppm", self.prior_scale_factor_ppm, 0.01, 1e5, "ppm");
         c.range("prior_misalignment_arcsec", self.prior_misalignment_arcsec, 0.01, 1e5, "arcsec");
+        c.range("prior_accel_scale_factor_ppm", self.prior_accel_scale_factor_ppm, 0.01, 1e5, "ppm");
+        c.range("prior_accel_misalignment_arcsec", self.prior_accel_misalignment_arcsec, 0.01, 1e5, "arcsec");
+        c.range("prior_accel_lever_arm_m", self.prior_accel_lever_arm_m, 1e-5, 1.0, "m");
+        c.range("prior_accel_time_delay_s", self.prior_accel_time_delay_s, 1e-7, 0.1, "s");
         c.range("walk_gyro_bias_deg_h_rth", self.walk_gyro_bias_deg_h_rth, 0.0, 10.0, "deg/h/sqrt(h)");
         c.range("walk_accel_bias_m_s2_rth", self.walk_accel_bias_m_s2_rth, 0.0, 0.1, "m/s^2/sqrt(h)");
         c.range("walk_scale_factor_ppm_rth", self.walk_scale_factor_ppm_rth, 0.0, 1000.0, "ppm/sqrt(h)");

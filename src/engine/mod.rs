@@ -17,7 +17,7 @@ mod result_build;
 pub mod strapdown;
 pub mod units;
 
-pub use config::FilterConfig;
+pub use config::{FilterConfig, FilterModel};
 pub use filter::model::Params;
 pub use plan::{ideal_increments, predict_sigmas, Prediction};
 pub use result_build::{observability, observability_of, ObservabilityRow};
@@ -64,6 +64,31 @@ fn stage1_consider_var(r: &AccelStage1Result) -> Result<ConsiderVec, EngineError
         v[j] = (sig[j] * unit).powi(2);
     }
     Ok(v)
+}
+
+/// A stage-1 record's variances (consider order) as the extended model's
+/// accelerometer prior: scale factor as is; the six misalignments onto the
+/// lower-triangular three. Stage 1 fits all six against the table; the
+/// part `Ma_xy, Ma_xz, Ma_yz` with its mirror is a rotation of the triad,
+/// which the accelerometers' own frame takes up, so to first order
+/// `Ma_yx' = Ma_yx + Ma_xy`, `Ma_zx' = Ma_zx + Ma_xz`, `Ma_zy' = Ma_zy + Ma_yz`
+/// (docs/method.md section 5): the variances add.
+pub fn stage1_to_extended_var(v: &ConsiderVec) -> ([f64; 3], [f64; 3]) {
+    ([v[0], v[1], v[2]], [v[5] + v[3], v[7] + v[4], v[8] + v[6]])
+}
+
+/// `paper21` without a stage-1 record: the data sheet's accelerometer
+/// scale-factor and (lower-triangular) misalignment uncertainty as consider
+/// variances (SI), or `None` when the data sheet claims none.
+pub fn data_sheet_consider_var(cfg: &Config) -> Option<ConsiderVec> {
+    let sf = (cfg.imu.accel_scale_factor_sigma_ppm * units::PPM).powi(2);
+    let ma = (cfg.imu.accel_misalignment_sigma_arcsec * units::ARCSEC).powi(2);
+    if sf == 0.0 && ma == 0.0 {
+        return None;
+    }
+    // Order of CONSIDER_NAMES: dka x y z, Ma xy xz yx yz zx zy; the upper
+    // three are zero in the accelerometers' own frame.
+    Some(ConsiderVec::from_column_slice(&[sf, sf, sf, 0.0, 0.0, ma, 0.0, ma, ma]))
 }
 
 /// What the engine tells its user (daemon, replay, tests), in IMU time.
@@ -138,8 +163,19 @@ impl Engine {
             return Err(EngineError::Config(issues.iter().map(|i| i.to_string()).collect::<Vec<_>>().join("; ")));
         }
         let mut nav = NavCore::new(cfg, comp);
-        if let Some(r) = stage1 {
-            nav.enable_consider(stage1_consider_var(r)?);
+        match (stage1, cfg.filter.model) {
+            (Some(r), FilterModel::Paper21) => nav.enable_consider(stage1_consider_var(r)?),
+            (Some(r), FilterModel::Extended) => {
+                let (ka, ma) = stage1_to_extended_var(&stage1_consider_var(r)?);
+                nav.start_accel_from_stage1(ka, ma);
+            }
+            (None, FilterModel::Paper21) => {
+                if let Some(v) = data_sheet_consider_var(cfg) {
+                    nav.enable_consider(v);
+                    nav.consider_from_data_sheet = true;
+                }
+            }
+            (None, FilterModel::Extended) => {}
         }
         Ok(Engine {
             cfg: cfg.clone(),

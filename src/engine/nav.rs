@@ -9,12 +9,13 @@ use super::align::CoarseAlign;
 use super::earth::Earth;
 use super::filter::kalman::{Consider, Kalman};
 use super::filter::model::{
-    consider_accel_matrix, ConsiderAccum, ConsiderVec, Params, PhiC, StateVec, TransitionAccum, DK, DV, EPS, MIS, N,
-    NABLA, NC, NN, PHI,
+    accel_error_m_s2, consider_accel_matrix, ConsiderAccum, ConsiderVec, Params, PhiC, RateHistory, StateVec,
+    TransitionAccum, ARM, DK, DV, EPS, KA, MA, MIS, N, NABLA, NC, NN, N_PAPER, PHI, TAU,
 };
 use super::strapdown::Strapdown;
 use super::units::*;
 use super::Event;
+use super::FilterModel;
 use crate::config::Config;
 
 /// One navigation increment, as the front-end delivers it.
@@ -88,6 +89,7 @@ struct Tuning {
     p0: StateVec,
     step_cos: f64,
     estimate_interval_s: f64,
+    model: FilterModel,
 }
 
 impl Tuning {
@@ -116,6 +118,20 @@ impl Tuning {
             q[MIS.start + k] = (f.walk_misalignment_arcsec_rth * ARCSEC).powi(2) * per_h;
             p0[MIS.start + k] = (f.prior_misalignment_arcsec * ARCSEC).powi(2);
         }
+        // `paper21` holds the accelerometer states at zero with zero
+        // variance: they never move, and the filter is the paper's exactly.
+        if f.model == FilterModel::Extended {
+            for i in 0..3 {
+                q[KA.start + i] = (f.walk_scale_factor_ppm_rth * PPM).powi(2) * per_h;
+                p0[KA.start + i] = (f.prior_accel_scale_factor_ppm * PPM).powi(2);
+                q[MA.start + i] = (f.walk_misalignment_arcsec_rth * ARCSEC).powi(2) * per_h;
+                p0[MA.start + i] = (f.prior_accel_misalignment_arcsec * ARCSEC).powi(2);
+            }
+            for k in 0..ARM.len {
+                p0[ARM.start + k] = f.prior_accel_lever_arm_m.powi(2);
+            }
+            p0[TAU.start] = f.prior_accel_time_delay_s.powi(2);
+        }
         Self {
             kf_every,
             coarse_align_s: f.coarse_align_s,
@@ -125,6 +141,7 @@ impl Tuning {
             p0,
             step_cos: f.step_up_change_deg.to_radians().cos(),
             estimate_interval_s: f.estimate_interval_s,
+            model: f.model,
         }
     }
 }
@@ -147,14 +164,21 @@ pub struct NavCore {
     /// fed back after every update).
     pub comp: Params,
     comp_inv: Matrix3<f64>,
+    /// `(I + dKa + Ma)^-1` of the compensation (extended model).
+    accel_inv: Matrix3<f64>,
+    /// The compensated body rates before (size-effect angular acceleration).
+    comp_rates: RateHistory,
     mode: Mode,
     align: CoarseAlign,
     align_buf: Vec<Inc>,
     pub alignments: u32,
     sd: Option<Strapdown>,
     pub kf: Kalman,
-    /// Only with a stage-1 record applied: nothing is spent on it otherwise.
+    /// Only with a stage-1 record applied (or `paper21` with the data
+    /// sheet's accelerometer uncertainty): nothing is spent on it otherwise.
     consider: Option<ConsiderState>,
+    /// The consider parameters are the data sheet's, not a stage-1 record's.
+    pub consider_from_data_sheet: bool,
     acc: TransitionAccum,
     acc_all_still: bool,
     pub steps: Vec<StepStats>,
@@ -189,6 +213,8 @@ impl NavCore {
             earth: Earth::new(&cfg.site),
             comp,
             comp_inv: Matrix3::identity(),
+            accel_inv: Matrix3::identity(),
+            comp_rates: RateHistory::default(),
             mode: Mode::Aligning,
             align: CoarseAlign::default(),
             align_buf: Vec::with_capacity(cap),
@@ -196,6 +222,7 @@ impl NavCore {
             sd: None,
             kf,
             consider: None,
+            consider_from_data_sheet: false,
             acc: TransitionAccum::default(),
             acc_all_still: true,
             steps: vec![StepStats {
@@ -236,6 +263,32 @@ impl NavCore {
         self.consider = Some(ConsiderState { con: Consider::new(var_c), acc: ConsiderAccum::default() });
     }
 
+    /// Extended model with a stage-1 record: the accelerometer scale-factor
+    /// and misalignment states start from the record (which the front-end
+    /// applies, so at zero residual) with its variances (SI), in place of
+    /// the consider analysis.
+    pub fn start_accel_from_stage1(&mut self, var_ka: [f64; 3], var_ma: [f64; 3]) {
+        for i in 0..3 {
+            self.tune.p0[KA.start + i] = var_ka[i];
+            self.tune.p0[MA.start + i] = var_ma[i];
+        }
+        self.kf = Kalman::new(&self.tune.p0);
+        self.steps[0].var_start = self.tune.p0;
+        self.steps[0].var_end = self.tune.p0;
+    }
+
+    pub fn model(&self) -> FilterModel {
+        self.tune.model
+    }
+
+    /// The states in use: the paper's 21, or all.
+    pub fn active_states(&self) -> std::ops::Range<usize> {
+        match self.tune.model {
+            FilterModel::Paper21 => 0..N_PAPER,
+            FilterModel::Extended => 0..N,
+        }
+    }
+
     /// The consider analysis, when a stage-1 record is applied.
     pub fn consider(&self) -> Option<&Consider> {
         self.consider.as_ref().map(|c| &c.con)
@@ -270,13 +323,40 @@ impl NavCore {
     fn update_comp_inv(&mut self) {
         let k = Matrix3::identity() + self.comp.gyro_matrix();
         self.comp_inv = k.try_inverse().unwrap_or_else(Matrix3::identity);
+        let a = Matrix3::identity() + self.comp.accel_matrix();
+        self.accel_inv = a.try_inverse().unwrap_or_else(Matrix3::identity);
     }
 
-    fn compensate(&self, inc: &Inc) -> Inc {
+    /// The increment with the current estimates removed. `rates` carries
+    /// the compensated rates (for the size effect's angular acceleration)
+    /// from increment to increment.
+    fn compensate_with(&self, inc: &Inc, rates: &mut RateHistory) -> Inc {
         let mut c = *inc;
         c.dtheta_rad = self.comp_inv * (inc.dtheta_rad - self.comp.eps_rad_s * inc.dt_s);
-        c.dv_m_s = inc.dv_m_s - self.comp.nabla_m_s2 * inc.dt_s;
+        if self.tune.model == FilterModel::Paper21 {
+            c.dv_m_s = inc.dv_m_s - self.comp.nabla_m_s2 * inc.dt_s;
+            return c;
+        }
+        // f = (I + dKa + Ma)^-1 f_meas - size effect - tau w x f - nabla
+        // (first order; `filter::model`, "The extended model").
+        let dt = inc.dt_s;
+        let w = c.dtheta_rad / dt;
+        let w_dot = rates.w_dot(&w, dt);
+        let f = self.accel_inv * inc.dv_m_s / dt;
+        let kinematic = Params {
+            arm_y_m: self.comp.arm_y_m,
+            arm_z_m: self.comp.arm_z_m,
+            tau_s: self.comp.tau_s,
+            ..Params::default()
+        };
+        c.dv_m_s = (f - accel_error_m_s2(&kinematic, &f, &w, &w_dot) - self.comp.nabla_m_s2) * dt;
         c
+    }
+
+    /// [`Self::compensate_with`] for an increment outside the running
+    /// sequence (a still alignment dwell: no angular acceleration).
+    fn compensate(&self, inc: &Inc) -> Inc {
+        self.compensate_with(inc, &mut RateHistory::default())
     }
 
     pub fn push(&mut self, inc: &Inc, events: &mut Vec<Event>) {
@@ -314,7 +394,8 @@ impl NavCore {
             self.mode = Mode::Aligning;
             self.align = CoarseAlign::default();
             self.align_buf.clear();
-            self.acc.clear();
+            self.acc.reset();
+            self.comp_rates = RateHistory::default();
             self.pending_noise = (Matrix3::zeros(), Matrix3::zeros());
             if let Some(c) = self.consider.as_mut() {
                 c.acc.clear();
@@ -325,7 +406,9 @@ impl NavCore {
                 return;
             }
         }
-        let c = self.compensate(inc);
+        let mut rates = self.comp_rates;
+        let c = self.compensate_with(inc, &mut rates);
+        self.comp_rates = rates;
         match self.mode {
             Mode::Aligning => {
                 if inc.still {

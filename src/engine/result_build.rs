@@ -6,11 +6,13 @@
 
 use serde_json::{json, Map, Value};
 
-use super::filter::model::{StateVec, CONSIDER_NAMES, DK, EPS, MIS, N, NABLA, NN, PHI, STATE_NAMES};
+use super::filter::model::{StateVec, ARM, CONSIDER_NAMES, DK, EPS, KA, MA, MIS, NABLA, NN, PHI, STATE_NAMES, TAU};
 use super::nav::NavCore;
 use super::units::*;
 use crate::config::Config;
-use crate::result::{AccelResult, CalibrationResult, GyroResult, Misalignment, UnitIdent};
+use crate::result::{
+    AccelExtended, AccelResult, CalibrationResult, GyroResult, LeverArms, LowerMisalignment, Misalignment, UnitIdent,
+};
 
 pub struct RunInfo {
     pub samples: u64,
@@ -30,6 +32,14 @@ fn unit_of(i: usize) -> (f64, &'static str) {
         (PPM, "ppm")
     } else if (MIS.start..MIS.end()).contains(&i) {
         (ARCSEC, "arcsec")
+    } else if (KA.start..KA.end()).contains(&i) {
+        (PPM, "ppm")
+    } else if (MA.start..MA.end()).contains(&i) {
+        (ARCSEC, "arcsec")
+    } else if (ARM.start..ARM.end()).contains(&i) {
+        (1.0, "m")
+    } else if i == TAU.start {
+        (1.0, "s")
     } else if i < 3 {
         (1.0, "m/s")
     } else {
@@ -55,7 +65,7 @@ pub struct ObservabilityRow {
 pub fn observability(cfg: &Config, nav: &NavCore) -> Vec<ObservabilityRow> {
     let prior = nav.prior_var();
     let var = nav.total_var();
-    (NN..N)
+    (NN..nav.active_states().end)
         .map(|i| {
             let (u, unit) = unit_of(i);
             let prior_sigma = prior[i].sqrt() / u;
@@ -103,6 +113,23 @@ fn blocks(nav: &NavCore, observable: Option<&[bool]>) -> (GyroResult, AccelResul
     }
     g.misalignment_arcsec = Misalignment::from_array(m);
     g.misalignment_sigma_arcsec = Misalignment::from_array(ms);
+    if nav.model() == super::FilterModel::Extended {
+        let v3 = |r: usize, x: [f64; 3], u: f64| [0, 1, 2].map(|k| val(r + k, x[k] / u));
+        let s3 = |r: usize, u: f64| [0, 1, 2].map(|k| sig(r + k) / u);
+        a.extended = Some(AccelExtended {
+            scale_factor_ppm: v3(KA.start, p.ka.into(), PPM),
+            scale_factor_sigma_ppm: s3(KA.start, PPM),
+            misalignment_arcsec: LowerMisalignment::from_array(v3(MA.start, p.ma, ARCSEC)),
+            misalignment_sigma_arcsec: LowerMisalignment::from_array(s3(MA.start, ARCSEC)),
+            lever_arms_m: LeverArms {
+                y: v3(ARM.start, p.arm_y_m.into(), 1.0),
+                z: v3(ARM.start + 3, p.arm_z_m.into(), 1.0),
+            },
+            lever_arms_sigma_m: LeverArms { y: s3(ARM.start, 1.0), z: s3(ARM.start + 3, 1.0) },
+            time_delay_s: val(TAU.start, p.tau_s),
+            time_delay_sigma_s: sig(TAU.start),
+        });
+    }
     (g, a)
 }
 
@@ -136,6 +163,8 @@ pub fn final_result(cfg: &Config, nav: &NavCore, info: &RunInfo) -> CalibrationR
     run.insert("pass".into(), json!(info.pass));
     run.insert("passes".into(), json!(info.passes));
     run.insert("stage1_applied".into(), json!(info.stage1_applied));
+    run.insert("filter_model".into(), json!(nav.model().name()));
+    run.insert("accelerometers".into(), json!(accelerometer_status(nav, info.stage1_applied)));
     run.insert("samples".into(), json!(info.samples));
     run.insert("lost_samples".into(), json!(nav.lost_samples));
     run.insert("increments".into(), json!(nav.increments));
@@ -211,10 +240,27 @@ pub fn final_result(cfg: &Config, nav: &NavCore, info: &RunInfo) -> CalibrationR
     run.insert("unobservable".into(), Value::Array(unobservable));
     run.insert("unobservable_sigma_ratio".into(), json!(cfg.filter.unobservable_sigma_ratio));
     if let Some(v) = stage1_consider(nav) {
-        run.insert("stage1_consider".into(), v);
+        let key = if nav.consider_from_data_sheet { "accel_data_sheet_consider" } else { "stage1_consider" };
+        run.insert(key.into(), v);
     }
     r.run = run;
     r
+}
+
+/// How the accelerometers' scale factor and misalignment were handled (the
+/// certificate's line).
+fn accelerometer_status(nav: &NavCore, stage1_applied: bool) -> &'static str {
+    match (nav.model(), stage1_applied) {
+        (super::FilterModel::Extended, true) => "calibrated: stage 1, refined in stage 2 (extended model)",
+        (super::FilterModel::Extended, false) => "calibrated in stage 2 (extended model)",
+        (super::FilterModel::Paper21, true) => "calibrated: stage 1",
+        (super::FilterModel::Paper21, false) if nav.consider_from_data_sheet => {
+            "UNCALIBRATED: scale factor and misalignment not estimated; the data sheet's uncertainty is in the gyro sigmas"
+        }
+        (super::FilterModel::Paper21, false) => {
+            "UNCALIBRATED: scale factor and misalignment not estimated, and no data-sheet uncertainty given (imu.accel_*_sigma_*)"
+        }
+    }
 }
 
 /// The 1-sigma fields of the result (gyro and accel blocks) from variances.
@@ -246,7 +292,7 @@ fn stage1_consider(nav: &NavCore) -> Option<Value> {
         params.insert((*name).into(), json!({ "sigma": con.var_c[j].sqrt() / u, "unit": unit }));
     }
     let mut sens = Map::new();
-    for (i, state) in STATE_NAMES.iter().enumerate().skip(NN) {
+    for (i, state) in STATE_NAMES.iter().enumerate().take(nav.active_states().end).skip(NN) {
         let row: Map<String, Value> = CONSIDER_NAMES
             .iter()
             .enumerate()
@@ -254,8 +300,13 @@ fn stage1_consider(nav: &NavCore) -> Option<Value> {
             .collect();
         sens.insert((*state).into(), Value::Object(row));
     }
+    let note = if nav.consider_from_data_sheet {
+        "the *_sigma fields include the data sheet's accelerometer scale-factor and misalignment uncertainty (imu.accel_scale_factor_sigma_ppm, imu.accel_misalignment_sigma_arcsec), which paper21 does not estimate (consider analysis): sigma^2 = filter^2 + data_sheet^2; the 'stage1' part below is the data sheet's"
+    } else {
+        "the *_sigma fields include the applied stage-1 record's uncertainty in the accelerometer scale factor and misalignment, which stage 2 does not estimate (consider analysis): sigma^2 = filter^2 + stage1^2, both parts given here"
+    };
     Some(json!({
-        "note": "the *_sigma fields include the applied stage-1 record's uncertainty in the accelerometer scale factor and misalignment, which stage 2 does not estimate (consider analysis): sigma^2 = filter^2 + stage1^2, both parts given here",
+        "note": note,
         "parameters": Value::Object(params),
         "filter": sigma_fields(&nav.filter_var()),
         "stage1": sigma_fields(&con.diag()),

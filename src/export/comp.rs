@@ -70,6 +70,11 @@ impl Compensation {
         if !missing.is_empty() {
             return Err(ExportError::Unobservable(missing.join(", ")));
         }
+        // Loading only part of an extended-model result would leave the
+        // accelerometers uncompensated without saying so.
+        if r.accel.as_ref().is_some_and(|a| a.extended.is_some()) {
+            return Err(ExportError::Extended);
+        }
         let gyro = match &r.gyro {
             Some(g) => Some(Triad {
                 matrix: invert(k_matrix(&g.scale_factor_ppm, &g.misalignment_arcsec), "gyro")?,

@@ -22,6 +22,8 @@ pub enum ExportError {
     Singular { triad: &'static str },
     #[error("no compensation file: the result has no number for {0} (the path left it unobservable); calibrate on a path that excites it")]
     Unobservable(String),
+    #[error("no compensation file: the result is from filter.model = \"extended\", whose accelerometer scale factor, misalignment, size effect and delay station.comp/1 cannot carry yet (issue 13); export it as json")]
+    Extended,
     #[error("line {line}: {reason}")]
     Parse { line: usize, reason: String },
     #[error("unknown export format '{0}': use json, csv or comp")]

@@ -88,13 +88,10 @@ pub fn stored_record(cfg: &Config, result: &CalibrationResult) -> anyhow::Result
 }
 
 /// The config of a stage-1 run on the simulated station: the `[stage1]`
-/// path, rigid mount, gyros off, and the simulated unit's stage-1
-/// accelerometer errors present (stage 2 on the same unit has them too,
-/// see [`store::sim_unit_for_stage2`]).
+/// path, rigid mount, gyros off; the unit's `[sim.accel]` errors are the
+/// same in both stages (the simulator never looks at the store).
 pub fn sim_stage1_config(cfg: &Config) -> Config {
-    let mut c = super::sim_config(cfg);
-    c.sim.accel.stage1_errors = true;
-    c
+    super::sim_config(cfg)
 }
 
 /// The parameters with 1-sigma and the per-position residuals.

@@ -206,18 +206,3 @@ pub fn for_stage2(cfg: &crate::config::Config, serial: &str) -> Result<Option<St
     }
     Ok(r)
 }
-
-/// The simulated station's unit for a stage-2 run: the stage-1 errors of
-/// `[sim.accel]` are present whenever a stage-1 record made on the
-/// simulator is applied, as they were in the stage-1 run that measured
-/// them (see [`super::sim_config`]): one simulated unit through both stages.
-pub fn sim_unit_for_stage2(cfg: &crate::config::Config, applied: Option<&Stage1Record>) -> crate::config::Config {
-    let mut c = cfg.clone();
-    if applied.is_some_and(|r| r.result.run.get("simulated").and_then(|v| v.as_bool()) == Some(true)) {
-        if !c.sim.accel.stage1_errors {
-            tracing::info!("simulated unit: its [sim.accel] stage-1 errors are present, as in the simulated stage 1 whose parameters are applied");
-        }
-        c.sim.accel.stage1_errors = true;
-    }
-    c
-}

@@ -19,7 +19,7 @@ pub fn paper_truth() -> CalibrationResult {
         misalignment_arcsec: Misalignment::from_array([-57.58, 112.83, -21.66, 25.26, -13.88, 141.09]),
         misalignment_sigma_arcsec: Misalignment::default(),
     });
-    r.accel = Some(AccelResult { bias_m_s2: [1e-4; 3], bias_sigma_m_s2: [0.0; 3] });
+    r.accel = Some(AccelResult { bias_m_s2: [1e-4; 3], bias_sigma_m_s2: [0.0; 3], extended: None });
     r
 }
 

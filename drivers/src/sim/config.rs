@@ -2,8 +2,9 @@
 //!
 //! Defaults: the paper's Table 1 gyro errors, a stage-2 accelerometer turn-on
 //! bias of 1e-4 m/s^2, navigation-grade noise, dither, absorbers on, gyros on.
-//! A stage-1 run (issue 6) sets `rigid_mount = true`, `gyros_on = false` and
-//! usually `accel.stage1_errors = true`.
+//! A stage-1 run (issue 6) sets `rigid_mount = true`, `gyros_on = false`.
+//! The accelerometer errors of `[sim.accel]` are always in the readings,
+//! whatever any store holds: the simulator tells the truth it is given.
 
 use serde::{Deserialize, Serialize};
 
@@ -116,7 +117,46 @@ impl Default for SimGyroConfig {
     }
 }
 
-/// True accelerometer errors. Stage 1 model: `f_meas = bias + (I + dKa + Ma) f`.
+/// The three lower-triangular accelerometer misalignments in arcsec. The
+/// body frame is defined by the accelerometers: the x accelerometer is along
+/// body x, the y accelerometer in the body x-y plane, so `xy`, `xz`, `yz`
+/// are zero by definition; `yx` = the y accelerometer's sensitivity to
+/// specific force along x (row = the sensing axis, as everywhere).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LowerMisalignmentArcsec {
+    pub yx: f64,
+    pub zx: f64,
+    pub zy: f64,
+}
+
+impl LowerMisalignmentArcsec {
+    pub const KEYS: [&'static str; 3] = ["yx", "zx", "zy"];
+
+    pub fn to_array(&self) -> [f64; 3] {
+        [self.yx, self.zx, self.zy]
+    }
+
+    /// All six in the order `xy xz yx yz zx zy` (the upper three zero), as
+    /// stage 1 fits them.
+    pub fn full_array(&self) -> [f64; 6] {
+        [0.0, 0.0, self.yx, 0.0, self.zx, self.zy]
+    }
+
+    /// The 3x3 matrix (zero diagonal and upper triangle) in arcsec.
+    pub fn to_matrix(&self) -> nalgebra::Matrix3<f64> {
+        nalgebra::Matrix3::new(0.0, 0.0, 0.0, self.yx, 0.0, 0.0, self.zx, self.zy, 0.0)
+    }
+}
+
+/// True accelerometer errors, always applied (docs/conventions.md, "Sensors"):
+///
+/// `f_meas(t) = bias + turn_on_bias + (I + dKa + Ma) f_acc(t - time_delay_s)`,
+///
+/// `f_acc_i` the specific force at accelerometer `i`'s own position: the x
+/// accelerometer is at the IMU centre (the navigation point), the y and z
+/// ones `lever_arm_y_m` / `lever_arm_z_m` from it (body axes), so
+/// `f_acc_i = f_i + (w' x r_i + w x (w x r_i))_i` (the size effect).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimAccelConfig {
@@ -124,13 +164,16 @@ pub struct SimAccelConfig {
     /// turn-on repeatability that stage 2 estimates). Applied while
     /// `gyros_on`; a stage-1 run (gyros off) is the reference power-on.
     pub turn_on_bias_m_s2: [f64; 3],
-    /// Whether the stage-1 errors below are present in the readings. Off by
-    /// default so that a stage-2 run on an uncalibrated simulated unit is
-    /// clean; a stage-1 test, and a stage-1-then-stage-2 test, turn it on.
-    pub stage1_errors: bool,
+    /// The reference power-on's bias (what stage 1 measures).
     pub bias_m_s2: [f64; 3],
     pub scale_factor_ppm: [f64; 3],
-    pub misalignment_arcsec: MisalignmentArcsec,
+    pub misalignment_arcsec: LowerMisalignmentArcsec,
+    /// Position of the y accelerometer relative to the x one, body axes, m.
+    pub lever_arm_y_m: [f64; 3],
+    /// Position of the z accelerometer relative to the x one, body axes, m.
+    pub lever_arm_z_m: [f64; 3],
+    /// How late the accelerometer channel is relative to the gyros, s.
+    pub time_delay_s: f64,
     /// Velocity random walk, ug/sqrt(Hz).
     pub vrw_ug_rthz: f64,
 }
@@ -139,12 +182,52 @@ impl Default for SimAccelConfig {
     fn default() -> Self {
         Self {
             turn_on_bias_m_s2: [1.0e-4; 3],
-            stage1_errors: false,
-            bias_m_s2: [4.9e-4, -3.4e-4, 5.9e-4],
-            scale_factor_ppm: [60.0, -35.0, 80.0],
-            misalignment_arcsec: MisalignmentArcsec { xy: 15.0, xz: -22.0, yx: 31.0, yz: -12.0, zx: 18.0, zy: -36.0 },
+            bias_m_s2: [0.0; 3],
+            scale_factor_ppm: [0.0; 3],
+            misalignment_arcsec: LowerMisalignmentArcsec::default(),
+            lever_arm_y_m: [0.0; 3],
+            lever_arm_z_m: [0.0; 3],
+            time_delay_s: 0.0,
             vrw_ug_rthz: 10.0,
         }
+    }
+}
+
+impl SimAccelConfig {
+    /// A unit with realistic accelerometer errors (the stage-1 examples and
+    /// the extended model's tests): 100-300 ppm, 20-60 arcsec, accelerometers
+    /// 1-2 cm apart, 0.2 ms late.
+    pub fn realistic() -> Self {
+        Self {
+            bias_m_s2: [4.9e-4, -3.4e-4, 5.9e-4],
+            scale_factor_ppm: [150.0, -220.0, 280.0],
+            misalignment_arcsec: LowerMisalignmentArcsec { yx: 31.0, zx: -45.0, zy: 58.0 },
+            lever_arm_y_m: [0.012, 0.004, -0.003],
+            lever_arm_z_m: [-0.006, 0.015, 0.011],
+            time_delay_s: 2.0e-4,
+            ..Self::default()
+        }
+    }
+
+    /// A unit with stage-1 errors only (bias, scale factor, misalignment; no
+    /// size effect or delay): the stage-1 tests' unit.
+    pub fn stage1_example() -> Self {
+        Self {
+            bias_m_s2: [4.9e-4, -3.4e-4, 5.9e-4],
+            scale_factor_ppm: [60.0, -35.0, 80.0],
+            misalignment_arcsec: LowerMisalignmentArcsec { yx: 31.0, zx: 18.0, zy: -36.0 },
+            ..Self::default()
+        }
+    }
+
+    /// Whether any error beyond the biases is present (scale factor,
+    /// misalignment, size effect, delay).
+    pub fn has_linear_errors(&self) -> bool {
+        self.scale_factor_ppm != [0.0; 3]
+            || self.misalignment_arcsec != LowerMisalignmentArcsec::default()
+            || self.lever_arm_y_m != [0.0; 3]
+            || self.lever_arm_z_m != [0.0; 3]
+            || self.time_delay_s != 0.0
     }
 }
 
@@ -308,7 +391,12 @@ impl SimConfig {
         c.range3("accel.turn_on_bias_m_s2", a.turn_on_bias_m_s2, -0.1, 0.1, "m/s^2");
         c.range3("accel.bias_m_s2", a.bias_m_s2, -0.1, 0.1, "m/s^2");
         c.range3("accel.scale_factor_ppm", a.scale_factor_ppm, -10000.0, 10000.0, "ppm");
-        c.mis("accel.misalignment_arcsec", &a.misalignment_arcsec);
+        for (k, v) in LowerMisalignmentArcsec::KEYS.iter().zip(a.misalignment_arcsec.to_array()) {
+            c.range(&format!("accel.misalignment_arcsec.{k}"), v, -3600.0, 3600.0, "arcsec");
+        }
+        c.range3("accel.lever_arm_y_m", a.lever_arm_y_m, -0.2, 0.2, "m");
+        c.range3("accel.lever_arm_z_m", a.lever_arm_z_m, -0.2, 0.2, "m");
+        c.range("accel.time_delay_s", a.time_delay_s, 0.0, 0.01, "s");
         c.range("accel.vrw_ug_rthz", a.vrw_ug_rthz, 0.0, 10000.0, "ug/sqrt(Hz)");
         c.range3("dither.amplitude_arcsec", self.dither.amplitude_arcsec, 0.0, 400.0, "arcsec");
         c.range3("dither.frequency_hz", self.dither.frequency_hz, 300.0, 600.0, "Hz");

@@ -8,7 +8,15 @@
 //!   0.5 ms sample the rate's direction barely turns, so this equals the
 //!   integral of `w_ib^b` to far below the resolution of calibration.
 //! - velocity: `integral of f^b dt`, `f^b = C_n^b (a^n + 2 w_ie^n x v^n - g^n)`, by
-//!   Simpson's rule on the sample's ends and middle.
+//!   Simpson's rule on the sample's ends and middle. Each accelerometer
+//!   reads its own axis of the specific force at its own position (the y and
+//!   z ones `sim.accel.lever_arm_y_m` / `_z_m` from the x one, which is at the
+//!   IMU centre): the size effect, exact from the motion by differentiating
+//!   each position as for the mount lever arm.
+//! - accelerometer delay `sim.accel.time_delay_s = (n + a) dt`: the sample's
+//!   true increment is that of `[t0 - tau, t1 - tau]`, interpolated from the
+//!   increments `n` and `n + 1` samples back, `(1 - a) dv[k-n] + a dv[k-n-1]`
+//!   (exact for a linearly varying specific force).
 
 use nalgebra::{Matrix3, Vector3};
 use rand::{Rng, SeedableRng};
@@ -130,6 +138,13 @@ pub struct SimImu {
     bias_temp_rad_s_per_c: f64,
     accel_m: Matrix3<f64>,
     accel_bias_m_s2: Vector3<f64>,
+    /// Positions of the y and z accelerometers relative to the x one (body).
+    accel_arm_m: [Vector3<f64>; 2],
+    /// Accelerometer delay as whole samples and a fraction.
+    delay_whole: usize,
+    delay_frac: f64,
+    /// The last `delay_whole + 2` true velocity increments, newest last.
+    dv_history: std::collections::VecDeque<Vector3<f64>>,
     vrw_m_s: f64,
     dither_amp_rad: [f64; 3],
     dither_hz: [f64; 3],
@@ -155,12 +170,11 @@ impl SimImu {
         let gyro_m = Matrix3::identity() + dk + g.misalignment_arcsec.to_matrix() * ARCSEC_RAD;
         let deg_h = DEG_RAD / 3600.0;
         let a = &cfg.accel;
-        let (accel_m, mut accel_bias) = if a.stage1_errors {
-            let dka = Matrix3::from_diagonal(&Vector3::from(a.scale_factor_ppm).map(|p| p * 1e-6));
-            (Matrix3::identity() + dka + a.misalignment_arcsec.to_matrix() * ARCSEC_RAD, Vector3::from(a.bias_m_s2))
-        } else {
-            (Matrix3::identity(), Vector3::zeros())
-        };
+        let dka = Matrix3::from_diagonal(&Vector3::from(a.scale_factor_ppm).map(|p| p * 1e-6));
+        let accel_m = Matrix3::identity() + dka + a.misalignment_arcsec.to_matrix() * ARCSEC_RAD;
+        let mut accel_bias = Vector3::from(a.bias_m_s2);
+        let delay_samples = a.time_delay_s.max(0.0) / dt_s;
+        let delay_whole = delay_samples.floor() as usize;
         if cfg.gyros_on {
             accel_bias += Vector3::from(a.turn_on_bias_m_s2);
         }
@@ -204,6 +218,10 @@ impl SimImu {
             bias_temp_rad_s_per_c: g.bias_temp_coeff_deg_h_per_c * deg_h,
             accel_m,
             accel_bias_m_s2: accel_bias,
+            accel_arm_m: [Vector3::from(a.lever_arm_y_m), Vector3::from(a.lever_arm_z_m)],
+            delay_whole,
+            delay_frac: delay_samples - delay_whole as f64,
+            dv_history: std::collections::VecDeque::with_capacity(delay_whole + 3),
             vrw_m_s: a.vrw_ug_rthz * 1e-6 * G0_M_S2 * dt_s.sqrt(),
             dither_amp_rad,
             dither_hz: cfg.dither.frequency_hz,
@@ -266,22 +284,31 @@ impl SimImu {
         start + rise * (1.0 - (-t_s / tau).exp())
     }
 
-    /// Body attitude and specific force (body axes) at `t_s`, with the
-    /// absorber rotation `delta` (rad, body axes) from vibration.
-    fn body_state<M: Motion>(&self, m: &M, t_s: f64, vib: Vector3<f64>) -> (Matrix3<f64>, Vector3<f64>) {
-        let p = m.pose(t_s);
+    /// Acceleration and velocity (n, relative to the Earth) of the point
+    /// `lever` (fixed in the mount, from its rotation centre) at `t_s`.
+    fn point_motion<M: Motion>(m: &M, p: &Pose, t_s: f64, lever: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
         let mut accel_n = p.accel_n_m_s2;
         let mut vel_n = p.vel_n_m_s;
-        if self.lever_m != Vector3::zeros() {
-            // The IMU centre is offset from the rotation centre by the lever
-            // arm fixed in the mount: differentiate its position numerically.
+        if *lever != Vector3::zeros() {
+            // Differentiate its position numerically.
             let h = LEVER_H_S;
-            let r0 = m.pose(t_s - h).c_m_n * self.lever_m;
-            let r1 = p.c_m_n * self.lever_m;
-            let r2 = m.pose(t_s + h).c_m_n * self.lever_m;
+            let r0 = m.pose(t_s - h).c_m_n * lever;
+            let r1 = p.c_m_n * lever;
+            let r2 = m.pose(t_s + h).c_m_n * lever;
             accel_n += (r2 - 2.0 * r1 + r0) / (h * h);
             vel_n += (r2 - r0) / (2.0 * h);
         }
+        (accel_n, vel_n)
+    }
+
+    /// Body attitude and specific force (body axes) at `t_s`, with the
+    /// absorber rotation `delta` (rad, body axes) from vibration. Component
+    /// `i` of the force is what accelerometer `i` feels at its own position
+    /// (the size effect; the arms ride the mount, the sway's share of it is
+    /// below the noise).
+    fn body_state<M: Motion>(&self, m: &M, t_s: f64, vib: Vector3<f64>) -> (Matrix3<f64>, Vector3<f64>) {
+        let p = m.pose(t_s);
+        let (accel_n, vel_n) = Self::point_motion(m, &p, t_s, &self.lever_m);
         let c_b_n = if self.rigid {
             p.c_m_n
         } else {
@@ -292,7 +319,30 @@ impl SimImu {
             p.c_m_n * exp_so3(&(sag + vib))
         };
         let f_n = accel_n + 2.0 * self.w_ie_n.cross(&vel_n) - self.g_n;
-        (c_b_n, c_b_n.transpose() * f_n)
+        let mut f_b = c_b_n.transpose() * f_n;
+        for (k, arm) in self.accel_arm_m.iter().enumerate() {
+            if *arm != Vector3::zeros() {
+                let (a_n, v_n) = Self::point_motion(m, &p, t_s, &(self.lever_m + arm));
+                let f_n_i = a_n + 2.0 * self.w_ie_n.cross(&v_n) - self.g_n;
+                f_b[k + 1] = (c_b_n.transpose() * f_n_i)[k + 1];
+            }
+        }
+        (c_b_n, f_b)
+    }
+
+    /// The accelerometers' true increment, `time_delay_s` late.
+    fn delayed(&mut self, dv: Vector3<f64>) -> Vector3<f64> {
+        if self.delay_whole == 0 && self.delay_frac == 0.0 {
+            return dv;
+        }
+        self.dv_history.push_back(dv);
+        while self.dv_history.len() > self.delay_whole + 2 {
+            self.dv_history.pop_front();
+        }
+        // Before enough history the unit is still: the oldest stands in.
+        let len = self.dv_history.len();
+        let back = |n: usize| self.dv_history[len.saturating_sub(1 + n)];
+        back(self.delay_whole) * (1.0 - self.delay_frac) + back(self.delay_whole + 1) * self.delay_frac
     }
 
     fn next_vibration(&mut self) -> Vector3<f64> {
@@ -352,7 +402,8 @@ impl SimImu {
             }
         }
         let noise = self.normal3() * self.vrw_m_s;
-        let meas = self.accel_m * dv + self.accel_bias_m_s2 * dt + noise;
+        let dv_late = self.delayed(dv);
+        let meas = self.accel_m * dv_late + self.accel_bias_m_s2 * dt + noise;
         let mut accel_counts = [0i32; 3];
         for i in 0..3 {
             accel_counts[i] = quantise(&mut self.accel_rem[i], meas[i] / self.nominal.accel_pulse_m_s[i]);

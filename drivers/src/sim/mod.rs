@@ -34,8 +34,8 @@ pub mod timeline;
 pub mod world;
 
 pub use config::{
-    MisalignmentArcsec, SimAbsorberConfig, SimAccelConfig, SimConfig, SimDitherConfig, SimFaultConfig, SimGyroConfig,
-    SimOperatorConfig, SimTableConfig, SimTemperatureConfig,
+    LowerMisalignmentArcsec, MisalignmentArcsec, SimAbsorberConfig, SimAccelConfig, SimConfig, SimDitherConfig,
+    SimFaultConfig, SimGyroConfig, SimOperatorConfig, SimTableConfig, SimTemperatureConfig,
 };
 pub use geometry::{AxisMotion, TableGeometry};
 pub use imu::{ImuNominal, Motion, Pose, SimImu, TruthIncrement};
