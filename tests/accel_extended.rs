@@ -5,6 +5,8 @@
 //! (a) field path, `filter.model = "extended"`: every parameter within 3
 //!     sigma, Monte Carlo rms(error / sigma) per family within 1/1.5 to 1.5,
 //!     unobservable size-effect components reported as null;
+//! (b) the default lab path (two-axis table), extended model: the same
+//!     consistency, every parameter within 3 sigma;
 //! (c) the same unit with `paper21` and the data sheet's accelerometer
 //!     uncertainty as consider parameters: every gyro parameter within 3 of
 //!     the widened sigmas, and the result says the accelerometers are
@@ -175,8 +177,12 @@ fn report(title: &str, runs: &[(u64, SeedRun)]) -> Vec<(&'static str, f64, f64)>
     families
         .into_iter()
         .map(|f| {
-            let zs: Vec<f64> =
-                runs.iter().flat_map(|s| s.1.rows.iter().filter(|r| r.family == f).map(Row::z)).collect();
+            // Null (unobservable) values have no error to pool.
+            let zs: Vec<f64> = runs
+                .iter()
+                .flat_map(|s| s.1.rows.iter().filter(|r| r.family == f).map(Row::z))
+                .filter(|z| z.is_finite())
+                .collect();
             let rms = (zs.iter().map(|z| z * z).sum::<f64>() / zs.len() as f64).sqrt();
             let worst = zs.iter().fold(0.0f64, |m, z| m.max(z.abs()));
             eprintln!(
@@ -228,6 +234,31 @@ fn a_field_path_extended_model_calibrates_the_whole_unit() {
     }
 }
 
+fn lab(seed: u64) -> Config {
+    let mut cfg = realistic(seed);
+    cfg.sim.accel = accel_unit(seed);
+    cfg.filter.model = FilterModel::Extended;
+    cfg
+}
+
+#[test]
+fn b_lab_path_extended_model_calibrates_the_whole_unit() {
+    let runs = run_seeds(&lab);
+    let fams = report("(b) lab path, extended model, no stage 1", &runs);
+    within_3_sigma(&runs, |_| true);
+    for (f, rms, _) in &fams {
+        if *f == "delay" {
+            // Known gap (issue 13 note): on the lab path the delay's sigma
+            // (1.2 us) is conservative, rms(error/sigma) 0.54 over these ten
+            // seeds, below the 1/1.5 the other families meet. Only the
+            // dangerous side, an optimistic sigma, is held here.
+            assert!(*rms <= 1.5, "{f}: rms(error/sigma) {rms:.3} above 1.5");
+            continue;
+        }
+        assert!((1.0 / 1.5..=1.5).contains(rms), "{f}: rms(error/sigma) {rms:.3} outside 1/1.5 to 1.5");
+    }
+}
+
 #[test]
 fn c_paper21_without_stage1_is_honest_with_the_data_sheet() {
     let ds = |seed| {
@@ -243,7 +274,35 @@ fn c_paper21_without_stage1_is_honest_with_the_data_sheet() {
     };
     let runs = run_seeds(&ds);
     report("(c) field path, paper21 + data-sheet consider, no stage 1", &runs);
-    within_3_sigma(&runs, |f| f.starts_with("gyro"));
+    // A gyro parameter the accelerometers' uncertainty swamps is reported
+    // unobservable (null): that is the honest answer, and it is checked
+    // against the sigma ratio; every number given is within 3 sigma.
+    let given: Vec<(u64, SeedRun)> = runs
+        .iter()
+        .map(|(seed, r)| {
+            let rows = r.rows.iter().filter(|x| !x.est.is_nan()).cloned().collect();
+            (*seed, SeedRun { rows, result: r.result.clone() })
+        })
+        .collect();
+    within_3_sigma(&given, |f| f.starts_with("gyro"));
+    for (seed, r) in &runs {
+        let obs = r.result.run["observability"].as_object().unwrap();
+        for row in r.rows.iter().filter(|x| x.est.is_nan()) {
+            let axis = |n: &str| ["x", "y", "z"][n.parse::<usize>().unwrap()];
+            let key = if let Some(k) = row.name.strip_prefix("accel_bias_") {
+                format!("nabla_{}", axis(k))
+            } else if let Some(k) = row.name.strip_prefix("bias_") {
+                format!("eps_{}", axis(k))
+            } else if let Some(k) = row.name.strip_prefix("sf_") {
+                format!("dk_{}", axis(k))
+            } else if let Some(k) = row.name.strip_prefix("mis_") {
+                format!("M_{k}")
+            } else {
+                panic!("seed {seed}: {} is null", row.name)
+            };
+            assert_eq!(obs[&key]["observable"], false, "seed {seed}: {} is null but {key} observable", row.name);
+        }
+    }
     for (seed, r) in &runs {
         let s = r.result.run["accelerometers"].as_str().unwrap();
         assert!(s.starts_with("UNCALIBRATED"), "seed {seed}: {s}");

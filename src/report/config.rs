@@ -38,6 +38,11 @@ pub struct SpecConfig {
     pub accel_stage1_bias_m_s2: Limit,
     pub accel_stage1_scale_factor_ppm: Limit,
     pub accel_stage1_misalignment_arcsec: Limit,
+    /// The extended model's accelerometer families.
+    pub accel_scale_factor_ppm: Limit,
+    pub accel_misalignment_arcsec: Limit,
+    pub accel_lever_arm_m: Limit,
+    pub accel_time_delay_s: Limit,
 }
 
 impl Default for SpecConfig {
@@ -56,6 +61,13 @@ impl Default for SpecConfig {
             accel_stage1_bias_m_s2: Limit::new(2.0e-3, 5.0e-5),
             accel_stage1_scale_factor_ppm: Limit::new(1000.0, 10.0),
             accel_stage1_misalignment_arcsec: Limit::new(600.0, 5.0),
+            // As stage 1's; the field goals are 3 ppm and 2 arcsec.
+            accel_scale_factor_ppm: Limit::new(1000.0, 10.0),
+            accel_misalignment_arcsec: Limit::new(600.0, 5.0),
+            // Accelerometers within 10 cm of each other, known to 1 mm.
+            accel_lever_arm_m: Limit::new(0.1, 1e-3),
+            // Up to 5 ms late, known to 20 us.
+            accel_time_delay_s: Limit::new(5e-3, 2e-5),
         }
     }
 }
@@ -70,6 +82,10 @@ impl SpecConfig {
             ("accel_stage1_bias_m_s2", self.accel_stage1_bias_m_s2, "m/s^2"),
             ("accel_stage1_scale_factor_ppm", self.accel_stage1_scale_factor_ppm, "ppm"),
             ("accel_stage1_misalignment_arcsec", self.accel_stage1_misalignment_arcsec, "arcsec"),
+            ("accel_scale_factor_ppm", self.accel_scale_factor_ppm, "ppm"),
+            ("accel_misalignment_arcsec", self.accel_misalignment_arcsec, "arcsec"),
+            ("accel_lever_arm_m", self.accel_lever_arm_m, "m"),
+            ("accel_time_delay_s", self.accel_time_delay_s, "s"),
         ];
         for (name, l, unit) in all {
             c.section(name, |c| {
@@ -85,7 +101,11 @@ impl SpecConfig {
             (Group::Gyro, Kind::Bias) => self.gyro_bias_deg_h,
             (Group::Gyro, Kind::ScaleFactor) => self.gyro_scale_factor_ppm,
             (Group::Gyro, Kind::Misalignment) => self.gyro_misalignment_arcsec,
-            (Group::Accel, _) => self.accel_bias_m_s2,
+            (Group::Accel, Kind::Bias) => self.accel_bias_m_s2,
+            (Group::Accel, Kind::ScaleFactor) => self.accel_scale_factor_ppm,
+            (Group::Accel, Kind::Misalignment) => self.accel_misalignment_arcsec,
+            (_, Kind::LeverArm) => self.accel_lever_arm_m,
+            (_, Kind::TimeDelay) => self.accel_time_delay_s,
             (Group::AccelStage1, Kind::Bias) => self.accel_stage1_bias_m_s2,
             (Group::AccelStage1, Kind::ScaleFactor) => self.accel_stage1_scale_factor_ppm,
             (Group::AccelStage1, Kind::Misalignment) => self.accel_stage1_misalignment_arcsec,

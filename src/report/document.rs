@@ -203,7 +203,7 @@ impl Table {
 }
 
 /// Keys of the result's `run` map shown in the identification table, with labels.
-const RUN_FIELDS: [(&str, &str); 19] = [
+const RUN_FIELDS: [(&str, &str); 21] = [
     ("station", "Station"),
     ("operator", "Operator"),
     ("started", "Started"),
@@ -218,6 +218,8 @@ const RUN_FIELDS: [(&str, &str); 19] = [
     ("mode", "Mode"),
     ("passes", "Passes"),
     ("stage1_applied", "Stage-1 compensation applied"),
+    ("filter_model", "Stage-2 error model"),
+    ("accelerometers", "Accelerometers"),
     ("samples", "Samples"),
     ("lost_samples", "Lost samples"),
     ("zero_velocity_updates", "Zero-velocity updates"),
@@ -437,7 +439,7 @@ fn steps_table(result: &CalibrationResult) -> Option<Table> {
 fn figures(result: &CalibrationResult, conv: &Convergence) -> Result<Vec<Figure>, ReportError> {
     let mut out = Vec::new();
     let params = parameters(result);
-    let groups: [(Group, Kind, &str, &str, usize); 7] = [
+    let groups: [(Group, Kind, &str, &str, usize); 11] = [
         (Group::Gyro, Kind::Bias, "gyro_bias", "Gyro bias estimates with 1-sigma band (paper fig. 2)", 3),
         (
             Group::Gyro,
@@ -454,6 +456,10 @@ fn figures(result: &CalibrationResult, conv: &Convergence) -> Result<Vec<Figure>
             3,
         ),
         (Group::Accel, Kind::Bias, "accel_bias", "Accelerometer bias estimates with 1-sigma band", 3),
+        (Group::Accel, Kind::ScaleFactor, "accel_scale_factor", "Accelerometer scale factor (extended model)", 3),
+        (Group::Accel, Kind::Misalignment, "accel_misalignment", "Accelerometer misalignment (extended model)", 3),
+        (Group::Accel, Kind::LeverArm, "accel_lever_arm", "Accelerometer positions, size effect (extended model)", 3),
+        (Group::Accel, Kind::TimeDelay, "accel_time_delay", "Accelerometer delay (extended model)", 1),
         (Group::AccelStage1, Kind::Bias, "accel_stage1_bias", "Stage-1 accelerometer bias", 3),
         (Group::AccelStage1, Kind::ScaleFactor, "accel_stage1_scale_factor", "Stage-1 accelerometer scale factor", 3),
         (Group::AccelStage1, Kind::Misalignment, "accel_stage1_misalignment", "Stage-1 accelerometer misalignment", 3),

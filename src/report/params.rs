@@ -1,7 +1,7 @@
 //! The result's parameters as one flat list: the unit every report, export,
 //! plot and history table iterates over, in one fixed order.
 
-use crate::result::{CalibrationResult, Misalignment};
+use crate::result::{CalibrationResult, LowerMisalignment, Misalignment};
 
 /// Which block of the result file a parameter comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -36,6 +36,10 @@ pub enum Kind {
     Bias,
     ScaleFactor,
     Misalignment,
+    /// The size effect (extended model): `y_x` = the y accelerometer's x offset.
+    LeverArm,
+    /// The accelerometer delay (extended model).
+    TimeDelay,
 }
 
 impl Kind {
@@ -44,6 +48,8 @@ impl Kind {
             Kind::Bias => "bias",
             Kind::ScaleFactor => "scale_factor",
             Kind::Misalignment => "misalignment",
+            Kind::LeverArm => "lever_arm",
+            Kind::TimeDelay => "time_delay",
         }
     }
 
@@ -52,6 +58,8 @@ impl Kind {
             Kind::Bias => "bias",
             Kind::ScaleFactor => "scale factor error",
             Kind::Misalignment => "misalignment",
+            Kind::LeverArm => "accelerometer position (size effect)",
+            Kind::TimeDelay => "delay",
         }
     }
 }
@@ -83,7 +91,12 @@ impl Param {
             (Group::Gyro, Kind::Bias) => format!("eps_{}", self.key),
             (Group::Gyro, Kind::ScaleFactor) => format!("dk_{}", self.key),
             (Group::Gyro, Kind::Misalignment) => format!("M_{}", self.key),
-            (Group::Accel, _) => format!("nabla_{}", self.key),
+            (Group::Accel, Kind::Bias) => format!("nabla_{}", self.key),
+            // The extended model's states (`STATE_NAMES`).
+            (Group::Accel, Kind::ScaleFactor) => format!("dka_{}", self.key),
+            (Group::Accel, Kind::Misalignment) => format!("Ma_{}", self.key),
+            (_, Kind::LeverArm) => format!("r{}", self.key),
+            (_, Kind::TimeDelay) => "tau".into(),
             (Group::AccelStage1, Kind::Bias) => format!("nabla1_{}", self.key),
             (Group::AccelStage1, Kind::ScaleFactor) => format!("dKa_{}", self.key),
             (Group::AccelStage1, Kind::Misalignment) => format!("Ma_{}", self.key),
@@ -92,6 +105,8 @@ impl Param {
 }
 
 pub const AXES: [&str; 3] = ["x", "y", "z"];
+/// The size-effect keys: accelerometer, then offset axis.
+pub const LEVER_KEYS: [&str; 6] = ["y_x", "y_y", "y_z", "z_x", "z_y", "z_z"];
 
 fn push3(out: &mut Vec<Param>, group: Group, kind: Kind, unit: &'static str, v: &[f64; 3], s: &[f64; 3]) {
     for i in 0..3 {
@@ -124,6 +139,27 @@ pub fn parameters(r: &CalibrationResult) -> Vec<Param> {
     }
     if let Some(a) = &r.accel {
         push3(&mut out, Group::Accel, Kind::Bias, "m/s^2", &a.bias_m_s2, &a.bias_sigma_m_s2);
+        if let Some(x) = &a.extended {
+            push3(&mut out, Group::Accel, Kind::ScaleFactor, "ppm", &x.scale_factor_ppm, &x.scale_factor_sigma_ppm);
+            let (v, s) = (x.misalignment_arcsec.to_array(), x.misalignment_sigma_arcsec.to_array());
+            for i in 0..3 {
+                let (group, kind, key) = (Group::Accel, Kind::Misalignment, LowerMisalignment::KEYS[i]);
+                out.push(Param { group, kind, key, value: v[i], sigma: s[i], unit: "arcsec" });
+            }
+            let (l, ls) = (&x.lever_arms_m, &x.lever_arms_sigma_m);
+            for (i, key) in LEVER_KEYS.iter().enumerate() {
+                let (value, sigma) = if i < 3 { (l.y[i], ls.y[i]) } else { (l.z[i - 3], ls.z[i - 3]) };
+                out.push(Param { group: Group::Accel, kind: Kind::LeverArm, key, value, sigma, unit: "m" });
+            }
+            out.push(Param {
+                group: Group::Accel,
+                kind: Kind::TimeDelay,
+                key: "tau",
+                value: x.time_delay_s,
+                sigma: x.time_delay_sigma_s,
+                unit: "s",
+            });
+        }
     }
     if let Some(a) = &r.accel_stage1 {
         push3(&mut out, Group::AccelStage1, Kind::Bias, "m/s^2", &a.bias_m_s2, &a.bias_sigma_m_s2);

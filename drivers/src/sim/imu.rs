@@ -143,6 +143,9 @@ pub struct SimImu {
     /// Accelerometer delay as whole samples and a fraction.
     delay_whole: usize,
     delay_frac: f64,
+    /// The absorber sway at the end of the last sample and its rate over
+    /// it (the size effect of the sway: the accelerometers ride the body).
+    sway: Option<(Vector3<f64>, Vector3<f64>)>,
     /// The last `delay_whole + 2` true velocity increments, newest last.
     dv_history: std::collections::VecDeque<Vector3<f64>>,
     vrw_m_s: f64,
@@ -222,6 +225,7 @@ impl SimImu {
             delay_whole,
             delay_frac: delay_samples - delay_whole as f64,
             dv_history: std::collections::VecDeque::with_capacity(delay_whole + 3),
+            sway: None,
             vrw_m_s: a.vrw_ug_rthz * 1e-6 * G0_M_S2 * dt_s.sqrt(),
             dither_amp_rad,
             dither_hz: cfg.dither.frequency_hz,
@@ -376,7 +380,21 @@ impl SimImu {
         self.prev = Some((c1, f1));
 
         let dtheta = log_so3(&(c0.transpose() * self.earth_turn * c1));
-        let dv = (f0 + fm * 4.0 + f1) * (dt / 6.0);
+        let mut dv = (f0 + fm * 4.0 + f1) * (dt / 6.0);
+        if self.vibration.is_some() && self.accel_arm_m.iter().any(|a| *a != Vector3::zeros()) {
+            // The sway's own size effect, w' x r integrated over the sample:
+            // the change of the sway rate (central differences on the
+            // vibration's half-sample grid; its w x (w x r) is below 1e-8 m/s^2).
+            let v0 = self.sway.map_or_else(|| self.vibration.as_ref().map_or(Vector3::zeros(), |v| v.x[1]), |s| s.0);
+            let rate = (v1 - v0) / dt;
+            if let Some((_, prev_rate)) = self.sway {
+                let d_rate = rate - prev_rate;
+                for (k, arm) in self.accel_arm_m.iter().enumerate() {
+                    dv[k + 1] += d_rate.cross(arm)[k + 1];
+                }
+            }
+            self.sway = Some((v1, rate));
+        }
         self.last = TruthIncrement { dtheta_rad: dtheta, dv_m_s: dv, c_b_n: c1 };
 
         let temp_c = self.temperature_c(t1);
