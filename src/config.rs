@@ -17,6 +17,7 @@ use crate::engine::FilterConfig;
 use crate::path::PathConfig;
 use crate::report::SpecConfig;
 use crate::stage1::Stage1Config;
+use crate::web::WebConfig;
 
 /// The whole file.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -34,6 +35,7 @@ pub struct Config {
     pub sim: SimConfig,
     pub stage1: Stage1Config,
     pub spec: SpecConfig,
+    pub web: WebConfig,
 }
 
 /// One thing wrong with a config: the key at fault and why.
@@ -160,6 +162,7 @@ impl Config {
         c.section("sim", |c| self.sim.check(&mut |key, reason| c.fail(key, reason)));
         c.section("stage1", |c| self.stage1.check(c));
         c.section("spec", |c| self.spec.check(c));
+        c.section("web", |c| self.web.check(c));
         c.issues
     }
 

@@ -17,6 +17,8 @@
 //! - `engine`: the pure calibration engine: no I/O, no clock, no tokio;
 //!   samples in, events and a result out (docs/method.md).
 //! - `stage1`: the multi-position accelerometer calibration and its record store.
+//! - `web`: the page beside the table (`[web]`): an HTTP server over the
+//!   same hub as the control socket, its page compiled in (docs/web.md).
 //! - `report`, `export`: the certificate, history and the files that leave the station.
 //! - `store`: the run database (SQLite) and its one-station lock.
 //! - `config` (station.toml, docs/icd.md section 4), `result` (the result
@@ -40,5 +42,6 @@ pub mod result;
 pub mod simrun;
 pub mod stage1;
 pub mod store;
+pub mod web;
 
 pub use station_drivers as drivers;

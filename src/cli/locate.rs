@@ -118,6 +118,10 @@ pub fn resolve_paths(cfg: &mut Config, base: &Path, state: Option<&Path>, runtim
     rebase(&mut cfg.store.database, data_base);
     rebase(&mut cfg.store.results_dir, data_base);
     rebase(&mut cfg.control.socket, runtime.unwrap_or(base));
+    // A secret beside its config (empty: no token file).
+    if cfg.web.has_token() {
+        rebase(&mut cfg.web.token_file, base);
+    }
 }
 
 #[cfg(test)]

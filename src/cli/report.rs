@@ -70,21 +70,32 @@ pub fn resolve(run: &str, cfg: &Config, explicit_config: bool) -> anyhow::Result
         format!("no run history at {} (store.database): pass a result file instead", cfg.store.database.display())
     })?;
     let rec = store.get(id)?;
+    source_of_record(rec, explicit_config.then_some(&cfg.spec), &cfg.spec)
+}
+
+/// A stored run as a report's source. The spec limits: `explicit` when
+/// given, else the run's own config snapshot, else `fallback`. Shared by
+/// `station report`, `station results export` and the web page.
+pub fn source_of_record(
+    rec: crate::store::RunRecord,
+    explicit: Option<&SpecConfig>,
+    fallback: &SpecConfig,
+) -> anyhow::Result<Source> {
+    let id = rec.summary.id;
     let Some(value) = rec.result.clone() else {
         anyhow::bail!("run {id} has no result ({}): nothing to report; replay its capture to make one", rec.status());
     };
     let result: CalibrationResult =
         serde_json::from_value(value).with_context(|| format!("run {id}'s stored result is not a station result"))?;
-    let spec = if explicit_config {
-        cfg.spec.clone()
-    } else {
-        match Config::from_toml_str(&rec.config_toml, Path::new("(the run's config snapshot)")) {
+    let spec = match explicit {
+        Some(spec) => spec.clone(),
+        None => match Config::from_toml_str(&rec.config_toml, Path::new("(the run's config snapshot)")) {
             Ok(c) => c.spec,
             Err(e) => {
                 tracing::warn!("run {id}: config snapshot unreadable ({e}); using the current [spec]");
-                cfg.spec.clone()
+                fallback.clone()
             }
-        }
+        },
     };
     let s = &rec.summary;
     let mut meta = RunMeta::default();

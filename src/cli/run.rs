@@ -125,6 +125,11 @@ async fn foreground(cfg: Config, args: Args) -> anyhow::Result<ExitCode> {
             None
         }
     };
+    // The page (`[web]`), when configured: follows this run, confirms its prompts.
+    let web = crate::web::start(&cfg, hub.clone(), station.store.clone(), shutdown.child_token()).await?;
+    if let Some(w) = &web {
+        eprintln!("web page: http://{}/", w.addr);
+    }
     let server_stop = CancellationToken::new();
     {
         let abort = abort.clone();
@@ -169,6 +174,9 @@ async fn foreground(cfg: Config, args: Args) -> anyhow::Result<ExitCode> {
     shutdown.cancel();
     if let Some(s) = server {
         let _ = s.await;
+    }
+    if let Some(w) = web {
+        let _ = w.task.await;
     }
     println!();
     match rr.status.as_str() {

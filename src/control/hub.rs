@@ -23,6 +23,8 @@ pub struct Hub {
     confirm_rx: tokio::sync::Mutex<mpsc::UnboundedReceiver<u64>>,
     commands: mpsc::Sender<ControlCommand>,
     next_prompt: Mutex<u64>,
+    /// The prompt last confirmed: a late second confirm is told so.
+    last_confirmed: Mutex<Option<u64>>,
     /// The last run's outcome with its full result (the status keeps only
     /// the outcome: a status reply stays small).
     last_result: Mutex<Option<RunResult>>,
@@ -42,6 +44,7 @@ impl Hub {
             confirm_rx: tokio::sync::Mutex::new(confirm_rx),
             commands,
             next_prompt: Mutex::new(1),
+            last_confirmed: Mutex::new(None),
             last_result: Mutex::new(None),
         };
         (Arc::new(hub), commands_rx)
@@ -94,15 +97,34 @@ impl Hub {
         id
     }
 
-    /// The operator says the prompted step is done.
+    /// The operator says the prompted step is done. Taken at once (the
+    /// prompt leaves the status), so that of two confirms of one prompt (the
+    /// page and `station ctl confirm`) the first wins and the second is told.
     pub fn confirm(&self) -> Result<Status, String> {
-        let status = self.status();
-        match (&status.state, &status.prompt) {
+        // Held across the take: a confirm that loses the race sees the winner's id.
+        let mut last = self.last_confirmed.lock().unwrap_or_else(|e| e.into_inner());
+        let mut taken = None;
+        self.status.send_if_modified(|s| match (&s.state, &s.prompt) {
             (State::WaitingConfirm, Some(p)) if p.confirm => {
-                let _ = self.confirm_tx.send(p.id);
-                Ok(status)
+                taken = Some(p.id);
+                s.prompt = None;
+                s.state = State::Running;
+                true
             }
-            _ => Err("nothing to confirm: no prompt is waiting for the operator".into()),
+            _ => false,
+        });
+        match taken {
+            Some(id) => {
+                *last = Some(id);
+                let _ = self.confirm_tx.send(id);
+                Ok(self.status())
+            }
+            None => Err(match *last {
+                Some(id) if self.status().prompt.is_none() => format!(
+                    "nothing to confirm: no prompt is waiting for the operator (prompt {id} was already confirmed)"
+                ),
+                _ => "nothing to confirm: no prompt is waiting for the operator".into(),
+            }),
         }
     }
 

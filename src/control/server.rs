@@ -162,7 +162,8 @@ async fn connection(stream: UnixStream, hub: Arc<Hub>, cancel: CancellationToken
     }
 }
 
-async fn handle(hub: &Hub, req: Request) -> Message {
+/// One request, answered: the same action for the socket and the web page.
+pub async fn handle(hub: &Hub, req: Request) -> Message {
     let reply = match req {
         Request::Result { run } => {
             return match (hub.last_result(), run) {

@@ -82,6 +82,8 @@ pub enum DaemonError {
     Store(#[from] crate::store::StoreError),
     #[error(transparent)]
     Control(#[from] crate::control::server::ControlError),
+    #[error(transparent)]
+    Web(#[from] crate::web::WebError),
 }
 
 impl Station {
@@ -960,6 +962,8 @@ pub async fn serve(cfg: Config, shutdown: CancellationToken) -> Result<(), Daemo
     let station = Arc::new(Station::open(cfg, hub.clone())?);
     let listener = crate::control::server::bind(&socket)?;
     let server = tokio::spawn(crate::control::server::serve(listener, socket.clone(), hub.clone(), shutdown.clone()));
+    // The page (`[web]`), when configured: the same hub as the socket.
+    let web = crate::web::start(&station.cfg, hub.clone(), station.store.clone(), shutdown.clone()).await?;
     tracing::info!(socket = %socket.display(), "station daemon ready");
     station.notifier.ready("idle");
     let mut watchdog =
@@ -1030,5 +1034,8 @@ pub async fn serve(cfg: Config, shutdown: CancellationToken) -> Result<(), Daemo
         let _ = h.await;
     }
     let _ = server.await;
+    if let Some(w) = web {
+        let _ = w.task.await;
+    }
     Ok(())
 }

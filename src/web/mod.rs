@@ -1,0 +1,77 @@
+//! The page beside the table (`[web]`, docs/web.md): an HTTP server inside
+//! `station daemon` and `station run`, the page and its assets compiled in.
+//!
+//! The page acts through the same [`Hub`] and the same request handler as
+//! the control socket (`control::server::handle`): confirming on the page
+//! is `station ctl confirm`. Live data goes out as server-sent events
+//! (`/api/events`); the history comes from the run store. [`auth`] decides
+//! every request before its handler; nothing from a request becomes a
+//! path, a shell word or SQL: run ids are numbers, serial numbers pass the
+//! serial-number rule, export formats are one of three names.
+
+pub mod auth;
+pub mod config;
+pub mod live;
+mod routes;
+
+use std::net::SocketAddr;
+use std::sync::{Arc, Mutex};
+
+use tokio_util::sync::CancellationToken;
+
+pub use config::WebConfig;
+
+use crate::control::Hub;
+use crate::report::SpecConfig;
+use crate::store::Store;
+
+#[derive(Debug, thiserror::Error)]
+pub enum WebError {
+    #[error("web.listen {addr}: {source}; is another program (or station) on that port? change web.listen")]
+    Bind { addr: SocketAddr, source: std::io::Error },
+    #[error("{0}")]
+    Token(String),
+}
+
+/// What the handlers share.
+pub struct WebState {
+    pub hub: Arc<Hub>,
+    pub store: Arc<Mutex<Store>>,
+    /// For a stored run whose config snapshot cannot be read.
+    pub spec: SpecConfig,
+    pub access: auth::Access,
+    pub live: Arc<live::Live>,
+    pub cancel: CancellationToken,
+}
+
+/// A running page server.
+pub struct WebServer {
+    pub addr: SocketAddr,
+    pub task: tokio::task::JoinHandle<()>,
+}
+
+/// Bind `[web] listen` and serve until `cancel`; `None` when the page is off.
+pub async fn start(
+    cfg: &crate::config::Config,
+    hub: Arc<Hub>,
+    store: Arc<Mutex<Store>>,
+    cancel: CancellationToken,
+) -> Result<Option<WebServer>, WebError> {
+    let Some(addr) = cfg.web.listen_addr() else {
+        return Ok(None);
+    };
+    let access = auth::Access::from_config(&cfg.web, addr).map_err(WebError::Token)?;
+    let listener = tokio::net::TcpListener::bind(addr).await.map_err(|source| WebError::Bind { addr, source })?;
+    let addr = listener.local_addr().map_err(|source| WebError::Bind { addr, source })?;
+    let live = live::Live::follow(&hub, cancel.clone());
+    let state = Arc::new(WebState { hub, store, spec: cfg.spec.clone(), access, live, cancel: cancel.clone() });
+    let app = routes::router(state);
+    let task = tokio::spawn(async move {
+        let served = axum::serve(listener, app).with_graceful_shutdown(cancel.cancelled_owned()).await;
+        if let Err(e) = served {
+            tracing::error!("web page server: {e}");
+        }
+    });
+    tracing::info!(address = %addr, "web page on http://{addr}/");
+    Ok(Some(WebServer { addr, task }))
+}
