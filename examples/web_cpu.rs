@@ -114,7 +114,10 @@ fn measure(bin: &Path, pages: usize, speedup: f64, keep: bool) -> Measured {
         }
         match ctl.next() {
             Some(m) if m["class"] == "result" && m["run"] == run => {
-                outcome = Some(m["status"].as_str().unwrap_or("?").to_string());
+                let status = m["status"].as_str().unwrap_or("?").to_string();
+                let reason = m["reason"].as_str().map(|r| format!(" ({r})")).unwrap_or_default();
+                eprintln!("{pages} page(s): run {run} {status}{reason}");
+                outcome = Some(status);
             }
             _ => {}
         }
@@ -189,8 +192,11 @@ fn open_pages(dir: &Path, port: u16, n: usize) -> Proc {
         let mut s = std::net::TcpStream::connect(&devtools).expect("DevTools HTTP");
         let url = format!("http://127.0.0.1:{port}/");
         write!(s, "PUT /json/new?{url} HTTP/1.1\r\nHost: {devtools}\r\nConnection: close\r\n\r\n").unwrap();
-        let mut reply = String::new();
-        let _ = s.read_to_string(&mut reply);
+        // Chromium keeps the connection open: the status line is enough.
+        s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+        let mut reply = [0u8; 64];
+        let n = s.read(&mut reply).unwrap_or(0);
+        let reply = String::from_utf8_lossy(&reply[..n]);
         assert!(reply.starts_with("HTTP/1.1 200"), "DevTools refused a new tab: {reply}");
     }
     Proc { child, name: "chromium" }
