@@ -122,6 +122,10 @@ pub fn resolve_paths(cfg: &mut Config, base: &Path, state: Option<&Path>, runtim
     if let Some(p) = &mut cfg.store.password_file {
         rebase(p, base);
     }
+    // A secret beside its config (empty: no token file).
+    if cfg.web.has_token() {
+        rebase(&mut cfg.web.token_file, base);
+    }
 }
 
 #[cfg(test)]
