@@ -34,6 +34,7 @@ pub struct Config {
     pub sim: SimConfig,
     pub stage1: Stage1Config,
     pub spec: SpecConfig,
+    pub noise: crate::noise::NoiseConfig,
 }
 
 /// One thing wrong with a config: the key at fault and why.
@@ -160,6 +161,7 @@ impl Config {
         c.section("sim", |c| self.sim.check(&mut |key, reason| c.fail(key, reason)));
         c.section("stage1", |c| self.stage1.check(c));
         c.section("spec", |c| self.spec.check(c));
+        c.section("noise", |c| self.noise.check(c));
         c.issues
     }
 

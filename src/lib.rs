@@ -17,6 +17,8 @@
 //! - `engine`: the pure calibration engine: no I/O, no clock, no tokio;
 //!   samples in, events and a result out (docs/method.md).
 //! - `stage1`: the multi-position accelerometer calibration and its record store.
+//! - `noise`: Allan variance of still stretches and the IEEE 952 noise terms
+//!   (pure, like the engine; `station noise`).
 //! - `report`, `export`: the certificate, history and the files that leave the station.
 //! - `store`: the run database (SQLite) and its one-station lock.
 //! - `config` (station.toml, docs/icd.md section 4), `result` (the result
@@ -33,6 +35,7 @@ pub mod daemon;
 pub mod engine;
 pub mod export;
 pub mod logging;
+pub mod noise;
 pub mod path;
 pub mod replay;
 pub mod report;

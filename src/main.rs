@@ -39,6 +39,8 @@ enum Command {
     Report(cli::report::Args),
     /// Check a path before it is run.
     Path(cli::path::Args),
+    /// The unit's noise (Allan deviation, IEEE 952 terms) from a capture's still stretches.
+    Noise(cli::noise::Args),
 }
 
 #[derive(Subcommand)]
@@ -119,5 +121,6 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Results(args) => cli::results::run(args),
         Command::Report(args) => cli::report::run(args),
         Command::Path(args) => cli::path::run(args),
+        Command::Noise(args) => cli::noise::run(args),
     }
 }

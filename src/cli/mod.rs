@@ -5,6 +5,7 @@ pub mod daemon;
 pub mod decode;
 pub mod exit;
 pub mod locate;
+pub mod noise;
 pub mod path;
 pub mod replay;
 pub mod report;

@@ -91,6 +91,9 @@ pub struct SimGyroConfig {
     /// which is what the stage-2 filter models).
     pub bias_instability_deg_h: f64,
     pub bias_instability_tau_s: f64,
+    /// Flicker (1/f) bias noise: the IEEE Std 952 bias instability
+    /// coefficient B, deg/h (Allan deviation floor 0.664 B; 0: none).
+    pub flicker_bias_deg_h: f64,
     /// Bias change per degC away from `temperature.start_c` (0: none).
     pub bias_temp_coeff_deg_h_per_c: f64,
 }
@@ -111,6 +114,7 @@ impl Default for SimGyroConfig {
             arw_deg_rth: 0.002,
             bias_instability_deg_h: 0.0,
             bias_instability_tau_s: 600.0,
+            flicker_bias_deg_h: 0.0,
             bias_temp_coeff_deg_h_per_c: 0.0,
         }
     }
@@ -133,6 +137,9 @@ pub struct SimAccelConfig {
     pub misalignment_arcsec: MisalignmentArcsec,
     /// Velocity random walk, ug/sqrt(Hz).
     pub vrw_ug_rthz: f64,
+    /// Flicker (1/f) bias noise: the IEEE Std 952 bias instability
+    /// coefficient B, ug (Allan deviation floor 0.664 B; 0: none).
+    pub flicker_bias_ug: f64,
 }
 
 impl Default for SimAccelConfig {
@@ -144,6 +151,7 @@ impl Default for SimAccelConfig {
             scale_factor_ppm: [60.0, -35.0, 80.0],
             misalignment_arcsec: MisalignmentArcsec { xy: 15.0, xz: -22.0, yx: 31.0, yz: -12.0, zx: 18.0, zy: -36.0 },
             vrw_ug_rthz: 10.0,
+            flicker_bias_ug: 0.0,
         }
     }
 }
@@ -303,6 +311,7 @@ impl SimConfig {
         c.range("gyro.arw_deg_rth", g.arw_deg_rth, 0.0, 1.0, "deg/sqrt(h)");
         c.range("gyro.bias_instability_deg_h", g.bias_instability_deg_h, 0.0, 10.0, "deg/h");
         c.range("gyro.bias_instability_tau_s", g.bias_instability_tau_s, 1.0, 1.0e6, "s");
+        c.range("gyro.flicker_bias_deg_h", g.flicker_bias_deg_h, 0.0, 10.0, "deg/h");
         c.range("gyro.bias_temp_coeff_deg_h_per_c", g.bias_temp_coeff_deg_h_per_c, -1.0, 1.0, "deg/h per degC");
         let a = &self.accel;
         c.range3("accel.turn_on_bias_m_s2", a.turn_on_bias_m_s2, -0.1, 0.1, "m/s^2");
@@ -310,6 +319,7 @@ impl SimConfig {
         c.range3("accel.scale_factor_ppm", a.scale_factor_ppm, -10000.0, 10000.0, "ppm");
         c.mis("accel.misalignment_arcsec", &a.misalignment_arcsec);
         c.range("accel.vrw_ug_rthz", a.vrw_ug_rthz, 0.0, 10000.0, "ug/sqrt(Hz)");
+        c.range("accel.flicker_bias_ug", a.flicker_bias_ug, 0.0, 10000.0, "ug");
         c.range3("dither.amplitude_arcsec", self.dither.amplitude_arcsec, 0.0, 400.0, "arcsec");
         c.range3("dither.frequency_hz", self.dither.frequency_hz, 300.0, 600.0, "Hz");
         let b = &self.absorber;

@@ -16,6 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
 use super::config::SimConfig;
+use super::flicker::FlickerBias;
 use super::world::{exp_so3, log_so3, Site, ARCSEC_RAD, DEG_RAD, G0_M_S2};
 use crate::imu::{status, Sample};
 
@@ -128,6 +129,8 @@ pub struct SimImu {
     gm_phi: f64,
     gm_rad_s: Vector3<f64>,
     bias_temp_rad_s_per_c: f64,
+    gyro_flicker_rad_s: Option<FlickerBias>,
+    accel_flicker_m_s2: Option<FlickerBias>,
     accel_m: Matrix3<f64>,
     accel_bias_m_s2: Vector3<f64>,
     vrw_m_s: f64,
@@ -202,6 +205,10 @@ impl SimImu {
             gm_phi: (-dt_s / g.bias_instability_tau_s).exp(),
             gm_rad_s,
             bias_temp_rad_s_per_c: g.bias_temp_coeff_deg_h_per_c * deg_h,
+            gyro_flicker_rad_s: (g.flicker_bias_deg_h > 0.0)
+                .then(|| FlickerBias::new(g.flicker_bias_deg_h * deg_h, dt_s, cfg.seed, 1)),
+            accel_flicker_m_s2: (a.flicker_bias_ug > 0.0)
+                .then(|| FlickerBias::new(a.flicker_bias_ug * 1e-6 * G0_M_S2, dt_s, cfg.seed, 2)),
             accel_m,
             accel_bias_m_s2: accel_bias,
             vrw_m_s: a.vrw_ug_rthz * 1e-6 * G0_M_S2 * dt_s.sqrt(),
@@ -338,8 +345,10 @@ impl SimImu {
                 let q = self.gm_sigma_rad_s * (1.0 - self.gm_phi * self.gm_phi).sqrt();
                 self.gm_rad_s = self.gm_rad_s * self.gm_phi + self.normal3() * q;
             }
+            let flicker = self.gyro_flicker_rad_s.as_mut().map_or(Vector3::zeros(), FlickerBias::next_bias);
             let bias = self.gyro_bias_rad_s
                 + self.gm_rad_s
+                + flicker
                 + Vector3::repeat(self.bias_temp_rad_s_per_c * (temp_c - self.temp.0));
             let noise = self.normal3() * self.arw_rad;
             let meas = self.gyro_m * dtheta + bias * dt + noise;
@@ -352,7 +361,8 @@ impl SimImu {
             }
         }
         let noise = self.normal3() * self.vrw_m_s;
-        let meas = self.accel_m * dv + self.accel_bias_m_s2 * dt + noise;
+        let flicker = self.accel_flicker_m_s2.as_mut().map_or(Vector3::zeros(), FlickerBias::next_bias);
+        let meas = self.accel_m * dv + (self.accel_bias_m_s2 + flicker) * dt + noise;
         let mut accel_counts = [0i32; 3];
         for i in 0..3 {
             accel_counts[i] = quantise(&mut self.accel_rem[i], meas[i] / self.nominal.accel_pulse_m_s[i]);

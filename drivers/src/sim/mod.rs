@@ -8,6 +8,7 @@
 //! - [`timeline`]: a whole path laid out in time (table or operator), offline.
 //! - [`table`]: [`SimTable`], the docs/icd.md section 6 dialect (`handle_line`) moving the axes.
 //! - [`server`]: [`SimServer`], the IMU on a pty and the table on TCP and a pty.
+//! - [`flicker`]: 1/f bias noise (the IEEE 952 bias instability) for gyros and accelerometers.
 //! - [`faults`]: dropped samples, corrupted bytes, garbage bursts (counted).
 //!
 //! The station side (`station::simrun`) maps `station.toml` onto these:
@@ -26,6 +27,7 @@
 
 mod config;
 pub mod faults;
+pub mod flicker;
 pub mod geometry;
 pub mod imu;
 pub mod server;
