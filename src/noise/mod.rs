@@ -45,7 +45,7 @@ pub const MIN_CLUSTERS: f64 = 3.0;
 const DEG_H_PER_RAD_S: f64 = 180.0 / std::f64::consts::PI * 3600.0;
 const UG_PER_M_S2: f64 = 1.0 / crate::engine::units::UG_M_S2;
 
-/// `[noise]`: how `station noise` (and `station verify`'s noise table) read a record.
+/// `[noise]`: how `station noise` reads a record.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct NoiseConfig {
