@@ -37,6 +37,7 @@ pub struct Config {
     pub stage1: Stage1Config,
     pub spec: SpecConfig,
     pub web: WebConfig,
+    pub noise: crate::noise::NoiseConfig,
 }
 
 /// One thing wrong with a config: the key at fault and why.
@@ -165,6 +166,7 @@ impl Config {
         c.section("stage1", |c| self.stage1.check(c));
         c.section("spec", |c| self.spec.check(c));
         c.section("web", |c| self.web.check(c));
+        c.section("noise", |c| self.noise.check(c));
         c.issues
     }
 

@@ -20,6 +20,8 @@
 //!   (its command-line side, which runs the station, is `cli::stage1`).
 //! - `web`: the page beside the table (`[web]`): an HTTP server over the
 //!   same hub as the control socket, its page compiled in (docs/web.md).
+//! - `noise`: Allan variance of still stretches and the IEEE 952 noise terms
+//!   (pure, like the engine; `station noise`).
 //! - `report`, `export`: the certificate, history and the files that leave the station.
 //! - `store`: the run database (SQLite) and its one-station lock.
 //! - `config` (station.toml, docs/icd.md section 4), `result` (the result
@@ -36,6 +38,7 @@ pub mod daemon;
 pub mod engine;
 pub mod export;
 pub mod logging;
+pub mod noise;
 pub mod path;
 pub mod replay;
 pub mod report;

@@ -63,6 +63,8 @@ enum Command {
     },
     /// The run store: check it, migrate a SQLite history into the shared store.
     Store(cli::store::Args),
+    /// The unit's noise (Allan deviation, IEEE 952 terms) from a capture's still stretches.
+    Noise(cli::noise::Args),
 }
 
 #[derive(Subcommand)]
@@ -154,6 +156,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         }
         Command::Man { out } => man(out),
         Command::Store(args) => cli::store::run(args),
+        Command::Noise(args) => cli::noise::run(args),
     }
 }
 
