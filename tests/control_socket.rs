@@ -171,7 +171,7 @@ fn a_client_is_greeted_with_the_version_and_status_stays_small() {
         result_path: Some("r.json".into()),
         capture_path: None,
         spec_failures: Vec::new(),
-        result: Some(Box::new(result.clone())),
+        result: Some(std::sync::Arc::new(result.clone())),
     }));
     let status_line = Message::Status(Box::new(match c.call(&Request::Status).unwrap() {
         Message::Status(s) => {

@@ -19,7 +19,18 @@ fn pty() -> (OwnedFd, std::path::PathBuf) {
     let r = unsafe { libc::openpty(&mut master, &mut slave, std::ptr::null_mut(), std::ptr::null(), std::ptr::null()) };
     assert_eq!(r, 0, "openpty");
     let path = std::fs::read_link(format!("/proc/self/fd/{slave}")).unwrap();
-    unsafe { libc::close(slave) };
+    // Raw from the start, like a serial line, so no line discipline (canonical
+    // lines, echo back to an unread master) stands between the junk and the
+    // station. Without it the junk test failed once under a load of 8 with
+    // "not a byte" (not reproduced in 14 runs after; this removes the one
+    // pty-side wait we could find).
+    unsafe {
+        let mut t: libc::termios = std::mem::zeroed();
+        assert_eq!(libc::tcgetattr(slave, &mut t), 0, "tcgetattr");
+        libc::cfmakeraw(&mut t);
+        assert_eq!(libc::tcsetattr(slave, libc::TCSANOW, &t), 0, "tcsetattr");
+        libc::close(slave)
+    };
     (unsafe { OwnedFd::from_raw_fd(master) }, path)
 }
 

@@ -148,8 +148,8 @@ async fn every_sample_arrives_through_a_pty() {
     assert_eq!(*run.raw.lock().unwrap(), bytes);
 }
 
-/// The source reads in batches: after a short read it lets the port fill
-/// (`READ_COALESCE`), after a long one it reads again at once. A unit that
+/// The source reads in batches: once the port has nothing it lets it fill
+/// (`READ_COALESCE`), after a read that returned data it reads again at once. A unit that
 /// trickles frames in odd pieces, then a burst, then a trickle again: every
 /// sample arrives, in order, whole across the read boundaries, and the tee
 /// holds exactly the bytes written.

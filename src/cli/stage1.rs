@@ -63,7 +63,7 @@ pub fn run_accel(cfg: &Config, serial: &str, quiet: bool) -> anyhow::Result<Acce
             rr.capture_path.as_deref().map(|p| format!(" (the raw capture {p} is kept)")).unwrap_or_default()
         );
     }
-    let result = *rr.result.context("the completed stage-1 run returned no result")?;
+    let result = std::sync::Arc::unwrap_or_clone(rr.result.context("the completed stage-1 run returned no result")?);
     let record = stored_record(cfg, &result)?;
     if !quiet {
         print!("{}", result_text(&result));

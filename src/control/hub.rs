@@ -28,6 +28,9 @@ pub struct Hub {
     /// The last run's outcome with its full result (the status keeps only
     /// the outcome: a status reply stays small).
     last_result: Mutex<Option<RunResult>>,
+    /// `last_result` encoded once as a protocol line, for every watcher and
+    /// `result` request (each encoding its own copy held ~0.5 MB a watcher).
+    last_result_line: Mutex<Option<Arc<str>>>,
 }
 
 impl Hub {
@@ -46,6 +49,7 @@ impl Hub {
             next_prompt: Mutex::new(1),
             last_confirmed: Mutex::new(None),
             last_result: Mutex::new(None),
+            last_result_line: Mutex::new(None),
         };
         (Arc::new(hub), commands_rx)
     }
@@ -68,6 +72,11 @@ impl Hub {
 
     /// Send an event to every watcher and fold it into the status.
     pub fn publish(&self, msg: Message) {
+        if let Message::Result(_) = &msg {
+            // Encoded before it is the last result, so `line` never pairs
+            // this result with the previous one's line.
+            *self.last_result_line.lock().unwrap_or_else(|e| e.into_inner()) = Some(msg.to_line().into());
+        }
         self.status.send_modify(|s| match &msg {
             Message::Progress(p) => s.progress = Some(p.clone()),
             Message::Prompt(p) => {
@@ -83,6 +92,24 @@ impl Hub {
             _ => {}
         });
         let _ = self.events.send(msg);
+    }
+
+    /// `msg` as one protocol line. The last run's result is encoded once,
+    /// when published, and shared by every connection that sends it.
+    pub fn line(&self, msg: &Message) -> Arc<str> {
+        if let Message::Result(r) = msg {
+            let last = self.last_result.lock().unwrap_or_else(|e| e.into_inner());
+            let same = match (last.as_ref().and_then(|l| l.result.as_ref()), r.result.as_ref()) {
+                (Some(a), Some(b)) => Arc::ptr_eq(a, b) && last.as_ref().is_some_and(|l| l.run == r.run),
+                _ => false,
+            };
+            if same {
+                if let Some(line) = self.last_result_line.lock().unwrap_or_else(|e| e.into_inner()).clone() {
+                    return line;
+                }
+            }
+        }
+        msg.to_line().into()
     }
 
     /// The last run's outcome with its full result, if a run has ended.

@@ -15,6 +15,8 @@ pub mod client;
 pub mod hub;
 pub mod server;
 
+use std::sync::Arc;
+
 use serde::{Deserialize, Serialize};
 
 use crate::result::CalibrationResult;
@@ -235,7 +237,10 @@ pub struct RunResult {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub spec_failures: Vec<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub result: Option<Box<CalibrationResult>>,
+    /// Shared, not copied: every watcher and the hub hold the same one
+    /// (a result is a few hundred KB; 50 watchers each cloning it was most
+    /// of the daemon's memory after a run).
+    pub result: Option<Arc<CalibrationResult>>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -156,7 +156,7 @@ async fn connection(stream: UnixStream, hub: Arc<Hub>, cancel: CancellationToken
                 Err(RecvError::Closed) => break,
             },
         };
-        if w.write_all(out.to_line().as_bytes()).await.is_err() {
+        if w.write_all(hub.line(&out).as_bytes()).await.is_err() {
             break;
         }
     }

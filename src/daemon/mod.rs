@@ -277,7 +277,7 @@ impl Station {
             result_path: result_path.map(|p| p.display().to_string()),
             capture_path: capture_path.map(|p: PathBuf| p.display().to_string()),
             spec_failures,
-            result: result.map(Box::new),
+            result: result.map(Arc::new),
         };
         self.hub.publish(Message::Result(rr.clone()));
         self.hub.update_status(|s| {
@@ -582,9 +582,21 @@ impl Station {
 fn release_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: malloc_trim only returns free pages of the allocator's own
-    // heaps to the kernel; it takes no pointers and is thread-safe.
+    // heaps to the kernel; mallinfo2 only reads its counters. Neither takes
+    // pointers; both are thread-safe.
     unsafe {
+        let before = libc::mallinfo2();
         libc::malloc_trim(0);
+        let after = libc::mallinfo2();
+        // In use (small + mmapped chunks) against what the heaps hold: says
+        // whether RSS after a run is live data or the allocator's free lists.
+        tracing::debug!(
+            in_use_mb = (after.uordblks + after.hblkhd) as f64 / 1e6,
+            heap_mb = (after.arena + after.hblkhd) as f64 / 1e6,
+            free_before_trim_mb = before.fordblks as f64 / 1e6,
+            free_after_trim_mb = after.fordblks as f64 / 1e6,
+            "memory after the final passes"
+        );
     }
 }
 

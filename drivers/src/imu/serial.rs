@@ -1,8 +1,8 @@
 //! The IMU on a serial port (RS-422 adapter, ICD section 1).
 //!
-//! [`SerialSource`] opens the device, reads it in batches (after a short
-//! read the port fills for [`READ_COALESCE`] before the next, so the
-//! station wakes per batch, not per frame), frames the bytes with
+//! [`SerialSource`] opens the device, reads it in batches (when the port
+//! has nothing more it fills for [`READ_COALESCE`] before the next read, so
+//! the station wakes per batch, not per frame), frames the bytes with
 //! [`FrameCodec`] (a `tokio_util` codec on [`FrameDecoder`]), sends every
 //! sample on a channel, tees the raw bytes to an optional [`RawSink`](super::capture::RawSink) (the
 //! capture), reports [`SourceEvent`]s, and reconnects with backoff when the
@@ -119,7 +119,7 @@ pub struct SerialSource {
     coalesce: Duration,
 }
 
-/// How long the port fills after a short read before the next one: at
+/// How long the port fills after it had nothing more, before the next read: at
 /// 2000 Hz (80 kB/s) 40 frames a read, where reading as each frame arrives
 /// woke the station 2000 times a second (about what a USB serial adapter's
 /// latency timer does anyway: 16 ms on an FTDI by default).
@@ -136,8 +136,8 @@ impl SerialSource {
         Self { device: device.into(), baud, opts: SourceOptions::default(), coalesce: READ_COALESCE }
     }
 
-    /// The pause after a short read (default [`READ_COALESCE`], at least
-    /// 1 ms). A read that finds a backlog is followed by the next at once.
+    /// The pause once the port has nothing more (default [`READ_COALESCE`],
+    /// at least 1 ms). A read that returned data is followed by the next at once.
     pub fn with_read_coalesce(mut self, pause: Duration) -> Self {
         self.coalesce = pause.max(Duration::from_millis(1));
         self
@@ -171,12 +171,18 @@ impl SerialSource {
     /// or until `cancel` or the sample receiver goes away (`None`).
     ///
     /// The port is read without waiting on it: a read takes whatever has
-    /// arrived (up to 64 KiB), and after a short one the port fills for
-    /// `coalesce` before the next; nothing is registered with the reactor,
-    /// so the station wakes once per batch, not once per frame the device
-    /// writes (2000 a second at 2000 Hz). An empty read doubles the pause,
+    /// arrived (up to 64 KiB); a read that returned data is followed by the
+    /// next at once, and once the port has nothing it fills for `coalesce`
+    /// before the next. Nothing is registered with the reactor, so the
+    /// station wakes once per batch, not once per frame the device writes
+    /// (2000 a second at 2000 Hz). Each further empty read doubles the pause,
     /// up to [`IDLE_PAUSE_MAX`]; data resets it. The kernel holds the bytes
     /// meanwhile (at 2000 Hz, 20 ms is 1600 bytes).
+    ///
+    /// Pausing after every short read instead capped the rate: a pty hands
+    /// over at most a few KB a read and holds only tens of KB, so a 20-ms
+    /// pause after each read held an accelerated simulator (400x asked) to
+    /// about 45x, with the station idle.
     #[allow(clippy::too_many_arguments)]
     async fn pump(
         &mut self,
@@ -192,26 +198,48 @@ impl SerialSource {
         let fd = port.as_raw_fd();
         let mut buf = vec![0u8; READ_BUF];
         let mut pause = Duration::ZERO;
+        let mut rate = LineRate::new(self.baud);
+        // Registered with the reactor only while the stream outruns the line.
+        let mut ready: Option<tokio::io::unix::AsyncFd<RawFdRef>> = None;
         loop {
             let on_tick = || {
                 stats.decode = codec.counters();
                 emit(SourceEvent::Stats(*stats));
             };
-            if !pause_for(pause, cancel, tick, on_tick).await {
+            let go_on = match &ready {
+                Some(r) if !pause.is_zero() => wait_readable(r, cancel, tick, on_tick).await,
+                _ => pause_for(pause, cancel, tick, on_tick).await,
+            };
+            if !go_on {
                 self.drain(fd, &mut buf, codec, stats, samples, emit);
                 return None;
             }
             match read_fd(fd, &mut buf) {
                 Ok(0) => return Some(format!("serial device {dev}: end of stream (device closed or unplugged)")),
                 Ok(n) => {
+                    rate.add(n);
                     let batch = take_chunk(codec, &mut self.opts, stats, BytesMut::from(&buf[..n]), emit);
                     if !send_all(samples, batch, cancel).await {
                         return None;
                     }
-                    pause = if n < COALESCE_BELOW { self.coalesce } else { Duration::ZERO };
+                    pause = Duration::ZERO;
                 }
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
                     pause = (pause * 2).clamp(self.coalesce, IDLE_PAUSE_MAX.max(self.coalesce));
+                    match (rate.outruns_the_line(), ready.is_some()) {
+                        (true, false) => {
+                            // SAFETY: `fd` is `port`'s, open for all of this call, which `ready` does not outlive.
+                            ready = unsafe {
+                                tokio::io::unix::AsyncFd::register_with_interest(
+                                    RawFdRef(fd),
+                                    tokio::io::Interest::READABLE,
+                                )
+                            }
+                            .ok()
+                        }
+                        (false, true) => ready = None,
+                        _ => {}
+                    }
                 }
                 Err(e) if e.kind() == io::ErrorKind::Interrupted => pause = Duration::ZERO,
                 Err(e) => return Some(SerialError::from_read(&self.device, &e).to_string()),
@@ -339,10 +367,83 @@ fn take_chunk(
     }
 }
 
-/// Reads shorter than this are followed by the coalescing pause: the data
-/// is trickling in. A longer one means a backlog (an accelerated simulator,
-/// a burst after a stall): the next read follows at once.
-const COALESCE_BELOW: usize = 2048;
+/// The fd of a port the source owns, for a reactor registration that must
+/// not close it when dropped.
+struct RawFdRef(std::os::fd::RawFd);
+impl AsRawFd for RawFdRef {
+    fn as_raw_fd(&self) -> std::os::fd::RawFd {
+        self.0
+    }
+}
+
+/// The byte rate of the stream against the line's: a serial line carries at
+/// most baud/10 bytes a second (8N1), so a faster stream is a pty fed by a
+/// simulator running faster than real time. That one is read as it arrives
+/// (reactor readiness) rather than in coalesced batches: a pty holds only a
+/// few KB, and batching every 20 ms held a 200x simulator to about 15x.
+struct LineRate {
+    line_bytes_s: f64,
+    window_start: std::time::Instant,
+    window_bytes: usize,
+    fast: bool,
+}
+
+impl LineRate {
+    /// The window the rate is judged over.
+    const WINDOW: Duration = Duration::from_millis(100);
+
+    fn new(baud: u32) -> Self {
+        Self {
+            line_bytes_s: f64::from(baud) / 10.0,
+            window_start: std::time::Instant::now(),
+            window_bytes: 0,
+            fast: false,
+        }
+    }
+
+    fn add(&mut self, n: usize) {
+        self.window_bytes += n;
+        let dt = self.window_start.elapsed();
+        if dt >= Self::WINDOW {
+            self.fast = self.window_bytes as f64 / dt.as_secs_f64() > 1.5 * self.line_bytes_s;
+            (self.window_start, self.window_bytes) = (std::time::Instant::now(), 0);
+        }
+    }
+
+    /// Judged at a read that found nothing: a window with no data at all is
+    /// not fast.
+    fn outruns_the_line(&mut self) -> bool {
+        if self.window_start.elapsed() >= 2 * Self::WINDOW {
+            self.fast = false;
+            (self.window_start, self.window_bytes) = (std::time::Instant::now(), 0);
+        }
+        self.fast
+    }
+}
+
+/// Until the port has data (or `cancel`), keeping the stats tick.
+async fn wait_readable(
+    ready: &tokio::io::unix::AsyncFd<RawFdRef>,
+    cancel: &CancellationToken,
+    tick: &mut tokio::time::Interval,
+    mut on_tick: impl FnMut(),
+) -> bool {
+    loop {
+        tokio::select! {
+            biased;
+            _ = cancel.cancelled() => return false,
+            _ = tick.tick() => on_tick(),
+            r = ready.readable() => {
+                if let Ok(mut guard) = r {
+                    // The next read tells; readiness is re-armed by its WouldBlock.
+                    guard.clear_ready();
+                }
+                return true;
+            }
+        }
+    }
+}
+
 /// Bytes per read at most.
 const READ_BUF: usize = 64 * 1024;
 /// The longest pause between reads of a port that has sent nothing (each
@@ -381,6 +482,18 @@ async fn pause_for(
     tick: &mut tokio::time::Interval,
     mut on_tick: impl FnMut(),
 ) -> bool {
+    // No pause: no timer either. tokio's timer has a 1-ms resolution, so a
+    // zero sleep between reads still cost about a millisecond each, which held
+    // an accelerated simulator's pty (a few KB a read) to about 40x.
+    if pause.is_zero() {
+        if cancel.is_cancelled() {
+            return false;
+        }
+        if std::future::poll_fn(|cx| std::task::Poll::Ready(tick.poll_tick(cx).is_ready())).await {
+            on_tick();
+        }
+        return true;
+    }
     let sleep = tokio::time::sleep(pause);
     tokio::pin!(sleep);
     loop {

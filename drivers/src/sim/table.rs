@@ -172,6 +172,11 @@ impl SimTable {
         self.now_s
     }
 
+    /// The faster axis's rate now, deg/s (absolute).
+    pub fn max_rate_deg_s(&self) -> f64 {
+        self.axes.iter().map(|a| a.eval(self.now_s).1.abs()).fold(0.0, f64::max)
+    }
+
     /// Unwrapped axis angles (inner, outer) at `t_s`, deg.
     pub fn angles_deg(&self, t_s: f64) -> (f64, f64) {
         (self.axes[0].eval(t_s).0, self.axes[1].eval(t_s).0)

@@ -11,6 +11,34 @@ use crate::imu::frame::encode_sample;
 use super::pty::{open_pty, relink, write_all_fd, Written};
 use super::scene::{lock, Knocked, Mover, World};
 
+/// How far (wall seconds) production may fall behind its pace before it
+/// re-anchors instead of catching up: the table's largest jump between two
+/// polls is this times the speedup in IMU time.
+const MAX_LAG_WALL_S: f64 = 0.02;
+
+/// The fastest a simulated table axis turns per wall second, whatever the
+/// speedup: the station follows a rate-mode turn by polling the wrapped
+/// position (docs/icd.md section 6) every few milliseconds, as it would a
+/// real table (30-100 deg/s). At 200x a 30 deg/s turn was 6000 deg/s of wall
+/// time, 40-250 deg between polls: it overshot a -180-deg turn by 200 deg.
+/// While an axis moves, the simulation slows to this; the data are the same.
+pub(super) const MAX_TABLE_WALL_DEG_S: f64 = 2000.0;
+
+/// The speedup now: `speedup`, or slower while a table axis turns fast.
+fn pace_now(speedup: f64, world: &World) -> f64 {
+    match &world.mover {
+        Mover::Table(t) => {
+            let rate = t.max_rate_deg_s();
+            if rate * speedup > MAX_TABLE_WALL_DEG_S {
+                (MAX_TABLE_WALL_DEG_S / rate).max(1.0).min(speedup)
+            } else {
+                speedup
+            }
+        }
+        Mover::Operator(_) => speedup,
+    }
+}
+
 pub(super) struct Pace {
     pub(super) speedup: f64,
     pub(super) duration_s: Option<f64>,
@@ -30,6 +58,7 @@ pub(super) fn imu_loop(
     let mut vanish_at = pace.vanish_at_s;
     let mut back_at: Option<Instant> = None;
     let (mut origin_wall, mut origin_imu) = (Instant::now(), 0.0);
+    let mut speedup = pace.speedup;
     let mut buf = Vec::with_capacity(64 * 1024);
     let dt = lock(&world).imu.sample_interval_s();
     while !stop.load(Ordering::Relaxed) {
@@ -55,25 +84,29 @@ pub(super) fn imu_loop(
                 }
             }
         }
-        let target = origin_imu + origin_wall.elapsed().as_secs_f64() * pace.speedup;
-        let (now, done) = {
+        let (now, done, pace_now) = {
             let w = lock(&world);
             let now = w.imu.time_s();
-            (now, pace.duration_s.is_some_and(|d| now >= d))
+            (now, pace.duration_s.is_some_and(|d| now >= d), pace_now(pace.speedup, &w))
         };
+        if pace_now != speedup {
+            // A new pace from here on: re-anchor on the samples written so far.
+            (origin_wall, origin_imu, speedup) = (Instant::now(), now, pace_now);
+        }
+        let target = origin_imu + origin_wall.elapsed().as_secs_f64() * speedup;
         if done {
             std::thread::sleep(Duration::from_millis(20));
             continue;
         }
         if now + dt > target {
-            std::thread::sleep(Duration::from_secs_f64(((now + dt - target) / pace.speedup).clamp(1e-4, 0.01)));
+            std::thread::sleep(Duration::from_secs_f64(((now + dt - target) / speedup).clamp(1e-4, 0.01)));
             continue;
         }
         // Produce up to 10 ms of wall time, and at most 0.25 s of IMU time,
         // worth of samples per lock: the table's clock runs ahead of what a
         // reader has seen by at most that (a station that waits for its data
         // to catch up with the table then waits for little).
-        let per_lock = (0.01 * pace.speedup).min(0.25);
+        let per_lock = (0.01 * speedup).min(0.25);
         let mut n = (((target - now) / dt) as usize).clamp(1, ((per_lock / dt) as usize).max(1));
         // A batch ends at the end of production and where the device vanishes,
         // so that exactly the samples before those instants are written.
@@ -142,9 +175,12 @@ pub(super) fn imu_loop(
             }
             back_at = Some(Instant::now() + Duration::from_secs_f64(pace.vanish_for_s));
         }
-        // Back-pressure or a slow machine: re-anchor rather than burst.
-        let t_now = origin_imu + origin_wall.elapsed().as_secs_f64() * pace.speedup;
-        if t_now - t_imu > 0.2 * pace.speedup.max(1.0) {
+        // Back-pressure or a slow machine: re-anchor rather than burst. The
+        // table moves with the samples, so a burst is a table jump: after a
+        // 0.2-s stall at 200x, 40 s of table motion at once (2400 deg of a
+        // 60 deg/s turn) between two polls of its wrapped position.
+        let t_now = origin_imu + origin_wall.elapsed().as_secs_f64() * speedup;
+        if t_now - t_imu > MAX_LAG_WALL_S * speedup.max(1.0) {
             origin_wall = Instant::now();
             origin_imu = t_imu;
         }
