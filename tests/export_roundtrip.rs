@@ -7,9 +7,11 @@ mod report_support;
 use nalgebra::{Matrix3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use station::export::{export, parse_csv, Compensation, Format};
+use station::export::{export, parse_csv, Compensation, Format, COMP_FORMAT, COMP_FORMAT_2};
 use station::report::params::parameters;
-use station::result::{AccelStage1Result, CalibrationResult, Misalignment};
+use station::result::{
+    AccelExtended, AccelStage1Result, CalibrationResult, LeverArms, LowerMisalignment, Misalignment,
+};
 
 use report_support::{estimate_of, paper_truth, synthetic_run, FINAL_SIGMAS};
 
@@ -219,5 +221,136 @@ fn comp_export_refuses_a_failing_or_degraded_result_unless_forced() {
         let text = String::from_utf8_lossy(&o.stdout);
         assert!(text.starts_with("# WRITTEN WITH --force") && text.contains(why), "{text}");
         Compensation::parse(&text).expect("the forced file still parses");
+    }
+}
+
+/// An extended-model result (filter.model = "extended"): the paper's unit
+/// plus accelerometer scale factor, lower-triangular misalignment, size
+/// effect and delay, each with a sigma.
+fn extended_result() -> CalibrationResult {
+    let mut r = paper_truth();
+    r.accel.as_mut().unwrap().extended = Some(AccelExtended {
+        scale_factor_ppm: [150.0, -220.0, 280.0],
+        scale_factor_sigma_ppm: [0.6, 0.61, 0.51],
+        misalignment_arcsec: LowerMisalignment { yx: 31.0, zx: -45.0, zy: 58.0 },
+        misalignment_sigma_arcsec: LowerMisalignment { yx: 0.56, zx: 0.53, zy: 0.73 },
+        lever_arms_m: LeverArms { y: [0.012, 0.004, -0.003], z: [-0.006, 0.015, 0.011] },
+        lever_arms_sigma_m: LeverArms { y: [8.6e-5, 8.6e-5, 1.3e-4], z: [8.8e-5, 1.27e-4, 8.8e-5] },
+        time_delay_s: 2.0e-4,
+        time_delay_sigma_s: 1.4e-5,
+    });
+    r.run.insert("filter_model".into(), serde_json::json!("extended"));
+    r
+}
+
+/// `A2 = I + dKa + Ma` (Ma lower triangular) of an extended result.
+fn accel_a2(r: &CalibrationResult) -> Matrix3<f64> {
+    let x = r.accel.as_ref().unwrap().extended.as_ref().unwrap();
+    let m = x.misalignment_arcsec;
+    Matrix3::identity()
+        + Matrix3::from_diagonal(&(Vector3::from(x.scale_factor_ppm) * 1e-6))
+        + Matrix3::new(0.0, 0.0, 0.0, m.yx, 0.0, 0.0, m.zx, m.zy, 0.0) * ARCSEC
+}
+
+#[test]
+fn comp2_carries_an_extended_result_and_reads_back_values_and_sigmas() {
+    let r = extended_result();
+    let text = export(&r, Format::Comp).unwrap();
+    for needle in [
+        "format station.comp/2",
+        "A = [w' x] + [w x]^2",
+        "e_y = (A r_y)_y + tau (w x f_c)_y",
+        "f_meas(t) = f(t - tau)",
+        "C_accel = (A1 A2)^-1",
+    ] {
+        assert!(text.contains(needle), "missing '{needle}' in:\n{text}");
+    }
+    let c = Compensation::parse(&text).unwrap();
+    assert_eq!(c, Compensation::from_result(&r).unwrap(), "the text carries everything exactly");
+    assert_eq!(c.format(), COMP_FORMAT_2);
+    // Values and sigmas back, bit for bit (shortest round-trip numbers).
+    let x = r.accel.as_ref().unwrap().extended.as_ref().unwrap();
+    let t = c.accel_extended.as_ref().expect("the extended terms");
+    assert_eq!(t.lever_arm_y_m, Vector3::from(x.lever_arms_m.y));
+    assert_eq!(t.lever_arm_z_m, Vector3::from(x.lever_arms_m.z));
+    assert_eq!(t.lever_arm_y_sigma_m, Vector3::from(x.lever_arms_sigma_m.y));
+    assert_eq!(t.lever_arm_z_sigma_m, Vector3::from(x.lever_arms_sigma_m.z));
+    assert_eq!((t.time_delay_s, t.time_delay_sigma_s), (x.time_delay_s, x.time_delay_sigma_s));
+    assert_eq!(t.scale_factor_sigma, Vector3::from(x.scale_factor_sigma_ppm) * 1e-6);
+    assert_eq!(t.misalignment_sigma_rad, Vector3::from(x.misalignment_sigma_arcsec.to_array()) * ARCSEC);
+    // The accelerometer matrix undoes f_meas = A2 (f + nabla): scale factor
+    // and misalignment come back out of C^-1 to 1e-12 of their ppm/arcsec.
+    let accel = c.accel.as_ref().unwrap();
+    let k = accel.matrix.try_inverse().unwrap() - Matrix3::identity();
+    for i in 0..3 {
+        assert!((k[(i, i)] / 1e-6 - x.scale_factor_ppm[i]).abs() < 1e-9, "sf {i}: {}", k[(i, i)] / 1e-6);
+    }
+    for (v, (row, col)) in x.misalignment_arcsec.to_array().iter().zip([(1, 0), (2, 0), (2, 1)]) {
+        assert!((k[(row, col)] / ARCSEC - v).abs() < 1e-9, "Ma {row}{col}");
+        assert!(k[(col, row)].abs() < 1e-15, "the upper triangle is zero: the accelerometers define the frame");
+    }
+    let nabla = Vector3::from(r.accel.as_ref().unwrap().bias_m_s2);
+    let a2 = accel_a2(&r);
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    for _ in 0..100 {
+        let f = Vector3::from_fn(|_, _| (rng.gen::<f64>() - 0.5) * 20.0);
+        let err = accel.apply(&(a2 * (f + nabla))) - f;
+        assert!(err.amax() < 1e-12, "{err:?}");
+    }
+    // The gyro block is /1's exactly.
+    let mut p21 = r.clone();
+    p21.accel.as_mut().unwrap().extended = None;
+    let c1 = Compensation::parse(&export(&p21, Format::Comp).unwrap()).unwrap();
+    assert_eq!((c1.format(), &c1.gyro, c1.accel_extended.is_none()), (COMP_FORMAT, &c.gyro, true));
+    assert!(export(&p21, Format::Comp).unwrap().contains("format station.comp/1\n"));
+}
+
+#[test]
+fn comp2_refuses_a_file_that_mixes_the_formats_or_lacks_a_key() {
+    let text = export(&extended_result(), Format::Comp).unwrap();
+    // A /1 reader would ignore the size effect and the delay: a /1 file with them is refused.
+    let as_v1 = text.replace(&format!("format {COMP_FORMAT_2}"), &format!("format {COMP_FORMAT}"));
+    let e = Compensation::parse(&as_v1).unwrap_err().to_string();
+    assert!(e.contains("line") && e.contains(COMP_FORMAT_2) && e.contains("remove them"), "{e}");
+    for key in ["accel.time_delay_s", "accel.lever_arm_z_sigma_m", "accel.scale_factor_sigma"] {
+        let without: String =
+            text.lines().filter(|l| l.split_whitespace().next() != Some(key)).map(|l| format!("{l}\n")).collect();
+        let e = Compensation::parse(&without).unwrap_err().to_string();
+        assert!(e.contains(&format!("no {key} line")), "{key}: {e}");
+    }
+    let bad = text.replace("accel.time_delay_s 2e-4", "accel.time_delay_s 2e-4 1");
+    assert!(Compensation::parse(&bad).unwrap_err().to_string().contains("2 numbers, expected 1"));
+    let bad = text.replace("accel.lever_arm_y_m 1.2e-2", "accel.lever_arm_y_m x");
+    assert!(Compensation::parse(&bad).unwrap_err().to_string().contains("'x' is not a number"));
+    let e = Compensation::parse(&text.replace("station.comp/2", "station.comp/3")).unwrap_err().to_string();
+    assert!(e.contains("station.comp/1 or station.comp/2"), "{e}");
+}
+
+#[test]
+fn comp2_combines_stage1_and_the_extended_stage2() {
+    let mut r = extended_result();
+    let s1 = AccelStage1Result {
+        bias_m_s2: [2e-4, -1e-4, 3e-4],
+        bias_sigma_m_s2: [2e-6; 3],
+        scale_factor_ppm: [150.0, -80.0, 60.0],
+        scale_factor_sigma_ppm: [1.0; 3],
+        misalignment_arcsec: Misalignment::from_array([20.0, -15.0, 30.0, 5.0, -40.0, 10.0]),
+        misalignment_sigma_arcsec: Misalignment::from_array([0.5; 6]),
+    };
+    r.accel_stage1 = Some(s1.clone());
+    let comp = Compensation::parse(&export(&r, Format::Comp).unwrap()).unwrap();
+    let accel = comp.accel.unwrap();
+    let a1 = Matrix3::identity()
+        + Matrix3::from_diagonal(&(Vector3::from(s1.scale_factor_ppm) * 1e-6))
+        + s1.misalignment_arcsec.to_matrix() * ARCSEC;
+    let a2 = accel_a2(&r);
+    let nabla = Vector3::from(r.accel.as_ref().unwrap().bias_m_s2);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    for _ in 0..100 {
+        let f = Vector3::from_fn(|_, _| (rng.gen::<f64>() - 0.5) * 20.0);
+        // Stage 1 (the front-end) first, then stage 2 extended on its output.
+        let f_meas = Vector3::from(s1.bias_m_s2) + a1 * (a2 * (f + nabla));
+        let err = accel.apply(&f_meas) - f;
+        assert!(err.amax() < 1e-12, "{err:?}");
     }
 }

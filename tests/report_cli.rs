@@ -147,3 +147,113 @@ fn report_of_a_stored_run_uses_its_config_snapshot() {
     assert!(ok, "{err}");
     assert!(out.contains("var/reports/two/report.html") && out.contains("PASS"), "{out}");
 }
+
+/// An extended-model calibration (filter.model = "extended") of SN0003,
+/// twice: the second with the y accelerometer's x offset moved by 0.5 mm
+/// and the z accelerometer's z offset unobservable (null).
+fn setup_extended(dir: &Path) -> (i64, i64) {
+    use station::result::{AccelExtended, LeverArms, LowerMisalignment};
+    std::fs::write(dir.join("station.toml"), "[store]\ndatabase = \"runs.db\"\n").unwrap();
+    let store = Store::open(&dir.join("runs.db")).unwrap();
+    let mut a = report_support::synthetic_run(1);
+    a.imu.serial_number = "SN0003".into();
+    a.accel.as_mut().unwrap().extended = Some(AccelExtended {
+        scale_factor_ppm: [150.0, -220.0, 280.0],
+        scale_factor_sigma_ppm: [0.6; 3],
+        misalignment_arcsec: LowerMisalignment { yx: 31.0, zx: -45.0, zy: 58.0 },
+        misalignment_sigma_arcsec: LowerMisalignment { yx: 0.56, zx: 0.53, zy: 0.73 },
+        lever_arms_m: LeverArms { y: [0.012, 0.004, -0.003], z: [-0.006, 0.015, 0.011] },
+        lever_arms_sigma_m: LeverArms { y: [1e-4; 3], z: [1e-4; 3] },
+        time_delay_s: 2.0e-4,
+        time_delay_sigma_s: 1.4e-5,
+    });
+    let mut b = a.clone();
+    let x = b.accel.as_mut().unwrap().extended.as_mut().unwrap();
+    x.lever_arms_m.y[0] += 5e-4; // 3.5 combined sigma
+    x.lever_arms_m.z[2] = f64::NAN;
+    let mut ids = Vec::new();
+    for r in [&a, &b] {
+        let id = store
+            .begin(&NewRun {
+                model: "RLG-IMU".into(),
+                serial_number: "SN0003".into(),
+                stage: "gyro".into(),
+                mode: "field".into(),
+                config_toml: "[filter]\nmodel = \"extended\"\n".into(),
+                config_digest: "feedbeef".into(),
+                capture_path: None,
+            })
+            .unwrap();
+        store.finish(id, &RunStatus::Completed, Some(&r.to_json_pretty()), None).unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(5));
+        ids.push(id);
+    }
+    (ids[0], ids[1])
+}
+
+/// The extended model's families (accelerometer scale factor,
+/// misalignment, size effect, delay) in the CSV, the history and the
+/// compensation file, with their sigmas; an unobservable component stays
+/// marked as such (empty in the CSV, null and "unobservable" in the
+/// history, and no compensation file).
+#[test]
+fn csv_history_and_comp_carry_the_extended_families() {
+    let dir = tempfile::tempdir().unwrap();
+    let (first, second) = setup_extended(dir.path());
+    let (ok, csv, err) = station(dir.path(), &["results", "export", &second.to_string(), "--format", "csv"]);
+    assert!(ok, "{err}");
+    let rows = parse_csv(&csv).unwrap();
+    // 15 + accel scale factor 3, misalignment 3, size effect 6, delay 1.
+    assert_eq!(rows.len(), 15 + 13, "{csv}");
+    let row = |name: &str, key: &str| {
+        rows.iter()
+            .find(|r| r.group == "accel" && r.name == name && r.key == key)
+            .unwrap_or_else(|| panic!("{name} {key}"))
+    };
+    assert_eq!((row("scale_factor", "z").value, row("scale_factor", "z").sigma), (Some(280.0), Some(0.6)));
+    assert_eq!(row("scale_factor", "z").unit, "ppm");
+    assert_eq!((row("misalignment", "zy").value, row("misalignment", "zy").unit.as_str()), (Some(58.0), "arcsec"));
+    assert_eq!(row("lever_arm", "y_x").value, Some(0.012 + 5e-4));
+    assert_eq!((row("lever_arm", "y_x").sigma, row("lever_arm", "y_x").unit.as_str()), (Some(1e-4), "m"));
+    assert_eq!((row("time_delay", "tau").value, row("time_delay", "tau").sigma), (Some(2.0e-4), Some(1.4e-5)));
+    assert_eq!(row("time_delay", "tau").unit, "s");
+    // Unobservable: no value, the sigma still says what the path gave.
+    assert_eq!((row("lever_arm", "z_z").value, row("lever_arm", "z_z").sigma), (None, Some(1e-4)));
+    assert!(csv.contains("accel,lever_arm,z_z,,0.0001,m\n"), "{csv}");
+
+    let (ok, out, err) = station(dir.path(), &["results", "history", "SN0003", "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let cals = v["calibrations"].as_array().unwrap();
+    assert_eq!(cals.len(), 2);
+    let param = |cal: &serde_json::Value, id: &str| {
+        cal["parameters"].as_array().unwrap().iter().find(|p| p["id"] == id).cloned().unwrap_or_else(|| panic!("{id}"))
+    };
+    for id in ["accel.scale_factor.x", "accel.misalignment.yx", "accel.lever_arm.y_x", "accel.time_delay.tau"] {
+        let p = param(&cals[0], id);
+        assert!(p["value"].is_f64() && p["sigma"].as_f64().unwrap() > 0.0, "{id}: {p}");
+    }
+    assert!(param(&cals[1], "accel.lever_arm.z_z")["value"].is_null());
+    let moves = v["moves"].as_array().unwrap();
+    let ids: Vec<&str> = moves.iter().map(|m| m["parameter"].as_str().unwrap()).collect();
+    assert_eq!(ids, ["accel.lever_arm.y_x"], "only the moved arm is flagged");
+    assert_eq!((moves[0]["from_run"].as_str(), moves[0]["unit"].as_str()), (Some(&*first.to_string()), Some("m")));
+    let (ok, table, err) = station(dir.path(), &["results", "history", "SN0003"]);
+    assert!(ok, "{err}");
+    let block = table.split("\n\n").find(|b| b.starts_with("rz_z (accel.lever_arm.z_z, m)")).expect(&table);
+    assert!(block.contains("unobservable"), "{block}");
+    for head in
+        ["dka_x (accel.scale_factor.x, ppm)", "Ma_zy (accel.misalignment.zy, arcsec)", "tau (accel.time_delay.tau, s)"]
+    {
+        assert!(table.contains(head), "missing {head} in:\n{table}");
+    }
+
+    // The first (all observable) as station.comp/2; the second has a hole.
+    let (ok, comp, err) =
+        station(dir.path(), &["results", "export", &first.to_string(), "--format", "comp", "--force"]);
+    assert!(ok, "{err}");
+    let c = Compensation::parse(&comp).unwrap();
+    assert_eq!(c.accel_extended.as_ref().map(|x| x.time_delay_s), Some(2.0e-4));
+    let (ok, _, err) = station(dir.path(), &["results", "export", &second.to_string(), "--format", "comp", "--force"]);
+    assert!(!ok && err.contains("rz_z") && err.contains("unobservable"), "{err}");
+}

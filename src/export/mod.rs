@@ -1,6 +1,7 @@
 //! Exports of a result: the ICD result file (`json`), one row per parameter
 //! (`csv`), and the compensation file for the unit's navigation computer
-//! (`comp`, format `station.comp/1`, see docs/compensation.md). Each has a
+//! (`comp`, format `station.comp/1`, or `station.comp/2` for an
+//! extended-model result; see docs/compensation.md). Each has a
 //! reader too, so that tests (and outside Rust tools) read them back.
 
 mod comp;
@@ -11,7 +12,9 @@ use std::str::FromStr;
 
 use crate::result::CalibrationResult;
 
-pub use comp::{compensation_file, Compensation, Triad, COMP_FORMAT};
+pub use comp::{
+    compensation_file, AccelExtendedTerms, Compensation, IncrementCompensator, Triad, COMP_FORMAT, COMP_FORMAT_2,
+};
 pub use csv::{parse_csv, to_csv, CsvRow, CSV_HEADER};
 
 #[derive(Debug, thiserror::Error)]
@@ -22,8 +25,6 @@ pub enum ExportError {
     Singular { triad: &'static str },
     #[error("no compensation file: the result has no number for {0} (the path left it unobservable); calibrate on a path that excites it")]
     Unobservable(String),
-    #[error("no compensation file: the result is from filter.model = \"extended\", whose accelerometer scale factor, misalignment, size effect and delay station.comp/1 cannot carry yet (issue 13); export it as json")]
-    Extended,
     #[error("line {line}: {reason}")]
     Parse { line: usize, reason: String },
     #[error("unknown export format '{0}': use json, csv or comp")]

@@ -25,6 +25,7 @@ pub fn realistic(seed: u64) -> Config {
 
 /// `run(seed)` for seeds `1..=seeds` on two threads (each seed is a whole
 /// simulated path, so two at a time bounds the memory); results in seed order.
+#[allow(dead_code)] // a helper module: not every test binary uses every helper
 pub fn over_seeds<T: Send>(seeds: u64, run: impl Fn(u64) -> T + Sync) -> Vec<T> {
     let next = AtomicU64::new(1);
     let out = Mutex::new(Vec::new());
