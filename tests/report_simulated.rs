@@ -177,8 +177,9 @@ fn check_compensation_on_raw_output(sim: &Simulated, result: &CalibrationResult)
 fn compensation_file_within_one_sigma_removes_the_injected_errors_from_raw_output() {
     let sim = simulated();
     let mut r = sim.run.truth.clone();
-    // A paper21 result (the truth lists the extended-model errors too, all
-    // zero on this unit; station.comp/1 carries paper21 results only).
+    // A paper21 result, so station.comp/1 (the truth lists the
+    // extended-model errors too, all zero on this unit; station.comp/2 is
+    // checked on raw output by tests/comp_extended_sim.rs).
     assert!(!sim.cfg.sim.accel.has_linear_errors());
     r.accel.as_mut().unwrap().extended = None;
     let sig = [0.003, 0.2, 0.2, 1e-5];

@@ -87,6 +87,9 @@ struct Tuning {
     /// Process noise spectral densities per state (variance per second).
     q_rate: StateVec,
     p0: StateVec,
+    /// The `[filter]` priors, before a stage-1 record replaces some
+    /// (`start_accel_from_stage1`): the reference of the unobservable verdict.
+    p0_config: StateVec,
     step_cos: f64,
     estimate_interval_s: f64,
     model: FilterModel,
@@ -139,6 +142,7 @@ impl Tuning {
             r_var: f.zupt_sigma_m_s.powi(2),
             q_rate: q,
             p0,
+            p0_config: p0,
             step_cos: f.step_up_change_deg.to_radians().cos(),
             estimate_interval_s: f.estimate_interval_s,
             model: f.model,
@@ -310,6 +314,14 @@ impl NavCore {
 
     pub fn prior_var(&self) -> &StateVec {
         &self.tune.p0
+    }
+
+    /// The `[filter]` priors, whatever a stage-1 record started from: what
+    /// the unobservable verdict compares a final sigma with. A state that
+    /// starts from stage 1's sigma was measured (by stage 1), so it is not
+    /// unobservable merely because stage 2 did not shrink it 5x more.
+    pub fn config_prior_var(&self) -> &StateVec {
+        &self.tune.p0_config
     }
 
     pub fn is_aligned(&self) -> bool {

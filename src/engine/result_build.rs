@@ -52,6 +52,8 @@ fn unit_of(i: usize) -> (f64, &'static str) {
 pub struct ObservabilityRow {
     pub state: &'static str,
     pub unit: &'static str,
+    /// The `[filter]` prior (not a stage-1 record's sigma the extended
+    /// model started from).
     pub prior_sigma: f64,
     pub sigma: f64,
     pub observable: bool,
@@ -63,7 +65,9 @@ pub struct ObservabilityRow {
 /// included), the verdict, and what each step did (the filter's own
 /// variance: what the path measured).
 pub fn observability(cfg: &Config, nav: &NavCore) -> Vec<ObservabilityRow> {
-    let prior = nav.prior_var();
+    // The [filter] priors: a state started from a stage-1 record's sigma
+    // (extended model) was measured, by stage 1.
+    let prior = nav.config_prior_var();
     let var = nav.total_var();
     (NN..nav.active_states().end)
         .map(|i| {
