@@ -354,3 +354,38 @@ fn comp2_combines_stage1_and_the_extended_stage2() {
         assert!(err.amax() < 1e-12, "{err:?}");
     }
 }
+
+/// A stage-2 result computed on a stage-1 record it does not carry (the
+/// station marks `run.stage1_applied`): its file says to load the stage-1
+/// record's file first, and the two applied in sequence are exact.
+#[test]
+fn comp_of_a_result_on_stage1_output_says_to_load_the_stage1_file_first() {
+    let s1 = AccelStage1Result {
+        bias_m_s2: [2e-4, -1e-4, 3e-4],
+        bias_sigma_m_s2: [2e-6; 3],
+        scale_factor_ppm: [150.0, -80.0, 60.0],
+        scale_factor_sigma_ppm: [1.0; 3],
+        misalignment_arcsec: Misalignment::from_array([20.0, -15.0, 30.0, 5.0, -40.0, 10.0]),
+        misalignment_sigma_arcsec: Misalignment::from_array([0.5; 6]),
+    };
+    let mut stage1 = CalibrationResult::new(paper_truth().imu.clone());
+    stage1.accel_stage1 = Some(s1.clone());
+    let c1 = Compensation::parse(&export(&stage1, Format::Comp).unwrap()).unwrap().accel.unwrap();
+    let mut r = extended_result();
+    r.run.insert("stage1_applied".into(), serde_json::json!({"id": "r1", "date": "2026-12-15T00:00:00Z"}));
+    let text = export(&r, Format::Comp).unwrap();
+    assert!(text.contains("NOTE: this result was computed on stage-1 corrected"), "{text}");
+    assert!(!export(&extended_result(), Format::Comp).unwrap().contains("NOTE:"));
+    let c2 = Compensation::parse(&text).unwrap().accel.unwrap();
+    let a1 = Matrix3::identity()
+        + Matrix3::from_diagonal(&(Vector3::from(s1.scale_factor_ppm) * 1e-6))
+        + s1.misalignment_arcsec.to_matrix() * ARCSEC;
+    let (a2, nabla) = (accel_a2(&r), Vector3::from(r.accel.as_ref().unwrap().bias_m_s2));
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    for _ in 0..100 {
+        let f = Vector3::from_fn(|_, _| (rng.gen::<f64>() - 0.5) * 20.0);
+        let f_meas = Vector3::from(s1.bias_m_s2) + a1 * (a2 * (f + nabla));
+        let err = c2.apply(&c1.apply(&f_meas)) - f;
+        assert!(err.amax() < 1e-12, "{err:?}");
+    }
+}

@@ -392,6 +392,15 @@ impl Compensation {
                 line("#   accelerometer, the navigation point. For increments: dv = (f_c - e) dt.");
             }
         }
+        let on_stage1 = source.run.get("stage1_applied").is_some_and(|v| v.is_object() || v == true);
+        if self.accel.is_some() && on_stage1 && source.accel_stage1.is_none() {
+            // The station applied a stage-1 record that this result does not carry.
+            line("#");
+            line("# NOTE: this result was computed on stage-1 corrected accelerometer output");
+            line("#   (run.stage1_applied), and it does not carry that record: its accelerometer block");
+            line("#   applies to the output of the stage-1 record's own compensation file, not to the");
+            line("#   raw output. Load that file's accel block first, then this one.");
+        }
         line("# Lines: '#' starts a comment; otherwise 'key value...' separated by blanks.");
         line("# Numbers are decimal floating point (strtod reads them).");
         line("");
