@@ -139,8 +139,12 @@ impl Config {
 
     /// Parse and validate; `path` is only used in messages.
     pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let cfg: Config = toml::from_str(text)
+        let mut cfg: Config = toml::from_str(text)
             .map_err(|e| ConfigError::Parse { path: path.to_path_buf(), message: e.to_string() })?;
+        // filter.model not written: the path preset's default.
+        if let (Some(model), _) = crate::path::filter_model_choice(Some(text)) {
+            cfg.filter.model = model;
+        }
         let issues = cfg.check();
         if issues.is_empty() {
             Ok(cfg)

@@ -136,6 +136,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let (cfg, found) = cli::locate::load_located(file.as_deref())?;
             eprintln!("# {}", found.describe());
             print!("{}", cfg.to_toml());
+            let text = found.path().and_then(|p| std::fs::read_to_string(p).ok());
+            let (_, why) = station::path::filter_model_choice(text.as_deref());
+            println!("# filter.model = \"{}\": {why}", cfg.filter.model.name());
             if cfg.station.name.is_none() {
                 println!("# station.name defaults to the host name: {}", cfg.station.resolved_name());
             }

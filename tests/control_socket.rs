@@ -54,8 +54,12 @@ fn garbage_gets_an_error_and_the_connection_survives() {
         Message::Error(e) => assert!(e.message.contains("nothing to confirm"), "{}", e.message),
         m => panic!("{m:?}"),
     }
-    let start =
-        Request::Start(station::control::StartRequest { unit: None, stage: station::control::Stage::Gyro, mode: None });
+    let start = Request::Start(station::control::StartRequest {
+        unit: None,
+        stage: station::control::Stage::Gyro,
+        mode: None,
+        operator: None,
+    });
     assert!(matches!(c.call(&start).unwrap(), Message::Error(e) if e.message == "busy"));
     assert!(matches!(c.call(&Request::Abort { reason: None }).unwrap(), Message::Status(_)));
 

@@ -67,7 +67,7 @@ fn run_once(cfg: Config) -> (station::control::RunResult, Vec<Message>) {
         let (hub, _cmds) = Hub::new();
         let mut rx = hub.subscribe();
         let station = Station::open(cfg, hub.clone()).unwrap();
-        let spec = JobSpec { stage: Stage::Gyro, mode: None, unit: unit() };
+        let spec = JobSpec { stage: Stage::Gyro, mode: None, unit: unit(), operator: None };
         let run = station.run_job(spec, CancellationToken::new(), CancellationToken::new());
         let rr = tokio::time::timeout(Duration::from_secs(180), run).await.expect("the run hangs");
         let mut seen = Vec::new();
@@ -267,13 +267,34 @@ fn an_operator_run_driven_over_the_control_socket_completes() {
     // escapes, is refused before a run exists.
     for bad in ["../etc", "SN\u{1b}[2J", &"9".repeat(65)] {
         let unit = station::control::UnitRequest { model: None, serial_number: Some(bad.to_string()) };
-        let req = Request::Start(StartRequest { unit: Some(unit), stage: Stage::Gyro, mode: Some(RunMode::Operator) });
+        let req = Request::Start(StartRequest {
+            unit: Some(unit),
+            stage: Stage::Gyro,
+            mode: Some(RunMode::Operator),
+            operator: None,
+        });
         match ctl.call(&req).unwrap() {
             Message::Error(e) => assert!(e.message.contains("serial number"), "{}", e.message),
             m => panic!("{bad:?} -> {m:?}"),
         }
     }
-    let start = Request::Start(StartRequest { unit: None, stage: Stage::Gyro, mode: Some(RunMode::Operator) });
+    // So is an operator name that would reach a certificate as escapes.
+    let bad_operator = Request::Start(StartRequest {
+        unit: None,
+        stage: Stage::Gyro,
+        mode: Some(RunMode::Operator),
+        operator: Some("A\u{1b}[2J".into()),
+    });
+    match ctl.call(&bad_operator).unwrap() {
+        Message::Error(e) => assert!(e.message.contains("operator name"), "{}", e.message),
+        m => panic!("{m:?}"),
+    }
+    let start = Request::Start(StartRequest {
+        unit: None,
+        stage: Stage::Gyro,
+        mode: Some(RunMode::Operator),
+        operator: Some("A. Smith".into()),
+    });
     match ctl.call(&start).unwrap() {
         Message::Status(s) => assert!(s.run.is_some() || s.state != station::control::State::Idle),
         m => panic!("{m:?}"),
@@ -303,6 +324,11 @@ fn an_operator_run_driven_over_the_control_socket_completes() {
     let code = waiter.wait().unwrap().code();
     assert_eq!(code, Some(station::cli::exit::of_run(&result) as i32), "{:?}", result.spec_failures);
     assert_eq!(prompts.len(), 2, "{prompts:?}");
+    // The operator and the station are stored with the run, in its result.
+    let file = std::fs::read_to_string(result.result_path.as_ref().expect("a result file")).unwrap();
+    let stored: serde_json::Value = serde_json::from_str(&file).unwrap();
+    assert_eq!(stored["run"]["operator"], "A. Smith");
+    assert_eq!(stored["run"]["station"], cfg.station.resolved_name().as_str());
     assert!(prompts[0].contains("+X face up"));
     assert!(prompts[1].contains("180 deg counter-clockwise"));
     shutdown.cancel();

@@ -43,6 +43,7 @@ fn run(cfg: &Config) -> (RunResult, Vec<Message>) {
             stage: Stage::Accel,
             mode: None,
             unit: UnitIdent { model: cfg.imu.model.clone(), serial_number: SERIAL.into() },
+            operator: None,
         };
         let job = station.run_job(spec, CancellationToken::new(), CancellationToken::new());
         let rr = tokio::time::timeout(Duration::from_secs(300), job).await.expect("the stage-1 run hangs");
@@ -198,7 +199,7 @@ fn ctl_start_stage_accel_runs_stage1_in_the_daemon_with_the_re_mount_confirmed_o
     watch.set_read_timeout(Some(Duration::from_secs(120))).unwrap();
     assert!(matches!(watch.call(&Request::Watch).unwrap(), Message::Status(_)));
     let unit = station::control::UnitRequest { model: None, serial_number: Some(SERIAL.into()) };
-    let start = Request::Start(StartRequest { unit: Some(unit), stage: Stage::Accel, mode: None });
+    let start = Request::Start(StartRequest { unit: Some(unit), stage: Stage::Accel, mode: None, operator: None });
     match ctl.call(&start).unwrap() {
         Message::Status(s) => assert!(s.run.is_some() || s.state != station::control::State::Idle),
         m => panic!("{m:?}"),

@@ -59,7 +59,12 @@ fn rt() -> tokio::runtime::Runtime {
 }
 
 async fn calibrate(station: &Station, stage: Stage, serial: &str) -> RunResult {
-    let spec = JobSpec { stage, mode: None, unit: UnitIdent { model: "RLG-IMU".into(), serial_number: serial.into() } };
+    let spec = JobSpec {
+        stage,
+        mode: None,
+        unit: UnitIdent { model: "RLG-IMU".into(), serial_number: serial.into() },
+        operator: None,
+    };
     let job = station.run_job(spec, CancellationToken::new(), CancellationToken::new());
     tokio::time::timeout(Duration::from_secs(300), job).await.expect("the run hangs")
 }

@@ -67,7 +67,7 @@ fn the_final_passes_over_the_capture_feed_the_watchdog() {
         let station = Station::open(cfg, hub).unwrap();
         let unit = UnitIdent { model: "RLG-IMU".into(), serial_number: "SN-WD".into() };
         let run = station.run_job(
-            JobSpec { stage: Stage::Gyro, mode: None, unit },
+            JobSpec { stage: Stage::Gyro, mode: None, unit, operator: None },
             CancellationToken::new(),
             CancellationToken::new(),
         );

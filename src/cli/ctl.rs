@@ -50,6 +50,9 @@ pub enum Command {
         serial: Option<String>,
         #[arg(long)]
         model: Option<String>,
+        /// Who runs it: stored with the run and printed on the certificate.
+        #[arg(long, value_name = "NAME")]
+        operator: Option<String>,
     },
     /// The operator has done what the prompt asked.
     Confirm,
@@ -70,7 +73,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         Command::Status => Request::Status,
         Command::Result { run } => Request::Result { run: *run },
         Command::Watch { .. } => Request::Watch,
-        Command::Start { stage, mode, serial, model } => Request::Start(StartRequest {
+        Command::Start { stage, mode, serial, model, operator } => Request::Start(StartRequest {
+            operator: operator.clone(),
             unit: (serial.is_some() || model.is_some())
                 .then(|| UnitRequest { model: model.clone(), serial_number: serial.clone() }),
             stage: match stage {

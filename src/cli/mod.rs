@@ -7,6 +7,7 @@ pub mod exit;
 pub mod locate;
 pub mod noise;
 pub mod path;
+pub mod progress;
 pub mod replay;
 pub mod report;
 pub mod results;

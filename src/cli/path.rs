@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use crate::engine::{observability_of, predict_sigmas};
+use crate::engine::{observability_of, predict_sigmas_with_progress};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -31,7 +31,20 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     match args.command {
         Command::Check { config, out } => {
             let cfg = super::locate::load_config(config.as_deref())?;
-            let p = predict_sigmas(&cfg)?;
+            // On a terminal: a bar over the path's nominal time.
+            let bar = super::progress::StatusBar::stdout();
+            let total_s = match cfg.check().is_empty() {
+                true => crate::path::nominal_duration_s(&crate::path::compile(&cfg.path, &cfg.table)),
+                false => 0.0,
+            };
+            let started = std::time::Instant::now();
+            let p = predict_sigmas_with_progress(&cfg, &mut |t_s| {
+                let what = format!("path check {:.0} of {:.0} s", t_s, total_s);
+                let (fraction, status) = super::progress::over_imu_time(&what, t_s, total_s, started);
+                bar.set(fraction, &status, "");
+            });
+            bar.clear();
+            let p = p?;
             println!(
                 "path \"{}\": nominal {:.0} s of motion and dwells, {} steps found in its motion",
                 cfg.path.name, p.duration_s, p.steps_found

@@ -52,15 +52,28 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     };
     let passes = args.passes.unwrap_or(cfg.filter.passes).max(1);
     let mut warnings = Vec::new();
-    let mut on_event = |pass: u32, e: &Event| {
-        if let Event::Warning { t_s, message } = e {
-            if pass == passes {
-                warnings.push(format!("t = {t_s:.1} s: {message}"));
-            }
+    // On a terminal: a bar over both passes, with the current sigmas.
+    let bar = super::progress::StatusBar::stdout();
+    let capture_s = capture_duration_s(&cfg, &args.capture, args.can);
+    let started = std::time::Instant::now();
+    let mut sigma = String::new();
+    let mut on_event = |pass: u32, e: &Event| match e {
+        Event::Warning { t_s, message } if pass == passes => warnings.push(format!("t = {t_s:.1} s: {message}")),
+        Event::Estimate { estimate, .. } => sigma = super::run::sigma_summary(estimate),
+        Event::Progress { t_s, .. } if bar.is_drawn() => {
+            let done_s = f64::from(pass - 1) * capture_s + t_s;
+            let what = format!("replay pass {pass}/{passes}");
+            let (fraction, status) =
+                super::progress::over_imu_time(&what, done_s, capture_s * f64::from(passes), started);
+            let detail = if sigma.is_empty() { String::new() } else { format!("1-sigma {sigma}") };
+            bar.set(fraction, &status, &detail);
         }
+        _ => {}
     };
     let result =
-        crate::replay::stage2(&cfg, &capture, stage1.as_ref().map(|r| r.params()), passes, &mut on_event, &|| {})?;
+        crate::replay::stage2(&cfg, &capture, stage1.as_ref().map(|r| r.params()), passes, &mut on_event, &|| {});
+    bar.clear();
+    let result = result?;
     let mut result = result;
     result.run.insert("config_digest".into(), serde_json::json!(cfg.digest()));
     if let Some(r) = &stage1 {
@@ -79,6 +92,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         println!("result written to {}", args.out.display());
     }
     Ok(ExitCode::from(super::exit::of_spec(&crate::report::spec_failures(&result, &cfg.spec))))
+}
+
+/// The capture's IMU time, about: its size over the bytes of one sample
+/// (a serial frame, or three candump lines) at the unit's rate. Only the
+/// progress bar uses it.
+fn capture_duration_s(cfg: &Config, capture: &std::path::Path, can: bool) -> f64 {
+    let bytes_per_sample = if can { 3.03 * 45.0 } else { station_drivers::imu::frame::SAMPLE_FRAME_LEN as f64 };
+    let bytes = std::fs::metadata(capture).map(|m| m.len()).unwrap_or(0) as f64;
+    bytes / bytes_per_sample / cfg.imu.sample_rate_hz.max(1.0)
 }
 
 /// The human summary: the result table of `station run`, then the

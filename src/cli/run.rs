@@ -52,6 +52,10 @@ pub struct Args {
     /// says it leaves a parameter unobservable.
     #[arg(long)]
     pub allow_unobservable: bool,
+    /// Who runs the calibration: stored with the run (`run.operator` in the
+    /// result) and printed on the certificate.
+    #[arg(long, value_name = "NAME")]
+    pub operator: Option<String>,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -60,6 +64,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             eprintln!("error: --serial: {e}");
             return Ok(ExitCode::from(exit::USAGE));
         }
+    }
+    if let Some(Err(e)) = args.operator.as_deref().map(crate::daemon::check_operator_name) {
+        eprintln!("error: --operator: {e}");
+        return Ok(ExitCode::from(exit::USAGE));
     }
     let cfg = load_config(args.config.as_deref())?;
     // Stage 2's path is checked for observability; stage 1's positions are
@@ -165,12 +173,15 @@ async fn foreground(cfg: Config, args: Args) -> anyhow::Result<ExitCode> {
             model: cfg.imu.model.clone(),
             serial_number: args.serial.clone().unwrap_or_else(|| cfg.imu.serial_number.clone()),
         },
+        operator: args.operator.clone(),
     };
     let rr = station.run_job(spec, abort, shutdown.clone()).await;
     server_stop.cancel();
     // Let the printer show the result event, then stop it.
     tokio::time::sleep(std::time::Duration::from_millis(50)).await;
     printer.abort();
+    // The bar is cleared (dropped with the printer) before the result is printed.
+    let _ = printer.await;
     shutdown.cancel();
     if let Some(s) = server {
         let _ = s.await;
@@ -243,50 +254,37 @@ fn spawn_stdin_confirm(hub: Arc<Hub>) {
     });
 }
 
-/// The live view: a progress line (rewritten in a terminal), the prompts,
-/// warnings.
+/// The live view: the progress bar (redrawn in place on a terminal, a
+/// plain line every few seconds elsewhere), the prompts, warnings.
 async fn print_events(hub: Arc<Hub>, tty: bool) {
     let mut rx = hub.subscribe();
     let mut sigma = String::new();
-    let mut last_line = String::new();
+    let bar = super::progress::StatusBar::stdout();
+    let mut plain = super::progress::PlainLines::every(std::time::Duration::from_secs(5));
     loop {
         let msg = match rx.recv().await {
             Ok(m) => m,
             Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => continue,
             Err(_) => return,
         };
-        let mut out = std::io::stdout().lock();
         match msg {
             Message::Progress(p) => {
-                let line = progress_line(&p, &sigma);
-                if tty {
-                    // Asked each time: the operator may resize the window.
-                    let _ = write!(out, "\r\x1b[2K{}", super::fit_line(&line, super::terminal_columns()));
-                } else {
-                    // One line per change of activity, not a stream of updates.
-                    let key = format!("{} {}", p.step, p.activity);
-                    if key != last_line {
-                        let _ = writeln!(out, "{line}");
-                        last_line = key;
-                    }
+                if tty && bar.is_drawn() {
+                    let detail = if sigma.is_empty() { String::new() } else { format!("1-sigma {sigma}") };
+                    bar.set(p.fraction, &progress_line(&p, ""), &detail);
+                } else if plain.due(&format!("{} {}", p.step, p.activity)) {
+                    println!("{}", progress_line(&p, &sigma));
                 }
             }
             Message::Estimate(e) => sigma = sigma_summary(&e.estimate),
             Message::Prompt(p) => {
-                let _ = writeln!(
-                    out,
-                    "{}>>> {}{}",
-                    if tty { "\r\x1b[2K" } else { "" },
-                    p.text,
-                    if p.confirm { "  [Enter]" } else { "" }
-                );
+                bar.println(&format!(">>> {}{}", p.text, if p.confirm { "  [Enter]" } else { "" }));
             }
-            Message::Error(e) | Message::Warning(e) => {
-                let _ = writeln!(out, "{}!!! {}", if tty { "\r\x1b[2K" } else { "" }, e.message);
-            }
-            Message::Result(_) | Message::Status(_) | Message::Version(_) => {}
+            Message::Error(e) | Message::Warning(e) => bar.println(&format!("!!! {}", e.message)),
+            Message::Result(_) => bar.clear(),
+            Message::Status(_) | Message::Version(_) => {}
         }
-        let _ = out.flush();
+        let _ = std::io::stdout().flush();
     }
 }
 
@@ -297,18 +295,13 @@ pub fn progress_line(p: &Progress, sigma: &str) -> String {
         format!("{}/{}", (p.step + 1).min(p.steps), p.steps)
     };
     format!(
-        "step {step} {:>3.0}% | {} | {} left | lost {}{}",
+        "step {step} {:>3.0}% | {} left | {} | lost {}{}",
         p.fraction * 100.0,
+        super::progress::minutes_seconds(p.remaining_s),
         p.activity,
-        fmt_duration(p.remaining_s),
         p.lost_samples,
         if sigma.is_empty() { String::new() } else { format!(" | 1-sigma {sigma}") }
     )
-}
-
-fn fmt_duration(s: f64) -> String {
-    let s = s.max(0.0).round() as u64;
-    format!("{}:{:02}", s / 60, s % 60)
 }
 
 /// The largest 1-sigma of each parameter group, for the progress line.

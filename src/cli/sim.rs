@@ -80,7 +80,22 @@ fn offline(config: Option<PathBuf>, out: PathBuf, truth_path: Option<PathBuf>) -
     let mut buf = Vec::with_capacity(64 * 1024);
     let mut err = None;
     let started = std::time::Instant::now();
+    // On a terminal: a bar over the path's IMU time.
+    let bar = crate::cli::progress::StatusBar::stdout();
+    let total_s = match bar.is_drawn() && cfg.check().is_empty() {
+        true => crate::simrun::lay_out(&cfg).map_or(0.0, |l| l.3),
+        false => 0.0,
+    };
+    let samples_per_update = (cfg.imu.sample_rate_hz as u64).max(1);
+    let mut samples = 0u64;
     let run = simulate(&cfg, &mut |s| {
+        samples += 1;
+        if samples % samples_per_update == 0 && bar.is_drawn() {
+            let done_s = samples as f64 / cfg.imu.sample_rate_hz;
+            let what = format!("simulating {} of {} s", done_s.round(), total_s.round());
+            let (fraction, status) = crate::cli::progress::over_imu_time(&what, done_s, total_s, started);
+            bar.set(fraction, &status, "");
+        }
         faults.emit_frame(&encode_sample(s), &mut buf);
         if buf.len() >= 60 * 1024 {
             if err.is_none() {
@@ -89,6 +104,7 @@ fn offline(config: Option<PathBuf>, out: PathBuf, truth_path: Option<PathBuf>) -
             buf.clear();
         }
     })?;
+    bar.clear();
     if let Some(e) = err {
         return Err(e.into());
     }

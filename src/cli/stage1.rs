@@ -50,6 +50,7 @@ pub fn run_accel(cfg: &Config, serial: &str, quiet: bool) -> anyhow::Result<Acce
             stage: Stage::Accel,
             mode: None,
             unit: UnitIdent { model: cfg.imu.model.clone(), serial_number: serial.to_string() },
+            operator: None,
         };
         anyhow::Ok(station.run_job(spec, CancellationToken::new(), CancellationToken::new()).await)
     })?;

@@ -104,6 +104,9 @@ pub struct StartRequest {
     /// Default: from `table.kind` (none = operator) and the path.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mode: Option<RunMode>,
+    /// Who runs it: recorded in the result (`run.operator`) and on the certificate.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub operator: Option<String>,
 }
 
 /// Replies and events.
@@ -285,7 +288,8 @@ mod tests {
             Request::Start(StartRequest {
                 unit: Some(UnitRequest { model: None, serial_number: Some("SN9".into()) }),
                 stage: Stage::Gyro,
-                mode: None
+                mode: None,
+                operator: None
             })
         );
         assert!(parse_request("{").unwrap_err().contains("not JSON"));
@@ -305,7 +309,8 @@ mod tests {
             Request::Start(StartRequest {
                 unit: Some(UnitRequest { model: None, serial_number: Some("A1".into()) }),
                 stage: Stage::Accel,
-                mode: None
+                mode: None,
+                operator: None
             })
         );
         assert_eq!(parse_request(r#"{"class":"result","run":4}"#).unwrap(), Request::Result { run: Some(4) });

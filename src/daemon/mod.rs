@@ -42,6 +42,30 @@ pub struct JobSpec {
     pub stage: Stage,
     pub mode: Option<RunMode>,
     pub unit: UnitIdent,
+    /// Who runs it (`station run --operator`, `ctl start --operator`):
+    /// recorded in the result (`run.operator`) and on the certificate.
+    pub operator: Option<String>,
+}
+
+/// An operator's name as it may be stored and printed: 1 to 64 characters,
+/// no control characters, not only blanks.
+pub fn check_operator_name(name: &str) -> Result<(), String> {
+    if name.trim().is_empty() || name.chars().count() > 64 || name.chars().any(char::is_control) {
+        return Err(format!(
+            "operator name {:?}: give 1 to 64 printable characters (e.g. --operator \"A. Smith\")",
+            name.chars().take(80).collect::<String>()
+        ));
+    }
+    Ok(())
+}
+
+/// Who made the run: the station (`[station] name`, else the host name)
+/// and, when given, the operator, in the result's `run` map.
+fn record_who(cfg: &Config, spec: &JobSpec, result: &mut CalibrationResult) {
+    result.run.insert("station".into(), cfg.station.resolved_name().into());
+    if let Some(op) = &spec.operator {
+        result.run.insert("operator".into(), op.clone().into());
+    }
 }
 
 /// Samples per batch handed to the engine thread, and batches in flight:
@@ -562,6 +586,7 @@ impl Station {
             r.mark_applied(&mut result);
         }
         result.run.insert("run_id".into(), run_id.into());
+        record_who(cfg, spec, &mut result);
         result.run.insert("mode".into(), mode.name().into());
         result.run.insert("capture".into(), capture_path.display().to_string().into());
         if let Some(t) = &table {
@@ -1083,9 +1108,14 @@ pub async fn serve(cfg: Config, shutdown: CancellationToken) -> Result<(), Daemo
                             model: unit.model.unwrap_or_else(|| station.cfg.imu.model.clone()),
                             serial_number: unit.serial_number.unwrap_or_else(|| station.cfg.imu.serial_number.clone()),
                         },
+                        operator: req.operator.clone(),
                     };
                     if let Err(e) = spec.unit.check() {
                         let _ = reply.send(Err(format!("unit: {e}")));
+                        continue;
+                    }
+                    if let Some(Err(e)) = spec.operator.as_deref().map(check_operator_name) {
+                        let _ = reply.send(Err(e));
                         continue;
                     }
                     let abort = CancellationToken::new();

@@ -19,7 +19,7 @@ pub mod units;
 
 pub use config::{FilterConfig, FilterModel};
 pub use filter::model::Params;
-pub use plan::{ideal_increments, predict_sigmas, Prediction};
+pub use plan::{ideal_increments, predict_sigmas, predict_sigmas_with_progress, Prediction};
 pub use result_build::{observability, observability_of, ObservabilityRow};
 
 use station_drivers::imu::Sample;

@@ -58,15 +58,25 @@ fn operator_attitude(up: BodyAxis) -> Matrix3<f64> {
 
 /// Run the filter's covariance over the ideal motion of `cfg.path`.
 pub fn predict_sigmas(cfg: &Config) -> Result<Prediction, EngineError> {
+    predict_sigmas_with_progress(cfg, &mut |_| {})
+}
+
+/// [`predict_sigmas`], telling `progress` the path time done (seconds, about once per second of it).
+pub fn predict_sigmas_with_progress(cfg: &Config, progress: &mut dyn FnMut(f64)) -> Result<Prediction, EngineError> {
     let issues = cfg.check();
     if !issues.is_empty() {
         return Err(EngineError::Config(issues.iter().map(|i| i.to_string()).collect::<Vec<_>>().join("; ")));
     }
     let mut nav = NavCore::new(cfg, Params::default());
     let mut events: Vec<Event> = Vec::new();
+    let mut next_progress_s = 0.0;
     let motion_s = ideal_increments(cfg, &mut |inc| {
         nav.push(inc, &mut events);
         events.clear();
+        if inc.t_s >= next_progress_s {
+            next_progress_s = inc.t_s + 1.0;
+            progress(inc.t_s);
+        }
     });
     if nav.alignments == 0 {
         return Err(EngineError::NeverAligned(motion_s));

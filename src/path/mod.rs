@@ -119,25 +119,125 @@ pub struct PathConfig {
 }
 
 /// A built-in path, by name (`path.preset`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PathPreset {
-    /// The default six-step lab path, about 27 minutes.
+    /// `table-5-step` (was `lab`), the default: five steps on the two-axis
+    /// table with three re-mounts, about 27 minutes.
     Lab,
-    /// The certification-grade lab path, about 80 minutes.
+    /// `table-5-step-long` (was `long`): the same layout, certification
+    /// grade, about 80 minutes.
     Long,
-    /// The field path for an operator on a leveled base.
+    /// `operator-6-face` (was `field`): an operator on a leveled base, six
+    /// faces up in turn, about 18 minutes.
     Field,
+    /// `paper`: the paper's six-step path on the two-axis table, with the
+    /// re-mounts a two-axis table needs for it.
+    Paper,
 }
 
 impl PathPreset {
+    pub const ALL: [PathPreset; 4] = [PathPreset::Lab, PathPreset::Long, PathPreset::Field, PathPreset::Paper];
+
     pub fn path(self) -> PathConfig {
         match self {
             PathPreset::Lab => default_table_path(),
             PathPreset::Long => long_table_path(),
             PathPreset::Field => default_operator_path(),
+            PathPreset::Paper => paper_table_path(),
         }
     }
+
+    /// The name to write in `path.preset`.
+    pub fn name(self) -> &'static str {
+        match self {
+            PathPreset::Lab => "table-5-step",
+            PathPreset::Long => "table-5-step-long",
+            PathPreset::Field => "operator-6-face",
+            PathPreset::Paper => "paper",
+        }
+    }
+
+    /// The old name, still accepted with a warning.
+    pub fn deprecated_name(self) -> Option<&'static str> {
+        match self {
+            PathPreset::Lab => Some("lab"),
+            PathPreset::Long => Some("long"),
+            PathPreset::Field => Some("field"),
+            PathPreset::Paper => None,
+        }
+    }
+
+    /// A preset by its name or old name; the old name is returned with it
+    /// (for the deprecation warning).
+    pub fn by_name(name: &str) -> Result<(PathPreset, Option<&'static str>), String> {
+        for p in Self::ALL {
+            if p.name() == name {
+                return Ok((p, None));
+            }
+            if p.deprecated_name() == Some(name) {
+                return Ok((p, p.deprecated_name()));
+            }
+        }
+        Err(format!(
+            "path.preset = {name:?} is not a preset: use one of {}",
+            Self::ALL.map(|p| format!("{:?}", p.name())).join(", ")
+        ))
+    }
+
+    /// The filter model a config with this preset gets when `filter.model`
+    /// is not set: the field path has no stage 1 behind it, so the extended
+    /// model (the whole unit from the same data); the lab paths, the paper's 21.
+    pub fn default_filter_model(self) -> crate::engine::FilterModel {
+        use crate::engine::FilterModel;
+        match self {
+            PathPreset::Field => FilterModel::Extended,
+            PathPreset::Lab | PathPreset::Long | PathPreset::Paper => FilterModel::Paper21,
+        }
+    }
+}
+
+/// Which filter model a config file's text gets and why: `filter.model`
+/// when it is written, else its path preset's default
+/// ([`PathPreset::default_filter_model`]). `None` for the model: the text
+/// does not parse (the caller reports that).
+pub fn filter_model_choice(text: Option<&str>) -> (Option<crate::engine::FilterModel>, String) {
+    use crate::engine::FilterModel;
+    let Some(text) = text else {
+        let p = PathPreset::Lab;
+        let m = p.default_filter_model();
+        return (Some(m), format!("the built-in defaults: path preset \"{}\" uses \"{}\"", p.name(), m.name()));
+    };
+    let Ok(raw) = toml::from_str::<toml::Table>(text) else { return (None, String::new()) };
+    let written = raw.get("filter").and_then(|f| f.get("model")).and_then(|m| m.as_str());
+    if let Some(w) = written {
+        let m = match w {
+            "extended" => FilterModel::Extended,
+            _ => FilterModel::Paper21,
+        };
+        return (Some(m), "filter.model is set in the file (it wins over the path preset's default)".into());
+    }
+    let path = raw.get("path");
+    let preset = path.and_then(|p| p.get("preset")).and_then(|p| p.as_str());
+    match preset.map(PathPreset::by_name) {
+        Some(Ok((p, _))) => {
+            let m = p.default_filter_model();
+            (Some(m), format!("filter.model not set: path preset \"{}\" uses \"{}\"", p.name(), m.name()))
+        }
+        Some(Err(_)) => (None, String::new()),
+        None if path.is_some_and(|p| p.get("steps").is_some()) => {
+            (Some(FilterModel::Paper21), "filter.model not set: a path of its own steps uses \"paper21\"".into())
+        }
+        None => {
+            let p = PathPreset::Lab;
+            let m = p.default_filter_model();
+            (Some(m), format!("filter.model not set: the default path preset \"{}\" uses \"{}\"", p.name(), m.name()))
+        }
+    }
+}
+
+/// The warning for a deprecated preset name.
+pub fn deprecation_warning(old: &str, preset: PathPreset) -> String {
+    format!("path.preset = \"{old}\" is deprecated: write path.preset = \"{}\" (the same path)", preset.name())
 }
 
 /// `[path]` as written: a preset, or steps of one's own; `name` and
@@ -145,7 +245,7 @@ impl PathPreset {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct PathToml {
-    preset: Option<PathPreset>,
+    preset: Option<String>,
     name: Option<String>,
     align_s: Option<f64>,
     steps: Option<Vec<Step>>,
@@ -159,7 +259,13 @@ impl TryFrom<PathToml> for PathConfig {
             (Some(_), Some(_)) => {
                 return Err("path.preset and path.steps are both given: keep one (a preset is a whole path)".into())
             }
-            (Some(preset), None) => preset.path(),
+            (Some(name), None) => {
+                let (preset, old) = PathPreset::by_name(&name)?;
+                if let Some(old) = old {
+                    tracing::warn!("{}", deprecation_warning(old, preset));
+                }
+                preset.path()
+            }
             (None, Some(steps)) => PathConfig { name: "custom path".into(), steps, ..default_table_path() },
             (None, None) => default_table_path(),
         };
@@ -383,7 +489,7 @@ pub fn default_table_path() -> PathConfig {
 /// path halves the default's bias sigma (see README for the figures).
 pub fn long_table_path() -> PathConfig {
     let mut p = table_path(150.0, 3780.0, 1, 120.0);
-    p.name = "long six-step lab path (two-axis table, three re-mounts, certification grade)".into();
+    p.name = "long five-step table path (two-axis table, three re-mounts, certification grade)".into();
     p
 }
 
@@ -397,7 +503,7 @@ pub fn table_path(dwell: f64, revs: f64, n_half: usize, align_s: f64) -> PathCon
     let vertical = || half_turns(Outer, n_half.max(1), 30.0, dwell);
     let horizontal = || horizontal_turns(n_half.max(1), revs, dwell);
     PathConfig {
-        name: "six-step lab path (two-axis table, three re-mounts)".into(),
+        name: "five-step table path (two-axis table, three re-mounts)".into(),
         align_s,
         steps: vec![
             table_step(
@@ -439,6 +545,69 @@ pub fn table_path(dwell: f64, revs: f64, n_half: usize, align_s: f64) -> PathCon
     }
 }
 
+/// The paper's six-step path (`path.preset = "paper"`; /work/shared
+/// METHOD.md "The six-step path", docs/method.md) on the two-axis table.
+/// The paper's words: step 1, Z up, rotations about Z including 180 degree
+/// turns (a two-position alignment: eps_x, eps_y, M_xz, M_yz); steps 2-3,
+/// X up then Y up, rotations about the vertical (M_xy, M_zy, M_yx, M_zx,
+/// eps_z); steps 4-6, large rotations about each axis (dk_x, dk_y, dk_z).
+/// The two-axis table has one horizontal axis, the inner, fixed in the
+/// body: X up and Y up are operator re-mounts, and each of steps 4-6 lays
+/// its body axis along the inner axis for multi-revolution turns about it.
+/// Step 4 turns about z, which step 3's mount already has on the inner
+/// axis, so the path needs four re-mounts, not five. The paper gives no
+/// timing: half turns and dwells as the default path's (25 s), 4.5
+/// revolutions each way at 50 deg/s.
+pub fn paper_table_path() -> PathConfig {
+    use BodyAxis::{PlusX, PlusY, PlusZ};
+    use TurnAxis::{Inner, Outer};
+    let dwell = 25.0;
+    let vertical = || half_turns(Outer, 2, 30.0, dwell);
+    let large = || vec![turn(Inner, 1620.0, 50.0, dwell), turn(Inner, -1620.0, 50.0, dwell)];
+    PathConfig {
+        name: "the paper's six-step path (two-axis table, four re-mounts)".into(),
+        align_s: 60.0,
+        steps: vec![
+            table_step(
+                "1: Z up, rotations about Z with 180 deg turns (two-position alignment)",
+                0.0,
+                0.0,
+                dwell,
+                vertical(),
+            ),
+            remount_step(
+                "2: re-mount X up (body y on the inner axis), rotations about the vertical X",
+                PlusX,
+                PlusY,
+                dwell,
+                vertical(),
+            ),
+            remount_step(
+                "3: re-mount Y up (body z on the inner axis), rotations about the vertical Y",
+                PlusY,
+                PlusZ,
+                dwell,
+                vertical(),
+            ),
+            table_step("4: large rotations about z (on the inner axis since step 3)", 0.0, 0.0, dwell, large()),
+            remount_step(
+                "5: re-mount Z up (body x on the inner axis), large rotations about x",
+                PlusZ,
+                PlusX,
+                dwell,
+                large(),
+            ),
+            remount_step(
+                "6: re-mount X up (body y on the inner axis), large rotations about y",
+                PlusX,
+                PlusY,
+                dwell,
+                large(),
+            ),
+        ],
+    }
+}
+
 fn operator_step(name: &str, up: BodyAxis, turns: Vec<Turn>) -> Step {
     Step { name: name.into(), inner_deg: None, outer_deg: None, up: Some(up), inner_axis: None, settle_s: 40.0, turns }
 }
@@ -457,7 +626,7 @@ pub fn default_operator_path() -> PathConfig {
     use TurnAxis::Vertical;
     let turns = || vec![turn(Vertical, 180.0, 30.0, 40.0), turn(Vertical, -180.0, 30.0, 40.0)];
     PathConfig {
-        name: "six-step field path (operator, leveled base)".into(),
+        name: "six-face operator path (operator, leveled base)".into(),
         align_s: 120.0,
         steps: vec![
             operator_step("1: Z up, turns about the vertical", PlusZ, turns()),
@@ -490,6 +659,13 @@ mod tests {
         let cfg = |text: &str| toml::from_str::<toml::Table>(text).unwrap()["path"].clone().try_into::<PathConfig>();
         assert_eq!(cfg("[path]\npreset = \"long\"").unwrap(), long_table_path());
         assert_eq!(cfg("[path]\npreset = \"field\"").unwrap(), default_operator_path());
+        // The honest names give the same paths as the old ones.
+        assert_eq!(cfg("[path]\npreset = \"table-5-step-long\"").unwrap(), long_table_path());
+        assert_eq!(cfg("[path]\npreset = \"operator-6-face\"").unwrap(), default_operator_path());
+        assert_eq!(cfg("[path]\npreset = \"table-5-step\"").unwrap(), default_table_path());
+        assert_eq!(cfg("[path]\npreset = \"paper\"").unwrap().steps.len(), 6);
+        assert_eq!(PathPreset::by_name("lab").unwrap(), (PathPreset::Lab, Some("lab")));
+        assert!(deprecation_warning("lab", PathPreset::Lab).contains("\"table-5-step\""));
         let p = cfg("[path]\nalign_s = 90.0").unwrap();
         assert_eq!((p.align_s, p.steps.len()), (90.0, default_table_path().steps.len()));
         let e = cfg("[path]\npreset = \"lab\"\n[[path.steps]]\nname = \"x\"").unwrap_err();

@@ -175,7 +175,7 @@ async fn start(State(st): State<Shared>, bytes: Bytes) -> Response {
         return error(StatusCode::BAD_REQUEST, &format!("model: {e}"));
     }
     let unit = (serial_number.is_some() || model.is_some()).then_some(UnitRequest { model, serial_number });
-    let req = StartRequest { unit, stage: b.stage.unwrap_or(Stage::Gyro), mode: b.mode };
+    let req = StartRequest { unit, stage: b.stage.unwrap_or(Stage::Gyro), mode: b.mode, operator: None };
     reply(crate::control::server::handle(&st.hub, ControlRequest::Start(req)).await)
 }
 

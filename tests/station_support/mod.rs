@@ -29,7 +29,7 @@ pub fn run_job(cfg: Config, serial: &str, limit: Duration) -> RunResult {
         let (hub, _cmds) = Hub::new();
         let station = Station::open(cfg, hub).unwrap();
         let run = station.run_job(
-            JobSpec { stage: Stage::Gyro, mode: None, unit },
+            JobSpec { stage: Stage::Gyro, mode: None, unit, operator: None },
             CancellationToken::new(),
             CancellationToken::new(),
         );
