@@ -128,7 +128,10 @@ fn after_10_s_of_a_run_the_screen_holds_at_most_two_progress_rows() {
     let (at_10_s, _) = on_pty(&["run"], &conf, dir.path(), Some(Duration::from_secs(10)));
     let screens = screens(&at_10_s);
     let last = screens.last().expect("no output in 10 s");
-    let is_progress = |r: &str| r.contains("step ") || r.contains("1-sigma") || r.contains("align");
+    // A prompt printed above the bar (">>> step 3: re-mount ...") is a
+    // message, not a progress row: the run reaches it within 10 s.
+    let is_progress =
+        |r: &str| !r.starts_with(">>>") && (r.contains("step ") || r.contains("1-sigma") || r.contains("align"));
     let rows = last.iter().filter(|r| is_progress(r)).count();
     assert!((1..=2).contains(&rows), "{rows} progress rows after 10 s:\n{}", last.join("\n"));
     // Never more than two on the way, and redrawn, not printed once.
