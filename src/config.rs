@@ -38,6 +38,7 @@ pub struct Config {
     pub spec: SpecConfig,
     pub web: WebConfig,
     pub noise: crate::noise::NoiseConfig,
+    pub verify: crate::verify::VerifyConfig,
 }
 
 /// One thing wrong with a config: the key at fault and why.
@@ -167,6 +168,7 @@ impl Config {
         c.section("spec", |c| self.spec.check(c));
         c.section("web", |c| self.web.check(c));
         c.section("noise", |c| self.noise.check(c));
+        c.section("verify", |c| self.verify.check(c));
         c.issues
     }
 

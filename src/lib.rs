@@ -22,6 +22,9 @@
 //!   same hub as the control socket, its page compiled in (docs/web.md).
 //! - `noise`: Allan variance of still stretches and the IEEE 952 noise terms
 //!   (pure, like the engine; `station noise`).
+//! - `verify`: the navigation acceptance test: alignment and free-inertial
+//!   navigation of a static capture with the compensation file applied
+//!   (pure; `station verify`).
 //! - `report`, `export`: the certificate, history and the files that leave the station.
 //! - `store`: the run database (SQLite) and its one-station lock.
 //! - `config` (station.toml, docs/icd.md section 4), `result` (the result
@@ -46,6 +49,7 @@ pub mod result;
 pub mod simrun;
 pub mod stage1;
 pub mod store;
+pub mod verify;
 pub mod web;
 
 pub use station_drivers as drivers;

@@ -65,6 +65,8 @@ enum Command {
     Store(cli::store::Args),
     /// The unit's noise (Allan deviation, IEEE 952 terms) from a capture's still stretches.
     Noise(cli::noise::Args),
+    /// The navigation acceptance test: align and navigate a static capture with a compensation file.
+    Verify(cli::verify::Args),
 }
 
 #[derive(Subcommand)]
@@ -157,6 +159,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Man { out } => man(out),
         Command::Store(args) => cli::store::run(args),
         Command::Noise(args) => cli::noise::run(args),
+        Command::Verify(args) => cli::verify::run(args),
     }
 }
 

@@ -13,6 +13,7 @@ pub mod results;
 pub mod run;
 pub mod sim;
 pub mod stage1;
+pub mod verify;
 
 use std::sync::atomic::{AtomicI8, Ordering};
 
