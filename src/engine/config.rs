@@ -4,6 +4,18 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::Checker;
 
+/// What the filter's process noise (ARW, VRW), and so every sigma, rests on
+/// (`filter.noise`, docs/noise.md "The calibration's own noise").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NoiseSource {
+    /// `imu.arw_deg_rth` and `imu.vrw_ug_rthz`.
+    #[default]
+    Datasheet,
+    /// Estimated from the run's own dwells (the largest axis of each triad).
+    Measured,
+}
+
 /// The stage-2 error model (docs/method.md section 5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -31,6 +43,8 @@ impl FilterModel {
 pub struct FilterConfig {
     /// `"paper21"` or `"extended"`.
     pub model: FilterModel,
+    /// `"datasheet"` or `"measured"`.
+    pub noise: NoiseSource,
     /// Navigation / filter rate after dither stripping and decimation.
     /// Must divide `imu.sample_rate_hz` by an integer.
     pub nav_rate_hz: f64,
@@ -106,6 +120,7 @@ impl Default for FilterConfig {
     fn default() -> Self {
         Self {
             model: FilterModel::Paper21,
+            noise: NoiseSource::Datasheet,
             nav_rate_hz: 200.0,
             fir_passband_hz: 60.0,
             fir_stopband_hz: 300.0,

@@ -17,7 +17,7 @@ mod result_build;
 pub mod strapdown;
 pub mod units;
 
-pub use config::{FilterConfig, FilterModel};
+pub use config::{FilterConfig, FilterModel, NoiseSource};
 pub use filter::model::Params;
 pub use plan::{ideal_increments, predict_sigmas, Prediction};
 pub use result_build::{observability, observability_of, ObservabilityRow};

@@ -21,6 +21,7 @@
 
 pub mod allan;
 pub mod bootstrap;
+pub mod dwell;
 pub mod fit;
 pub mod plot;
 
@@ -307,7 +308,8 @@ fn analyse_triad(
         seed,
         with_rrw,
     };
-    let intervals = bootstrap::intervals(&terms, &spec);
+    // No runs: point estimates only (a calibration's dwell noise).
+    let intervals = if cfg.bootstrap_runs == 0 { Default::default() } else { bootstrap::intervals(&terms, &spec) };
     TriadNoise {
         averaged: averaged_pts,
         plain: plain_pts,

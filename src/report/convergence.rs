@@ -217,6 +217,12 @@ where
     E: std::fmt::Display,
 {
     let last = passes.max(1);
+    // The run's own dwell noise first (filter.noise): recorded either way,
+    // the filter's when "measured" (src/noise/dwell.rs).
+    let mut open = open;
+    let samples = open(1).map_err(|e| crate::engine::EngineError::Source { pass: 1, message: e.to_string() })?;
+    let noise = crate::noise::dwell::RunNoise::measure(cfg, samples);
+    let cfg = &noise.apply(cfg);
     let mut rec = ConvergenceRecorder::default();
     let mut result = crate::engine::calibrate(cfg, stage1, passes, open, &mut |pass, e| {
         if pass == last {
@@ -225,6 +231,7 @@ where
         events(pass, e);
     })?;
     rec.write_into(&mut result);
+    result.run.insert("noise".into(), serde_json::to_value(&noise).unwrap_or_default());
     Ok(result)
 }
 

@@ -560,6 +560,19 @@ pub fn render(result: &CalibrationResult, spec: &SpecConfig, meta: &RunMeta) -> 
         h.push_str("<h2>Path steps</h2>\n");
         t.html(&mut h);
     }
+    // What the sigmas rest on (filter.noise, src/noise/dwell.rs).
+    let noise = crate::noise::dwell::RunNoise::of_result(result).map(|n| n.statement());
+    if let Some((on, warning)) = &noise {
+        h.push_str("<h2>Noise</h2>\n");
+        if let Some(w) = warning {
+            let _ = writeln!(
+                h,
+                "<p class=\"fail\" id=\"noise-warning\" style=\"background:#ffebee;color:#b71c1c;padding:4px\">{}</p>",
+                esc(w)
+            );
+        }
+        let _ = writeln!(h, "<p id=\"noise-source\">{}</p>", esc(on));
+    }
     h.push_str("<h2>Convergence</h2>\n");
     if figs.is_empty() {
         h.push_str("<p>The result file carries no convergence history (run.convergence).</p>\n");
@@ -597,6 +610,13 @@ pub fn render(result: &CalibrationResult, spec: &SpecConfig, meta: &RunMeta) -> 
     if let Some(t) = &stab {
         m.push_str("## Path steps\n\n");
         t.markdown(&mut m);
+    }
+    if let Some((on, warning)) = &noise {
+        m.push_str("## Noise\n\n");
+        if let Some(w) = warning {
+            let _ = writeln!(m, "**{}**\n", md_esc(w));
+        }
+        let _ = writeln!(m, "{}\n", md_esc(on));
     }
     m.push_str("## Convergence\n\n");
     if figs.is_empty() {
