@@ -213,10 +213,25 @@ fn stage2_with_stored_stage1_compensation_holds_the_engine_bounds() {
                 .join(", ")
         );
         let sens: Vec<Vec<f64>> = CONSIDER.iter().map(|n| sensitivity(&r.with, n)).collect();
+        // The record's bias error is not a consider parameter: stage 2 takes it
+        // whole into its accelerometer bias state (a constant bias like the
+        // turn-on bias), so what is left of an accel bias error is the filter's
+        // own only once it is taken out too.
+        let s1_truth = r.truth.accel_stage1.as_ref().unwrap();
+        let record_bias_error: Vec<f64> = (0..3).map(|k| s1_truth.bias_m_s2[k] - r.record.bias_m_s2[k]).collect();
+        eprintln!(
+            "  record bias error / its sigma: {}",
+            (0..3)
+                .map(|k| format!("{:.2}", record_bias_error[k] / r.record.bias_sigma_m_s2[k]))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
         let mut rest_z = Vec::new();
         for (k, (name, est, _, truth)) in rows(&r.with, &r.truth).into_iter().enumerate() {
             let sc: f64 = (0..9).map(|j| sens[j][k] * c[j]).sum();
-            let rest = est - truth + sc;
+            let bias_part =
+                name.strip_prefix("accel_").and_then(|i| i.parse::<usize>().ok()).map_or(0.0, |i| record_bias_error[i]);
+            let rest = est - truth + sc - bias_part;
             rest_z.push(format!("{name} {:.2}", rest / filter[k]));
             assert!(
                 rest.abs() <= 3.0 * filter[k],
