@@ -16,7 +16,7 @@ use crate::verify::Verification;
 pub struct Args {
     /// A static capture of the unit on its mount: raw serial bytes (docs/icd.md section 1), or a candump log with --can.
     pub capture: PathBuf,
-    /// The compensation file (station.comp/1: `station results export RUN --format comp`).
+    /// The compensation file (station.comp/1 or /2: `station results export RUN --format comp`).
     #[arg(long, required_unless_present = "no_comp")]
     pub comp: Option<PathBuf>,
     /// Navigate with the raw outputs, no compensation (for comparison).

@@ -55,15 +55,7 @@ impl Strapdown {
     pub fn update(&mut self, dtheta_rad: &Vector3<f64>, dv_m_s: &Vector3<f64>, dt_s: f64) -> StepInfo {
         let (pdth, pdv) =
             if self.has_prev { (self.prev_dtheta, self.prev_dv) } else { (Vector3::zeros(), Vector3::zeros()) };
-        // Two-sample coning (previous + current increment, Savage's form).
-        let phi_b = dtheta_rad + pdth.cross(dtheta_rad) / 12.0;
-        // Rotation and sculling compensation of the velocity increment.
-        // The third-order term keeps a steadily turning unit's velocity exact
-        // to O(dt^4) (without it, a 360 deg turn at 20 deg/s leaves ~1e-4 m/s).
-        let dv_b = dv_m_s
-            + 0.5 * dtheta_rad.cross(dv_m_s)
-            + (pdth.cross(dv_m_s) + pdv.cross(dtheta_rad)) / 12.0
-            + dtheta_rad.cross(&dtheta_rad.cross(dv_m_s)) / 6.0;
+        let (phi_b, dv_b) = coning_sculling(dtheta_rad, dv_m_s, &pdth, &pdv);
         let zeta_n = self.wie_n * dt_s;
         let c_prev = self.c_bn();
         // Specific force into n at mid-interval of the n-frame rotation.
@@ -93,6 +85,28 @@ impl Strapdown {
     pub fn correct_velocity(&mut self, dv_n_m_s: &Vector3<f64>) {
         self.v_n_m_s -= dv_n_m_s;
     }
+}
+
+/// The body rotation vector and velocity increment of one interval from
+/// two-sample coning and sculling (previous + current increments). Shared
+/// by the engine's strapdown and `station verify`'s navigator.
+pub fn coning_sculling(
+    dtheta_rad: &Vector3<f64>,
+    dv_m_s: &Vector3<f64>,
+    prev_dtheta_rad: &Vector3<f64>,
+    prev_dv_m_s: &Vector3<f64>,
+) -> (Vector3<f64>, Vector3<f64>) {
+    let (pdth, pdv) = (prev_dtheta_rad, prev_dv_m_s);
+    // Two-sample coning (previous + current increment, Savage's form).
+    let phi_b = dtheta_rad + pdth.cross(dtheta_rad) / 12.0;
+    // Rotation and sculling compensation of the velocity increment.
+    // The third-order term keeps a steadily turning unit's velocity exact
+    // to O(dt^4) (without it, a 360 deg turn at 20 deg/s leaves ~1e-4 m/s).
+    let dv_b = dv_m_s
+        + 0.5 * dtheta_rad.cross(dv_m_s)
+        + (pdth.cross(dv_m_s) + pdv.cross(dtheta_rad)) / 12.0
+        + dtheta_rad.cross(&dtheta_rad.cross(dv_m_s)) / 6.0;
+    (phi_b, dv_b)
 }
 
 #[cfg(test)]

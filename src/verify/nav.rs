@@ -68,12 +68,8 @@ impl FreeInertial {
     pub fn update(&mut self, dtheta_rad: &Vector3<f64>, dv_m_s: &Vector3<f64>, dt_s: f64) {
         let (pdth, pdv) =
             if self.has_prev { (self.prev_dtheta, self.prev_dv) } else { (Vector3::zeros(), Vector3::zeros()) };
-        // Two-sample coning and sculling, as in the engine's strapdown.
-        let phi_b = dtheta_rad + pdth.cross(dtheta_rad) / 12.0;
-        let dv_b = dv_m_s
-            + 0.5 * dtheta_rad.cross(dv_m_s)
-            + (pdth.cross(dv_m_s) + pdv.cross(dtheta_rad)) / 12.0
-            + dtheta_rad.cross(&dtheta_rad.cross(dv_m_s)) / 6.0;
+        // Two-sample coning and sculling: the engine's strapdown's own.
+        let (phi_b, dv_b) = crate::engine::strapdown::coning_sculling(dtheta_rad, dv_m_s, &pdth, &pdv);
         let w_ie = self.w_ie_n();
         let w_en = self.w_en_n();
         let zeta_n = (w_ie + w_en) * dt_s;
