@@ -105,7 +105,7 @@ fn replay(c: &mut Criterion) {
     ] {
         g.bench_function(name, |b| {
             b.iter(|| {
-                let mut e = Engine::with_compensation(&cfg, stage1, Params::default(), 1, 1).unwrap();
+                let mut e = Engine::with_compensation(&cfg.engine(), stage1, Params::default(), 1, 1).unwrap();
                 let mut ev = Vec::new();
                 for s in &samples {
                     e.push(s, &mut ev);

@@ -47,7 +47,7 @@ fn bench(c: &mut Criterion) {
     group.bench_function("push_60s_2000hz", |b| {
         let mut out = Vec::with_capacity(16_000);
         // Designing the FIR (and verifying its rejection) is a one-off at start-up.
-        let proto = FrontEnd::new(&cfg, None).expect("default config");
+        let proto = FrontEnd::new(&cfg.engine(), None).expect("default config");
         b.iter(|| {
             let mut fe = proto.clone();
             out.clear();
@@ -59,7 +59,7 @@ fn bench(c: &mut Criterion) {
         })
     });
     group.bench_function("new_design_fir", |b| {
-        b.iter(|| std::hint::black_box(FrontEnd::new(&cfg, None).expect("default config").delay_s()))
+        b.iter(|| std::hint::black_box(FrontEnd::new(&cfg.engine(), None).expect("default config").delay_s()))
     });
     group.finish();
 }

@@ -41,7 +41,7 @@ fn main() {
                 let at = rng.gen_range(200_000..samples.len() - 2000);
                 let slice = &samples[at - 1000..at + 1000];
                 let run = |skip: Option<usize>| {
-                    let mut fe = FrontEnd::new(&cfg, None).unwrap();
+                    let mut fe = FrontEnd::new(&cfg.engine(), None).unwrap();
                     let mut out = Vec::new();
                     for (i, s) in slice.iter().enumerate() {
                         if skip.is_some_and(|k| (k..k + m).contains(&i)) {

@@ -89,8 +89,9 @@ struct Seed {
 fn run(cfg: &Config) -> Seed {
     let mut samples = Vec::new();
     let sim = simulate(cfg, &mut |s| samples.push(*s)).expect("simulate");
-    let est = calibrate(cfg, None, cfg.filter.passes, |_| Ok::<_, String>(samples.iter().copied()), &mut |_, _| {})
-        .expect("calibrate");
+    let est =
+        calibrate(&cfg.engine(), None, cfg.filter.passes, |_| Ok::<_, String>(samples.iter().copied()), &mut |_, _| {})
+            .expect("calibrate");
     let x = est.accel.as_ref().unwrap().extended.clone().unwrap();
     let g = est.gyro.as_ref().unwrap();
     let tg = sim.truth.gyro.as_ref().unwrap();

@@ -6,12 +6,14 @@
 //! Each section's type lives beside the code that uses it; this file only
 //! assembles them and owns the sections that have no other home.
 
-use std::fmt;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
 pub use station_drivers::sim::SimConfig;
+
+pub use crate::check::{Checker, ConfigIssue};
+pub use crate::engine::{EngineConfig, ImuConfig, SiteConfig};
 
 use crate::engine::FilterConfig;
 use crate::path::PathConfig;
@@ -41,19 +43,6 @@ pub struct Config {
     pub verify: crate::verify::VerifyConfig,
 }
 
-/// One thing wrong with a config: the key at fault and why.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ConfigIssue {
-    pub key: String,
-    pub reason: String,
-}
-
-impl fmt::Display for ConfigIssue {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}: {}", self.key, self.reason)
-    }
-}
-
 /// No station config comes near this; anything larger is not one.
 pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
 
@@ -67,59 +56,6 @@ pub enum ConfigError {
     Parse { path: PathBuf, message: String },
     #[error("config {path} has {} problem(s):\n{}", issues.len(), issues.iter().map(|i| format!("  - {i}")).collect::<Vec<_>>().join("\n"))]
     Invalid { path: PathBuf, issues: Vec<ConfigIssue> },
-}
-
-/// Collects range-check failures, each under its full dotted key name.
-#[derive(Debug, Default)]
-pub struct Checker {
-    prefix: Vec<String>,
-    pub issues: Vec<ConfigIssue>,
-}
-
-impl Checker {
-    pub fn new() -> Self {
-        Self::default()
-    }
-
-    /// Check the keys of a nested section: `c.section("imu", |c| ...)`.
-    pub fn section(&mut self, name: &str, f: impl FnOnce(&mut Self)) {
-        self.prefix.push(name.to_string());
-        f(self);
-        self.prefix.pop();
-    }
-
-    pub fn key_name(&self, key: &str) -> String {
-        let mut k = self.prefix.join(".");
-        if !k.is_empty() && !key.is_empty() {
-            k.push('.');
-        }
-        k.push_str(key);
-        k
-    }
-
-    pub fn fail(&mut self, key: &str, reason: impl Into<String>) {
-        let key = self.key_name(key);
-        self.issues.push(ConfigIssue { key, reason: reason.into() });
-    }
-
-    /// `value` must be finite and within `[lo, hi]`.
-    pub fn range(&mut self, key: &str, value: f64, lo: f64, hi: f64, unit: &str) {
-        if !value.is_finite() || value < lo || value > hi {
-            self.fail(key, format!("{value} is out of range: expected {lo} to {hi} {unit}"));
-        }
-    }
-
-    pub fn range3(&mut self, key: &str, values: [f64; 3], lo: f64, hi: f64, unit: &str) {
-        for (i, v) in values.iter().enumerate() {
-            self.range(&format!("{key}[{i}]"), *v, lo, hi, unit);
-        }
-    }
-
-    pub fn non_empty(&mut self, key: &str, value: &str) {
-        if value.trim().is_empty() {
-            self.fail(key, "must not be empty");
-        }
-    }
 }
 
 impl Config {
@@ -176,6 +112,16 @@ impl Config {
         c.issues
     }
 
+    /// What the engine reads of this config (it checks only that).
+    pub fn engine(&self) -> EngineConfig {
+        EngineConfig {
+            site: self.site.clone(),
+            imu: self.imu.clone(),
+            filter: self.filter.clone(),
+            strip_dither: self.interface.strip_dither(),
+        }
+    }
+
     /// The fully defaulted config as TOML (what `station config check` prints).
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).unwrap_or_else(|e| format!("# cannot print config: {e}\n"))
@@ -188,101 +134,6 @@ impl Config {
         let canonical = serde_json::to_string(self).unwrap_or_default();
         let hash = Sha256::digest(canonical.as_bytes());
         hash.iter().map(|b| format!("{b:02x}")).collect()
-    }
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct SiteConfig {
-    /// Geodetic latitude, degrees north.
-    pub latitude_deg: f64,
-    /// Height above the ellipsoid, metres.
-    pub height_m: f64,
-    /// Measured local gravity; when absent, WGS-84 normal gravity.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub gravity_m_s2: Option<f64>,
-}
-
-impl Default for SiteConfig {
-    fn default() -> Self {
-        Self { latitude_deg: 28.22, height_m: 50.0, gravity_m_s2: None }
-    }
-}
-
-impl SiteConfig {
-    fn check(&self, c: &mut Checker) {
-        // Near the poles, gyrocompass alignment has no heading information.
-        c.range("latitude_deg", self.latitude_deg, -85.0, 85.0, "deg");
-        c.range("height_m", self.height_m, -500.0, 10000.0, "m");
-        if let Some(g) = self.gravity_m_s2 {
-            c.range("gravity_m_s2", g, 9.76, 9.84, "m/s^2");
-        }
-    }
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ImuConfig {
-    pub model: String,
-    pub serial_number: String,
-    pub sample_rate_hz: f64,
-    /// Nominal gyro pulse weights, arcsec per pulse.
-    pub gyro_pulse_arcsec: [f64; 3],
-    /// Nominal accelerometer pulse weights, m/s per pulse.
-    pub accel_pulse_m_s: [f64; 3],
-    /// Gyro angle random walk from the data sheet, deg/sqrt(h).
-    pub arw_deg_rth: f64,
-    /// Accelerometer velocity random walk, ug/sqrt(Hz).
-    pub vrw_ug_rthz: f64,
-    /// The largest angular rate the gyro counters can report, dither
-    /// included, deg/s: a sample whose counts exceed it is corrupt (treated
-    /// as lost and bridged), whatever its CRC says.
-    pub gyro_range_deg_s: f64,
-    /// The largest specific force the accelerometer counters can report, m/s^2.
-    pub accel_range_m_s2: f64,
-    /// Data sheet: 1-sigma of the accelerometer scale factor and of the
-    /// (lower-triangular) misalignment of an uncalibrated unit. `paper21`
-    /// without a stage-1 record carries them as consider parameters, so its
-    /// gyro sigmas are honest (0: the data sheet claims perfect accelerometers).
-    pub accel_scale_factor_sigma_ppm: f64,
-    pub accel_misalignment_sigma_arcsec: f64,
-}
-
-impl Default for ImuConfig {
-    fn default() -> Self {
-        Self {
-            model: "RLG-IMU".into(),
-            serial_number: "SN0001".into(),
-            sample_rate_hz: 2000.0,
-            gyro_pulse_arcsec: [0.9; 3],
-            accel_pulse_m_s: [1.0e-5; 3],
-            arw_deg_rth: 0.002,
-            vrw_ug_rthz: 10.0,
-            gyro_range_deg_s: 1000.0,
-            accel_range_m_s2: 200.0,
-            accel_scale_factor_sigma_ppm: 0.0,
-            accel_misalignment_sigma_arcsec: 0.0,
-        }
-    }
-}
-
-impl ImuConfig {
-    fn check(&self, c: &mut Checker) {
-        if let Err(e) = crate::result::check_model(&self.model) {
-            c.fail("model", e);
-        }
-        if let Err(e) = crate::result::check_serial_number(&self.serial_number) {
-            c.fail("serial_number", e);
-        }
-        c.range("sample_rate_hz", self.sample_rate_hz, 100.0, 4000.0, "Hz");
-        c.range3("gyro_pulse_arcsec", self.gyro_pulse_arcsec, 1e-3, 100.0, "arcsec/pulse");
-        c.range3("accel_pulse_m_s", self.accel_pulse_m_s, 1e-8, 1e-2, "m/s per pulse");
-        c.range("arw_deg_rth", self.arw_deg_rth, 1e-6, 1.0, "deg/sqrt(h)");
-        c.range("vrw_ug_rthz", self.vrw_ug_rthz, 0.01, 10000.0, "ug/sqrt(Hz)");
-        c.range("accel_scale_factor_sigma_ppm", self.accel_scale_factor_sigma_ppm, 0.0, 1e5, "ppm");
-        c.range("accel_misalignment_sigma_arcsec", self.accel_misalignment_sigma_arcsec, 0.0, 1e5, "arcsec");
-        c.range("gyro_range_deg_s", self.gyro_range_deg_s, 1.0, 1.0e5, "deg/s");
-        c.range("accel_range_m_s2", self.accel_range_m_s2, 1.0, 1.0e5, "m/s^2");
     }
 }
 

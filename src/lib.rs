@@ -34,6 +34,7 @@
 //! Drivers (serial, CAN, captures, the table client) and the simulator are
 //! in the `station-drivers` crate.
 
+pub mod check;
 pub mod cli;
 pub mod config;
 pub mod control;
@@ -49,6 +50,7 @@ pub mod result;
 pub mod simrun;
 pub mod stage1;
 pub mod store;
+pub mod text;
 pub mod verify;
 pub mod web;
 

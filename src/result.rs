@@ -6,6 +6,10 @@
 use serde::{Deserialize, Serialize};
 
 pub const RESULT_SCHEMA: &str = "station.result/1";
+/// Key of an estimate's `run` map holding the latest zero-velocity update's
+/// velocity residual (ENU, m/s), when the filter made one since the last
+/// estimate (the certificate's convergence plot reads it).
+pub const RESIDUAL_KEY: &str = "velocity_residual_m_s";
 
 /// The engine writes a parameter the path left unobservable as NaN, which
 /// JSON spells `null`; reading the file back turns `null` into NaN again.
@@ -81,7 +85,7 @@ pub fn check_serial_number(serial: &str) -> Result<(), String> {
     {
         return Err(format!(
             "serial number {:?} is not 1 to {MAX_UNIT_NAME} of A-Z a-z 0-9 . _ - (and not \".\" or \"..\")",
-            crate::cli::printable(&truncated(serial))
+            crate::text::printable(&truncated(serial))
         ));
     }
     Ok(())
@@ -92,7 +96,7 @@ pub fn check_model(model: &str) -> Result<(), String> {
     if model.trim().is_empty() || model.chars().count() > MAX_UNIT_NAME || model.chars().any(char::is_control) {
         return Err(format!(
             "model {:?} is not 1 to {MAX_UNIT_NAME} printable characters",
-            crate::cli::printable(&truncated(model))
+            crate::text::printable(&truncated(model))
         ));
     }
     Ok(())

@@ -152,8 +152,8 @@ fn run_seeds(make: &(dyn Fn(u64) -> Config + Sync)) -> Vec<(u64, SeedRun)> {
         let mut samples = Vec::new();
         let run = simulate(&cfg, &mut |s| samples.push(*s)).expect("simulate");
         let t = std::time::Instant::now();
-        let est =
-            calibrate(&cfg, None, 2, |_| Ok::<_, String>(samples.iter().copied()), &mut |_, _| {}).expect("calibrate");
+        let est = calibrate(&cfg.engine(), None, 2, |_| Ok::<_, String>(samples.iter().copied()), &mut |_, _| {})
+            .expect("calibrate");
         eprintln!("seed {seed}: {:.0} s of data calibrated in {:.1} s", run.duration_s, t.elapsed().as_secs_f64());
         (seed, SeedRun { rows: rows(&est, &run.truth), result: est })
     })

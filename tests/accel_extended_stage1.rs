@@ -167,7 +167,7 @@ fn extended_from_a_stage1_record_is_consistent_over_seeds() {
         let mut samples = Vec::new();
         let run = simulate(&cfg, &mut |s| samples.push(*s)).expect("simulate");
         let rec = record(run.truth.accel_stage1.as_ref().unwrap(), seed);
-        let est = calibrate(&cfg, Some(&rec), 2, |_| Ok::<_, String>(samples.iter().copied()), &mut |_, _| {})
+        let est = calibrate(&cfg.engine(), Some(&rec), 2, |_| Ok::<_, String>(samples.iter().copied()), &mut |_, _| {})
             .expect("calibrate");
         assert_eq!(est.run["stage1_applied"], true, "seed {seed}");
         assert_eq!(est.run["filter_model"], "extended", "seed {seed}");

@@ -83,8 +83,9 @@ fn comp2_of_an_extended_calibration_brings_the_raw_output_to_the_truth_per_famil
     cfg.sim.accel = SimAccelConfig::realistic();
     cfg.filter.model = FilterModel::Extended;
     let (samples, _) = simrun::simulate_to_vec(&cfg).expect("simulate the lab path");
-    let result = calibrate(&cfg, None, cfg.filter.passes, |_| Ok::<_, String>(samples.iter().copied()), &mut |_, _| {})
-        .expect("calibrate");
+    let result =
+        calibrate(&cfg.engine(), None, cfg.filter.passes, |_| Ok::<_, String>(samples.iter().copied()), &mut |_, _| {})
+            .expect("calibrate");
     let text = export(&result, Format::Comp).expect("a compensation file from an extended result");
     let comp = Compensation::parse(&text).unwrap();
     assert_eq!(comp.format(), COMP_FORMAT_2);

@@ -12,7 +12,8 @@
 mod seeds_support;
 
 use station::config::Config;
-use station::engine::{calibrate, predict_sigmas};
+use station::engine::calibrate;
+use station::path::predict_sigmas;
 use station::result::{CalibrationResult, Misalignment};
 use station::simrun::simulate;
 
@@ -63,8 +64,8 @@ fn run_seeds(make: &(dyn Fn(u64) -> Config + Sync)) -> Vec<(u64, Vec<Row>)> {
         let cfg = make(seed);
         let mut samples = Vec::new();
         let run = simulate(&cfg, &mut |s| samples.push(*s)).expect("simulate");
-        let est =
-            calibrate(&cfg, None, 2, |_| Ok::<_, String>(samples.iter().copied()), &mut |_, _| {}).expect("calibrate");
+        let est = calibrate(&cfg.engine(), None, 2, |_| Ok::<_, String>(samples.iter().copied()), &mut |_, _| {})
+            .expect("calibrate");
         (seed, rows(&est, &run.truth))
     })
 }

@@ -6,9 +6,9 @@
 use nalgebra::{Matrix3, Vector3};
 use station::config::Config;
 use station::engine::filter::model::{Params, MIS_PAIRS};
-use station::engine::ideal_increments;
 use station::engine::nav::NavCore;
 use station::engine::units::{ARCSEC, DEG_H, PPM};
+use station::path::ideal_increments;
 
 fn truth() -> Params {
     let mis = [-57.58, 112.83, -21.66, 25.26, -13.88, 141.09].map(|a: f64| a * ARCSEC);
@@ -23,7 +23,7 @@ fn truth() -> Params {
 
 fn pass(cfg: &Config, comp: Params, p: &Params) -> Params {
     let k = Matrix3::identity() + p.gyro_matrix();
-    let mut nav = NavCore::new(cfg, comp);
+    let mut nav = NavCore::new(&cfg.engine(), comp);
     let mut ev = Vec::new();
     ideal_increments(cfg, &mut |inc| {
         let mut m = *inc;

@@ -15,7 +15,7 @@ fn short_path(cfg: &mut Config) {
 }
 
 fn run(cfg: &Config, s1: Option<&station::result::AccelStage1Result>) -> (Vec<NavIncrement>, station::simrun::SimRun) {
-    let mut fe = FrontEnd::new(cfg, s1).unwrap();
+    let mut fe = FrontEnd::new(&cfg.engine(), s1).unwrap();
     let mut out = Vec::new();
     let sim = simulate(cfg, &mut |s| fe.push(s, &mut out)).unwrap();
     fe.flush(&mut out);

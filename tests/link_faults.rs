@@ -158,7 +158,7 @@ fn run(make: &(dyn Fn(u64) -> Config + Sync), cases: &[Fault]) -> Vec<Outcome> {
         let mut per_case = Vec::new();
         for f in cases {
             let (got, lost) = damage(&samples, *f, seed, cfg.imu.sample_rate_hz);
-            let r = calibrate(&cfg, None, 2, |_| Ok::<_, String>(got.iter().copied()), &mut |_, _| {});
+            let r = calibrate(&cfg.engine(), None, 2, |_| Ok::<_, String>(got.iter().copied()), &mut |_, _| {});
             let est = r.unwrap_or_else(|e| panic!("seed {seed}, {}: {e}", f.label()));
             check_link_record(&est, lost, seed, *f);
             per_case.push((seed, lost, rows(&est, &sim.truth)));

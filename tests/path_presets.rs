@@ -8,7 +8,8 @@ mod seeds_support;
 use std::path::Path;
 
 use station::config::Config;
-use station::engine::{calibrate, predict_sigmas, FilterModel};
+use station::engine::{calibrate, FilterModel};
+use station::path::predict_sigmas;
 use station::path::{compile, Op, PathPreset};
 use station::simrun::simulate;
 
@@ -46,7 +47,8 @@ fn the_paper_path_on_the_simulated_table_recovers_the_papers_unit_within_3_sigma
         cfg.path = PathPreset::Paper.path();
         let mut samples = Vec::new();
         let run = simulate(&cfg, &mut |s| samples.push(*s)).unwrap();
-        let est = calibrate(&cfg, None, 2, |_| Ok::<_, String>(samples.iter().copied()), &mut |_, _| {}).unwrap();
+        let est =
+            calibrate(&cfg.engine(), None, 2, |_| Ok::<_, String>(samples.iter().copied()), &mut |_, _| {}).unwrap();
         let truth = station::report::params::parameters(&run.truth);
         let mut n = 0;
         for p in station::report::params::parameters(&est) {

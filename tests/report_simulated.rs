@@ -39,7 +39,7 @@ fn simulated() -> &'static Simulated {
         let passes = cfg.filter.passes;
         let mut rec = ConvergenceRecorder::default();
         let mut result = station::engine::calibrate(
-            &cfg,
+            &cfg.engine(),
             None,
             passes,
             |_| Ok::<_, std::convert::Infallible>(samples.iter().copied()),

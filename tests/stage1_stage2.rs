@@ -148,7 +148,7 @@ fn run_seed(seed: u64) -> SeedRun {
     let mut samples = Vec::new();
     let sim = simulate(&s2, &mut |s| samples.push(*s)).unwrap();
     let cal = |s1: Option<&AccelStage1Result>| {
-        calibrate(&s2, s1, 2, |_| Ok::<_, String>(samples.iter().copied()), &mut |_, _| {}).unwrap()
+        calibrate(&s2.engine(), s1, 2, |_| Ok::<_, String>(samples.iter().copied()), &mut |_, _| {}).unwrap()
     };
     let with = cal(Some(rec.params()));
     let without = cal(None);

@@ -36,17 +36,7 @@ pub fn quiet() -> bool {
 }
 pub mod store;
 
-/// `s` as it may reach a terminal: control characters (ANSI escapes, bells,
-/// carriage returns) shown escaped, never obeyed. For anything that came
-/// from outside: a serial number from the socket, a reason in the store.
-pub fn printable(s: &str) -> std::borrow::Cow<'_, str> {
-    if !s.chars().any(char::is_control) {
-        return std::borrow::Cow::Borrowed(s);
-    }
-    std::borrow::Cow::Owned(
-        s.chars().map(|c| if c.is_control() { c.escape_default().to_string() } else { c.to_string() }).collect(),
-    )
-}
+pub use crate::text::{printable, printable_text};
 
 /// The width of the terminal on stdout, in columns (`$COLUMNS`, else 80,
 /// when it cannot be asked).
@@ -72,20 +62,8 @@ pub fn fit_line(line: &str, columns: usize) -> std::borrow::Cow<'_, str> {
     std::borrow::Cow::Owned(cut)
 }
 
-/// [`printable`] for text of several lines: newlines kept.
-pub fn printable_text(s: &str) -> String {
-    s.split('\n').map(printable).collect::<Vec<_>>().join("\n")
-}
-
 #[cfg(test)]
 mod tests {
-    #[test]
-    fn control_characters_are_shown_not_obeyed() {
-        assert_eq!(super::printable("SN1"), "SN1");
-        assert_eq!(super::printable("a\u{1b}[2Jb\r"), "a\\u{1b}[2Jb\\r");
-        assert_eq!(super::printable_text("x\u{7}\ny"), "x\\u{7}\ny");
-    }
-
     #[test]
     fn a_status_line_fits_its_terminal() {
         assert_eq!(super::fit_line("short", 80), "short");

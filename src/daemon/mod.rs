@@ -881,7 +881,7 @@ fn engine_thread(
     run_id: i64,
     processed: Arc<AtomicU64>,
 ) -> Result<CalibrationResult, crate::engine::EngineError> {
-    let mut engine = Engine::new(cfg, stage1)?;
+    let mut engine = Engine::new(&cfg.engine(), stage1)?;
     let mut events = Vec::new();
     let mut st = ImuState { connected: true, last_motion_t_s: -1.0, ..Default::default() };
     let mut clock = ImuClock::default();

@@ -52,8 +52,8 @@ impl CoarseAlign {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::SiteConfig;
     use crate::engine::earth::Earth;
+    use crate::engine::SiteConfig;
 
     #[test]
     fn recovers_an_arbitrary_attitude_from_perfect_data() {

@@ -1,8 +1,11 @@
-//! `[filter]`: the engine's tuning.
+//! What the engine knows of the station's config: the site, the sensor
+//! (`[imu]`), the filter's tuning (`[filter]`) and whether the station strips
+//! the dither ([`EngineConfig`], built by `Config::engine`). The engine checks
+//! and reads only this.
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::Checker;
+use crate::check::{Checker, ConfigIssue};
 
 /// What the filter's process noise (ARW, VRW), and so every sigma, rests on
 /// (`filter.noise`, docs/noise.md "The calibration's own noise").
@@ -209,5 +212,139 @@ impl FilterConfig {
         c.range("step_up_change_deg", self.step_up_change_deg, 1.0, 180.0, "deg");
         c.range("estimate_interval_s", self.estimate_interval_s, 0.01, 3600.0, "s");
         c.range("passes", self.passes as f64, 1.0, 10.0, "passes");
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SiteConfig {
+    /// Geodetic latitude, degrees north.
+    pub latitude_deg: f64,
+    /// Height above the ellipsoid, metres.
+    pub height_m: f64,
+    /// Measured local gravity; when absent, WGS-84 normal gravity.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gravity_m_s2: Option<f64>,
+}
+
+impl Default for SiteConfig {
+    fn default() -> Self {
+        Self { latitude_deg: 28.22, height_m: 50.0, gravity_m_s2: None }
+    }
+}
+
+impl SiteConfig {
+    pub fn check(&self, c: &mut Checker) {
+        // Near the poles, gyrocompass alignment has no heading information.
+        c.range("latitude_deg", self.latitude_deg, -85.0, 85.0, "deg");
+        c.range("height_m", self.height_m, -500.0, 10000.0, "m");
+        if let Some(g) = self.gravity_m_s2 {
+            c.range("gravity_m_s2", g, 9.76, 9.84, "m/s^2");
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ImuConfig {
+    pub model: String,
+    pub serial_number: String,
+    pub sample_rate_hz: f64,
+    /// Nominal gyro pulse weights, arcsec per pulse.
+    pub gyro_pulse_arcsec: [f64; 3],
+    /// Nominal accelerometer pulse weights, m/s per pulse.
+    pub accel_pulse_m_s: [f64; 3],
+    /// Gyro angle random walk from the data sheet, deg/sqrt(h).
+    pub arw_deg_rth: f64,
+    /// Accelerometer velocity random walk, ug/sqrt(Hz).
+    pub vrw_ug_rthz: f64,
+    /// The largest angular rate the gyro counters can report, dither
+    /// included, deg/s: a sample whose counts exceed it is corrupt (treated
+    /// as lost and bridged), whatever its CRC says.
+    pub gyro_range_deg_s: f64,
+    /// The largest specific force the accelerometer counters can report, m/s^2.
+    pub accel_range_m_s2: f64,
+    /// Data sheet: 1-sigma of the accelerometer scale factor and of the
+    /// (lower-triangular) misalignment of an uncalibrated unit. `paper21`
+    /// without a stage-1 record carries them as consider parameters, so its
+    /// gyro sigmas are honest (0: the data sheet claims perfect accelerometers).
+    pub accel_scale_factor_sigma_ppm: f64,
+    pub accel_misalignment_sigma_arcsec: f64,
+}
+
+impl Default for ImuConfig {
+    fn default() -> Self {
+        Self {
+            model: "RLG-IMU".into(),
+            serial_number: "SN0001".into(),
+            sample_rate_hz: 2000.0,
+            gyro_pulse_arcsec: [0.9; 3],
+            accel_pulse_m_s: [1.0e-5; 3],
+            arw_deg_rth: 0.002,
+            vrw_ug_rthz: 10.0,
+            gyro_range_deg_s: 1000.0,
+            accel_range_m_s2: 200.0,
+            accel_scale_factor_sigma_ppm: 0.0,
+            accel_misalignment_sigma_arcsec: 0.0,
+        }
+    }
+}
+
+impl ImuConfig {
+    pub fn check(&self, c: &mut Checker) {
+        if let Err(e) = crate::result::check_model(&self.model) {
+            c.fail("model", e);
+        }
+        if let Err(e) = crate::result::check_serial_number(&self.serial_number) {
+            c.fail("serial_number", e);
+        }
+        c.range("sample_rate_hz", self.sample_rate_hz, 100.0, 4000.0, "Hz");
+        c.range3("gyro_pulse_arcsec", self.gyro_pulse_arcsec, 1e-3, 100.0, "arcsec/pulse");
+        c.range3("accel_pulse_m_s", self.accel_pulse_m_s, 1e-8, 1e-2, "m/s per pulse");
+        c.range("arw_deg_rth", self.arw_deg_rth, 1e-6, 1.0, "deg/sqrt(h)");
+        c.range("vrw_ug_rthz", self.vrw_ug_rthz, 0.01, 10000.0, "ug/sqrt(Hz)");
+        c.range("accel_scale_factor_sigma_ppm", self.accel_scale_factor_sigma_ppm, 0.0, 1e5, "ppm");
+        c.range("accel_misalignment_sigma_arcsec", self.accel_misalignment_sigma_arcsec, 0.0, 1e5, "arcsec");
+        c.range("gyro_range_deg_s", self.gyro_range_deg_s, 1.0, 1.0e5, "deg/s");
+        c.range("accel_range_m_s2", self.accel_range_m_s2, 1.0, 1.0e5, "m/s^2");
+    }
+}
+
+/// The engine's whole config: what `Engine`, its front-end and its filter
+/// read, and all the engine checks. A station's `Config::engine()` builds it;
+/// nothing else of `station.toml` (sockets, store, table, web) can stop the
+/// engine from starting.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EngineConfig {
+    pub site: SiteConfig,
+    pub imu: ImuConfig,
+    pub filter: FilterConfig,
+    /// Strip the mechanical dither in the front-end (`interface.strip_dither`
+    /// as resolved for the interface: on for serial and sim, off for CAN).
+    pub strip_dither: bool,
+}
+
+impl Default for EngineConfig {
+    /// The default station's: the default interface (the simulator's serial
+    /// stream) carries the dither, so the engine strips it.
+    fn default() -> Self {
+        Self {
+            site: SiteConfig::default(),
+            imu: ImuConfig::default(),
+            filter: FilterConfig::default(),
+            strip_dither: true,
+        }
+    }
+}
+
+impl EngineConfig {
+    /// The range problems of the engine's keys, under their `station.toml`
+    /// names; empty when the engine can run.
+    pub fn check(&self) -> Vec<ConfigIssue> {
+        let mut c = Checker::new();
+        c.section("site", |c| self.site.check(c));
+        c.section("imu", |c| self.imu.check(c));
+        c.section("filter", |c| self.filter.check(c));
+        c.issues
     }
 }

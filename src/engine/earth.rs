@@ -2,7 +2,7 @@
 
 use nalgebra::Vector3;
 
-use crate::config::SiteConfig;
+use super::config::SiteConfig;
 
 /// WGS-84 Earth rotation rate, rad/s.
 pub const EARTH_RATE_RAD_S: f64 = 7.292_115_146_7e-5;

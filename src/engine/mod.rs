@@ -8,31 +8,33 @@
 
 pub mod align;
 mod config;
+mod covariance;
 pub mod earth;
 pub mod filter;
 pub mod frontend;
 pub mod nav;
-mod plan;
 mod result_build;
 pub mod strapdown;
 pub mod units;
 
-pub use config::{FilterConfig, FilterModel, NoiseSource};
+pub use config::{EngineConfig, FilterConfig, FilterModel, ImuConfig, NoiseSource, SiteConfig};
+pub use covariance::{CovariancePass, Prediction};
 pub use filter::model::Params;
-pub use plan::{ideal_increments, predict_sigmas, predict_sigmas_with_progress, Prediction};
 pub use result_build::{observability, observability_of, ObservabilityRow};
 
 use station_drivers::imu::Sample;
 
-use crate::config::Config;
+use crate::check::ConfigIssue;
 use crate::result::{AccelStage1Result, CalibrationResult};
 use filter::model::{ConsiderVec, CONSIDER_NAMES, NC};
 use nav::{Inc, NavCore};
 
 #[derive(Debug, thiserror::Error)]
 pub enum EngineError {
+    #[error("engine config: {}", .0.iter().map(|i| i.to_string()).collect::<Vec<_>>().join("; "))]
+    Config(Vec<ConfigIssue>),
     #[error("engine config: {0}")]
-    Config(String),
+    FrontEnd(#[from] frontend::FrontEndError),
     #[error("the data never held still long enough to align ({0:.1} s of increments seen): a calibration needs a still dwell of at least filter.min_align_s at the start")]
     NeverAligned(f64),
     #[error("no samples: the capture is empty or holds no valid IMU frames")]
@@ -80,7 +82,7 @@ pub fn stage1_to_extended_var(v: &ConsiderVec) -> ([f64; 3], [f64; 3]) {
 /// `paper21` without a stage-1 record: the data sheet's accelerometer
 /// scale-factor and (lower-triangular) misalignment uncertainty as consider
 /// variances (SI), or `None` when the data sheet claims none.
-pub fn data_sheet_consider_var(cfg: &Config) -> Option<ConsiderVec> {
+pub fn data_sheet_consider_var(cfg: &EngineConfig) -> Option<ConsiderVec> {
     let sf = (cfg.imu.accel_scale_factor_sigma_ppm * units::PPM).powi(2);
     let ma = (cfg.imu.accel_misalignment_sigma_arcsec * units::ARCSEC).powi(2);
     if sf == 0.0 && ma == 0.0 {
@@ -132,7 +134,7 @@ pub enum Event {
 
 /// One pass of the engine over a stream of samples.
 pub struct Engine {
-    cfg: Config,
+    cfg: EngineConfig,
     front: frontend::FrontEnd,
     incs: Vec<Inc>,
     nav: NavCore,
@@ -145,14 +147,14 @@ pub struct Engine {
 }
 
 impl Engine {
-    pub fn new(cfg: &Config, stage1: Option<&AccelStage1Result>) -> Result<Engine, EngineError> {
+    pub fn new(cfg: &EngineConfig, stage1: Option<&AccelStage1Result>) -> Result<Engine, EngineError> {
         Self::with_compensation(cfg, stage1, Params::default(), 1, 1)
     }
 
     /// A pass that starts from a known compensation (the previous pass's
     /// estimate): pass `pass` of `passes`.
     pub fn with_compensation(
-        cfg: &Config,
+        cfg: &EngineConfig,
         stage1: Option<&AccelStage1Result>,
         comp: Params,
         pass: u32,
@@ -160,7 +162,7 @@ impl Engine {
     ) -> Result<Engine, EngineError> {
         let issues = cfg.check();
         if !issues.is_empty() {
-            return Err(EngineError::Config(issues.iter().map(|i| i.to_string()).collect::<Vec<_>>().join("; ")));
+            return Err(EngineError::Config(issues));
         }
         let mut nav = NavCore::new(cfg, comp);
         match (stage1, cfg.filter.model) {
@@ -179,7 +181,7 @@ impl Engine {
         }
         Ok(Engine {
             cfg: cfg.clone(),
-            front: frontend::FrontEnd::new(cfg, stage1).map_err(|e| EngineError::Config(e.to_string()))?,
+            front: frontend::FrontEnd::new(cfg, stage1)?,
             incs: Vec::with_capacity(64),
             nav,
             samples: 0,
@@ -271,7 +273,7 @@ impl Engine {
 /// linear about its estimates; iterating removes the linearisation error).
 /// `open(pass)` returns a fresh iterator over the samples each time.
 pub fn calibrate<I, E, F>(
-    cfg: &Config,
+    cfg: &EngineConfig,
     stage1: Option<&AccelStage1Result>,
     passes: u32,
     mut open: F,

@@ -6,6 +6,7 @@
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use super::align::CoarseAlign;
+use super::config::EngineConfig;
 use super::earth::Earth;
 use super::filter::kalman::{Consider, Kalman};
 use super::filter::model::{
@@ -16,7 +17,6 @@ use super::strapdown::Strapdown;
 use super::units::*;
 use super::Event;
 use super::FilterModel;
-use crate::config::Config;
 
 /// One navigation increment, as the front-end delivers it.
 pub type Inc = super::frontend::NavIncrement;
@@ -96,7 +96,7 @@ struct Tuning {
 }
 
 impl Tuning {
-    fn new(cfg: &Config) -> Self {
+    fn new(cfg: &EngineConfig) -> Self {
         let f = &cfg.filter;
         let kf_every = ((f.nav_rate_hz / f.kf_rate_hz).round() as u32).max(1);
         let vrw = cfg.imu.vrw_ug_rthz * UG_M_S2; // m/s^2/sqrt(Hz) = m/s/sqrt(s)
@@ -209,7 +209,7 @@ pub struct NavCore {
 impl NavCore {
     /// `comp` is the compensation to start from (zero on a first pass, the
     /// previous pass's estimate on the next).
-    pub fn new(cfg: &Config, comp: Params) -> Self {
+    pub fn new(cfg: &EngineConfig, comp: Params) -> Self {
         let tune = Tuning::new(cfg);
         let cap = (cfg.filter.coarse_align_s * cfg.filter.nav_rate_hz * 1.1) as usize + 16;
         let kf = Kalman::new(&tune.p0);
@@ -713,7 +713,7 @@ mod tests {
     /// factor tilts nothing; the velocity starts at zero.
     #[test]
     fn alignment_sensitivity_is_the_tilt_of_the_accelerometer_error() {
-        let cfg = Config::default();
+        let cfg = EngineConfig::default();
         let mut nav = NavCore::new(&cfg, Params::default());
         nav.enable_consider(ConsiderVec::from_element(1e-12));
         let (wie, g) = (nav.earth().wie_n, nav.earth().g_n);

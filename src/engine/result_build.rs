@@ -6,10 +6,10 @@
 
 use serde_json::{json, Map, Value};
 
+use super::config::EngineConfig;
 use super::filter::model::{StateVec, ARM, CONSIDER_NAMES, DK, EPS, KA, MA, MIS, NABLA, NN, PHI, STATE_NAMES, TAU};
 use super::nav::NavCore;
 use super::units::*;
-use crate::config::Config;
 use crate::result::{
     AccelExtended, AccelResult, CalibrationResult, GyroResult, LeverArms, LowerMisalignment, Misalignment, UnitIdent,
 };
@@ -64,7 +64,7 @@ pub struct ObservabilityRow {
 /// Per parameter state: prior and final sigma (the result's, stage-1 part
 /// included), the verdict, and what each step did (the filter's own
 /// variance: what the path measured).
-pub fn observability(cfg: &Config, nav: &NavCore) -> Vec<ObservabilityRow> {
+pub fn observability(cfg: &EngineConfig, nav: &NavCore) -> Vec<ObservabilityRow> {
     // The [filter] priors: a state started from a stage-1 record's sigma
     // (extended model) was measured, by stage 1.
     let prior = nav.config_prior_var();
@@ -137,12 +137,12 @@ fn blocks(nav: &NavCore, observable: Option<&[bool]>) -> (GyroResult, AccelResul
     (g, a)
 }
 
-fn ident(cfg: &Config) -> UnitIdent {
+fn ident(cfg: &EngineConfig) -> UnitIdent {
     UnitIdent { model: cfg.imu.model.clone(), serial_number: cfg.imu.serial_number.clone() }
 }
 
 /// The running estimate (for `Estimate` events): values and sigmas only.
-pub fn estimate(cfg: &Config, nav: &NavCore) -> CalibrationResult {
+pub fn estimate(cfg: &EngineConfig, nav: &NavCore) -> CalibrationResult {
     let mut r = CalibrationResult::new(ident(cfg));
     let (g, a) = blocks(nav, None);
     r.gyro = Some(g);
@@ -150,12 +150,12 @@ pub fn estimate(cfg: &Config, nav: &NavCore) -> CalibrationResult {
     r.run.insert("t_s".into(), json!(nav.last_t_s));
     r.run.insert("steps_found".into(), json!(nav.steps.len()));
     if let Some(v) = nav.last_zupt_residual_m_s {
-        r.run.insert(crate::report::convergence::RESIDUAL_KEY.into(), json!(v));
+        r.run.insert(crate::result::RESIDUAL_KEY.into(), json!(v));
     }
     r
 }
 
-pub fn final_result(cfg: &Config, nav: &NavCore, info: &RunInfo) -> CalibrationResult {
+pub fn final_result(cfg: &EngineConfig, nav: &NavCore, info: &RunInfo) -> CalibrationResult {
     let obs = observability(cfg, nav);
     let observable: Vec<bool> = obs.iter().map(|o| o.observable).collect();
     let mut r = CalibrationResult::new(ident(cfg));

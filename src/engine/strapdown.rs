@@ -112,7 +112,7 @@ pub fn coning_sculling(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::SiteConfig;
+    use crate::engine::SiteConfig;
 
     /// A unit turning at a constant rate relative to the Earth on a still
     /// base: increments integrated finely from the known motion keep the

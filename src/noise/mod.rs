@@ -490,7 +490,7 @@ pub struct NoiseRecorder {
 impl NoiseRecorder {
     pub fn new(cfg: &crate::config::Config) -> Result<Self, AnalyseError> {
         Ok(Self {
-            front_end: crate::engine::frontend::FrontEnd::new(cfg, None)?,
+            front_end: crate::engine::frontend::FrontEnd::new(&cfg.engine(), None)?,
             stretches: StillStretches::new(&cfg.noise),
             out: Vec::new(),
         })

@@ -12,6 +12,9 @@ use serde::{Deserialize, Serialize};
 use crate::config::{Checker, TableConfig, TableKind};
 
 pub mod executor;
+mod predict;
+
+pub use predict::{ideal_increments, predict_sigmas, predict_sigmas_with_progress};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

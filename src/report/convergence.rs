@@ -19,9 +19,7 @@ use super::params::parameters;
 pub const CONVERGENCE_SCHEMA: &str = "station.convergence/1";
 /// The key under the result's `run` map.
 pub const RUN_KEY: &str = "convergence";
-/// Key of an estimate's `run` map holding the latest zero-velocity update's
-/// velocity residual (ENU, m/s), when the filter made one since the last estimate.
-pub const RESIDUAL_KEY: &str = "velocity_residual_m_s";
+pub use crate::result::RESIDUAL_KEY;
 /// Default number of points kept per series (at most this plus one).
 pub const DEFAULT_MAX_POINTS: usize = 600;
 
@@ -224,7 +222,7 @@ where
     let noise = crate::noise::dwell::RunNoise::measure(cfg, samples);
     let cfg = &noise.apply(cfg);
     let mut rec = ConvergenceRecorder::default();
-    let mut result = crate::engine::calibrate(cfg, stage1, passes, open, &mut |pass, e| {
+    let mut result = crate::engine::calibrate(&cfg.engine(), stage1, passes, open, &mut |pass, e| {
         if pass == last {
             rec.observe(e);
         }

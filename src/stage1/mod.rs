@@ -203,7 +203,7 @@ impl Stage1Accumulator {
     }
 
     fn with_positions(cfg: &Config, positions: Vec<Stage1Position>) -> Result<Self, Stage1Error> {
-        let mut fcfg = cfg.clone();
+        let mut fcfg = cfg.engine();
         fcfg.filter.still_accel_change_m_s2 = cfg.stage1.still_accel_change_m_s2;
         // Stage 1 wants the raw accelerometer: no stage-1 compensation here.
         let fe = FrontEnd::new(&fcfg, None)?.gyros_required(false);

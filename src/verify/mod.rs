@@ -220,7 +220,7 @@ impl Verifier {
         Ok(Self {
             cfg: cfg.clone(),
             comp,
-            front_end: FrontEnd::new(cfg, None)?,
+            front_end: FrontEnd::new(&cfg.engine(), None)?,
             out: Vec::new(),
             phase: Phase::Aligning { align: Self::new_align(cfg), t_start_s: f64::NAN },
             longest_still_s: 0.0,

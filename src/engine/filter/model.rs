@@ -532,9 +532,9 @@ impl TransitionAccum {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::SiteConfig;
     use crate::engine::earth::Earth;
     use crate::engine::strapdown::Strapdown;
+    use crate::engine::SiteConfig;
     use nalgebra::UnitQuaternion;
 
     /// Exact increments of a unit turning about a tilted body axis with a

@@ -50,7 +50,7 @@ use std::collections::VecDeque;
 use nalgebra::{Matrix3, Vector3};
 use station_drivers::imu::{status, Sample};
 
-use crate::config::Config;
+use super::config::EngineConfig;
 use crate::result::AccelStage1Result;
 
 pub use fir::{min_rejection_db, response, Fir};
@@ -185,7 +185,7 @@ pub struct FrontEnd {
 }
 
 impl FrontEnd {
-    pub fn new(cfg: &Config, accel_comp: Option<&AccelStage1Result>) -> Result<Self, FrontEndError> {
+    pub fn new(cfg: &EngineConfig, accel_comp: Option<&AccelStage1Result>) -> Result<Self, FrontEndError> {
         let fs = cfg.imu.sample_rate_hz;
         let nav = cfg.filter.nav_rate_hz;
         let ratio = fs / nav;
@@ -195,7 +195,7 @@ impl FrontEnd {
             return Err(FrontEndError::Decimation { nav_hz: nav, fs_hz: fs, suggest_hz });
         }
         let d = d as usize;
-        let (fir, taps, shift, delay) = if cfg.interface.strip_dither() {
+        let (fir, taps, shift, delay) = if cfg.strip_dither {
             let f = &cfg.filter;
             let fir = Fir::design(fs, d, f.fir_passband_hz, f.fir_stopband_hz, f.fir_rejection_db)?;
             let (taps, shift, delay) = (fir.combined.clone(), fir.shift, fir.delay);
@@ -243,7 +243,7 @@ impl FrontEnd {
             received_run: 0,
             open_gap: None,
             side_len: ((BRIDGE_WINDOW_S * fs).ceil() as usize).clamp(BRIDGE_MIN_SIDE, BRIDGE_MAX_SIDE),
-            dither_band_hz: cfg.interface.strip_dither().then_some((f.dither_band_hz[0], f.dither_band_hz[1])),
+            dither_band_hz: cfg.strip_dither.then_some((f.dither_band_hz[0], f.dither_band_hz[1])),
             dither_measured: [None; 3],
             fs_hz: fs,
             require_gyros: true,

@@ -1,5 +1,5 @@
 use super::*;
-use crate::config::{Config, InterfaceKind};
+use crate::engine::EngineConfig;
 use crate::result::Misalignment;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -122,7 +122,7 @@ fn run(fe: &mut FrontEnd, samples: &[Sample]) -> Vec<NavIncrement> {
 }
 
 fn default_fe() -> FrontEnd {
-    FrontEnd::new(&Config::default(), None).unwrap()
+    FrontEnd::new(&EngineConfig::default(), None).unwrap()
 }
 
 #[test]
@@ -154,11 +154,11 @@ fn fir_taps_sum_to_one_and_reject_the_dither_band() {
 
 #[test]
 fn unreachable_fir_spec_is_refused_with_the_key() {
-    let mut cfg = Config::default();
+    let mut cfg = EngineConfig::default();
     cfg.filter.fir_stopband_hz = 1500.0;
     let err = FrontEnd::new(&cfg, None).err().expect("stopband above Nyquist").to_string();
     assert!(err.contains("fir_stopband_hz"), "{err}");
-    let mut cfg = Config::default();
+    let mut cfg = EngineConfig::default();
     cfg.filter.nav_rate_hz = 300.0;
     let err = FrontEnd::new(&cfg, None).err().expect("2000/300 is not whole").to_string();
     assert!(err.contains("nav_rate_hz"), "{err}");
@@ -469,8 +469,8 @@ fn output_does_not_depend_on_how_it_is_drained() {
 
 #[test]
 fn can_input_is_summed_without_stripping() {
-    let mut cfg = Config::default();
-    cfg.interface.kind = InterfaceKind::Can;
+    let mut cfg = EngineConfig::default();
+    cfg.strip_dither = false; // a CAN unit strips its own dither
     cfg.imu.sample_rate_hz = 400.0;
     let mut fe = FrontEnd::new(&cfg, None).unwrap();
     assert!(fe.fir().is_none());
@@ -512,7 +512,7 @@ fn stage1_accelerometer_compensation_recovers_the_true_force() {
     let f_meas = Vector3::from(s1.bias_m_s2) + a * f_true;
     let mut syn = Synth::quiet(6);
     let samples: Vec<_> = (0..20_000).map(|_| syn.step([0.0; 3], f_meas.into())).collect();
-    let out = run(&mut FrontEnd::new(&Config::default(), Some(&s1)).unwrap(), &samples);
+    let out = run(&mut FrontEnd::new(&EngineConfig::default(), Some(&s1)).unwrap(), &samples);
     let (dv, dt) = out[200..1800].iter().fold((Vector3::zeros(), 0.0), |(v, t), o| (v + o.dv_m_s, t + o.dt_s));
     let f = dv / dt;
     assert!((f - f_true).norm() < 2e-5, "{f:?} vs {f_true:?}");

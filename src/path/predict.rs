@@ -1,30 +1,15 @@
 //! Covariance-only analysis of a path (`station path check`, the accuracy
-//! tests' reference): the filter's propagate/update driven by the ideal
-//! motion of the path with the configured noise, no data. The same
-//! [`NavCore`] runs as on real data, fed with perfect increments.
+//! tests' reference): the path's ideal motion as perfect increments, fed to
+//! the engine's [`CovariancePass`] (the filter's propagate/update with the
+//! configured noise, no data).
 
 use nalgebra::{Matrix3, Rotation3, Unit, UnitQuaternion, Vector3};
 
-use super::nav::{Inc, NavCore};
-use super::result_build::{self, ObservabilityRow, RunInfo};
-use super::{EngineError, Event, Params};
+use super::{compile, BodyAxis, Op, TurnAxis};
 use crate::config::{Config, TableKind};
-use crate::path::{compile, BodyAxis, Op, TurnAxis};
-use crate::result::CalibrationResult;
-
-/// What a path is predicted to give.
-#[derive(Debug, Clone)]
-pub struct Prediction {
-    /// Zero estimates with the predicted 1-sigma, and the `run` block
-    /// (observability per step).
-    pub result: CalibrationResult,
-    pub observability: Vec<ObservabilityRow>,
-    /// Nominal duration of the path's motion, s.
-    pub duration_s: f64,
-    pub steps_found: usize,
-    /// The final covariance (SI, state order of `filter::model`).
-    pub covariance: super::filter::model::Cov,
-}
+use crate::engine::earth::Earth;
+use crate::engine::nav::Inc;
+use crate::engine::{CovariancePass, EngineError, Prediction};
 
 /// The attitude generator for a path, table or operator.
 struct Motion {
@@ -65,28 +50,18 @@ pub fn predict_sigmas(cfg: &Config) -> Result<Prediction, EngineError> {
 pub fn predict_sigmas_with_progress(cfg: &Config, progress: &mut dyn FnMut(f64)) -> Result<Prediction, EngineError> {
     let issues = cfg.check();
     if !issues.is_empty() {
-        return Err(EngineError::Config(issues.iter().map(|i| i.to_string()).collect::<Vec<_>>().join("; ")));
+        return Err(EngineError::Config(issues));
     }
-    let mut nav = NavCore::new(cfg, Params::default());
-    let mut events: Vec<Event> = Vec::new();
+    let mut pass = CovariancePass::new(&cfg.engine())?;
     let mut next_progress_s = 0.0;
     let motion_s = ideal_increments(cfg, &mut |inc| {
-        nav.push(inc, &mut events);
-        events.clear();
+        pass.push(inc);
         if inc.t_s >= next_progress_s {
             next_progress_s = inc.t_s + 1.0;
             progress(inc.t_s);
         }
     });
-    if nav.alignments == 0 {
-        return Err(EngineError::NeverAligned(motion_s));
-    }
-    nav.finish();
-    let info = RunInfo { samples: 0, pass: 1, passes: 1, stage1_applied: false, link: Default::default() };
-    let mut result = result_build::final_result(cfg, &nav, &info);
-    result.run.insert("prediction".into(), serde_json::json!(true));
-    let observability = result_build::observability(cfg, &nav);
-    Ok(Prediction { result, observability, duration_s: motion_s, steps_found: nav.steps.len(), covariance: nav.kf.p })
+    pass.finish(motion_s)
 }
 
 /// The error-free increments of the path's ideal motion at the nav rate
@@ -94,7 +69,7 @@ pub fn predict_sigmas_with_progress(cfg: &Config, progress: &mut dyn FnMut(f64))
 /// verdict the front-end would give; returns the duration.
 pub fn ideal_increments(cfg: &Config, sink: &mut dyn FnMut(&Inc)) -> f64 {
     let ops = compile(&cfg.path, &cfg.table);
-    let earth = super::earth::Earth::new(&cfg.site);
+    let earth = Earth::new(&cfg.site);
     let dt = 1.0 / cfg.filter.nav_rate_hz;
     // The data's stillness verdict needs quiet on both sides of an increment.
     let margin_s = cfg.filter.still_margin_s + 2.0 * cfg.filter.still_subwindow_s;
