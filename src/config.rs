@@ -14,12 +14,13 @@ pub use station_drivers::sim::SimConfig;
 
 pub use crate::check::{Checker, ConfigIssue};
 pub use crate::engine::{EngineConfig, ImuConfig, SiteConfig};
+pub use crate::table::{TableConfig, TableKind};
 
 use crate::engine::FilterConfig;
 use crate::path::PathConfig;
-use crate::report::SpecConfig;
-use crate::stage1::Stage1Config;
-use crate::web::WebConfig;
+use crate::report::config::SpecConfig;
+use crate::stage1::config::Stage1Config;
+use crate::web::config::WebConfig;
 
 /// The whole file.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -39,7 +40,7 @@ pub struct Config {
     pub stage1: Stage1Config,
     pub spec: SpecConfig,
     pub web: WebConfig,
-    pub noise: crate::noise::NoiseConfig,
+    pub noise: crate::noise::config::NoiseConfig,
     pub verify: crate::verify::VerifyConfig,
 }
 
@@ -215,88 +216,6 @@ pub struct CanConfig {
 impl Default for CanConfig {
     fn default() -> Self {
         Self { interface: "can0".into(), id_base: 0x180 }
-    }
-}
-
-/// How the unit is turned.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum TableKind {
-    /// The simulated rate table, served on loopback TCP.
-    Sim,
-    /// A real table over TCP (`address`).
-    Tcp,
-    /// A real table over a serial line (`device`, 9600 8N1).
-    Serial,
-    /// No table: an operator turns the unit by hand on a leveled base.
-    None,
-}
-
-/// The rate table and how the IMU is mounted on it. The same geometry is
-/// used by the path planner, the executor and the simulator.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct TableConfig {
-    pub kind: TableKind,
-    /// Number of axes: 1 (outer, vertical) or 2 (outer vertical, inner horizontal).
-    pub axes: u8,
-    pub address: String,
-    pub device: PathBuf,
-    /// The inner axis as a direction in the IMU body frame (normalised on use).
-    /// The default, 45 deg between x and y, lets rotations about the
-    /// horizontal inner axis excite all three scale factors with no re-mount.
-    pub inner_axis_body: [f64; 3],
-    /// The IMU body direction that points up with both axes at zero
-    /// (perpendicular to `inner_axis_body`).
-    pub up_body_at_zero: [f64; 3],
-    pub rate_limit_deg_s: f64,
-    pub accel_limit_deg_s2: f64,
-    /// A move that has not completed after its profiled time plus this fails the run.
-    pub move_timeout_margin_s: f64,
-}
-
-impl Default for TableConfig {
-    fn default() -> Self {
-        Self {
-            kind: TableKind::Sim,
-            axes: 2,
-            address: "127.0.0.1:9878".into(),
-            device: PathBuf::from("/dev/ttyS0"),
-            inner_axis_body: [std::f64::consts::FRAC_1_SQRT_2, std::f64::consts::FRAC_1_SQRT_2, 0.0],
-            up_body_at_zero: [0.0, 0.0, 1.0],
-            rate_limit_deg_s: 50.0,
-            accel_limit_deg_s2: 20.0,
-            move_timeout_margin_s: 20.0,
-        }
-    }
-}
-
-impl TableConfig {
-    fn check(&self, c: &mut Checker) {
-        if !(1..=2).contains(&self.axes) {
-            c.fail("axes", format!("{} axes: the station drives 1 or 2", self.axes));
-        }
-        let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-        let (a, u) = (self.inner_axis_body, self.up_body_at_zero);
-        if !(norm(a).is_finite() && norm(a) > 1e-6) {
-            c.fail("inner_axis_body", "must be a non-zero direction");
-        }
-        if !(norm(u).is_finite() && norm(u) > 1e-6) {
-            c.fail("up_body_at_zero", "must be a non-zero direction");
-        }
-        let dot = (a[0] * u[0] + a[1] * u[1] + a[2] * u[2]) / (norm(a) * norm(u));
-        if dot.abs() > 1e-3 {
-            c.fail("up_body_at_zero", "must be perpendicular to inner_axis_body (the inner axis is horizontal)");
-        }
-        c.range("rate_limit_deg_s", self.rate_limit_deg_s, 0.1, 1000.0, "deg/s");
-        c.range("accel_limit_deg_s2", self.accel_limit_deg_s2, 0.1, 1000.0, "deg/s^2");
-        c.range("move_timeout_margin_s", self.move_timeout_margin_s, 1.0, 3600.0, "s");
-        if self.kind == TableKind::Tcp
-            && self.address.parse::<std::net::SocketAddr>().is_err()
-            && !self.address.contains(':')
-        {
-            c.fail("address", format!("'{}' is not host:port", self.address));
-        }
     }
 }
 

@@ -50,6 +50,7 @@ pub mod result;
 pub mod simrun;
 pub mod stage1;
 pub mod store;
+pub mod table;
 pub mod text;
 pub mod verify;
 pub mod web;

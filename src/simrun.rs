@@ -11,10 +11,10 @@ use station_drivers::imu::Sample;
 use station_drivers::sim::faults::FaultInjector;
 use station_drivers::sim::{
     ImuNominal, Motion, OperatorTimelineBuilder, SimConfig, SimImu, Site, StepMark, StillDwell, TableAxis,
-    TableGeometry, TableTimelineBuilder,
+    TableTimelineBuilder,
 };
 
-use crate::config::{Config, ConfigIssue, ImuConfig, SiteConfig, TableConfig, TableKind};
+use crate::config::{Config, ConfigIssue, ImuConfig, SiteConfig, TableKind};
 use crate::path::{compile, BodyAxis, Op, TurnAxis};
 use crate::result::{
     AccelExtended, AccelResult, AccelStage1Result, CalibrationResult, GyroResult, LeverArms, LowerMisalignment,
@@ -55,16 +55,6 @@ pub fn imu_nominal(i: &ImuConfig) -> ImuNominal {
         sample_rate_hz: i.sample_rate_hz,
         gyro_pulse_arcsec: i.gyro_pulse_arcsec,
         accel_pulse_m_s: i.accel_pulse_m_s,
-    }
-}
-
-pub fn table_geometry(t: &TableConfig) -> TableGeometry {
-    TableGeometry {
-        axes: t.axes,
-        inner_axis_body: t.inner_axis_body,
-        up_body_at_zero: t.up_body_at_zero,
-        rate_limit_deg_s: t.rate_limit_deg_s,
-        accel_limit_deg_s2: t.accel_limit_deg_s2,
     }
 }
 
@@ -144,7 +134,7 @@ pub fn lay_out(cfg: &Config) -> Result<(PathMotion, Vec<StillDwell>, Vec<StepMar
         let d = tl.duration_s;
         Ok((PathMotion::Operator(tl), dwells, steps, d))
     } else {
-        let mut b = TableTimelineBuilder::new(table_geometry(&cfg.table), &cfg.sim);
+        let mut b = TableTimelineBuilder::new(cfg.table.geometry(), &cfg.sim);
         let axis_of = |index: usize, a: TurnAxis| match a {
             TurnAxis::Outer | TurnAxis::Vertical => Ok(TableAxis::Outer),
             TurnAxis::Inner if cfg.table.axes >= 2 => Ok(TableAxis::Inner),
@@ -209,7 +199,7 @@ pub fn serve_config(cfg: &Config, table_address: Option<String>) -> station_driv
         sim: cfg.sim.clone(),
         site: site(&cfg.site),
         nominal: imu_nominal(&cfg.imu),
-        geometry: table_geometry(&cfg.table),
+        geometry: cfg.table.geometry(),
         operator: cfg.table.kind == TableKind::None,
         table_address: Some(table_address.unwrap_or_else(|| cfg.table.address.clone())),
         table_pty: true,

@@ -157,7 +157,7 @@ fn external_sim(cfg: &mut Config) -> (SimServer, Arc<Mutex<Vec<String>>>) {
         sim: cfg.sim.clone(),
         site: station::simrun::site(&cfg.site),
         nominal: station::simrun::imu_nominal(&cfg.imu),
-        geometry: station::simrun::table_geometry(&cfg.table),
+        geometry: cfg.table.geometry(),
         operator: false,
         table_address: Some("127.0.0.1:0".into()),
         table_pty: false,

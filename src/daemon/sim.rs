@@ -57,7 +57,7 @@ impl SimDevices {
             sim: cfg.sim.clone(),
             site: crate::simrun::site(&cfg.site),
             nominal: crate::simrun::imu_nominal(&cfg.imu),
-            geometry: crate::simrun::table_geometry(&cfg.table),
+            geometry: cfg.table.geometry(),
             operator,
             table_address: (cfg.table.kind == TableKind::Sim).then(|| "127.0.0.1:0".to_string()),
             table_pty: false,

@@ -9,7 +9,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Checker, TableConfig, TableKind};
+use crate::check::Checker;
+use crate::table::{TableConfig, TableKind};
 
 pub mod executor;
 mod predict;

@@ -73,7 +73,7 @@ pub fn ideal_increments(cfg: &Config, sink: &mut dyn FnMut(&Inc)) -> f64 {
     let dt = 1.0 / cfg.filter.nav_rate_hz;
     // The data's stillness verdict needs quiet on both sides of an increment.
     let margin_s = cfg.filter.still_margin_s + 2.0 * cfg.filter.still_subwindow_s;
-    let geometry = crate::simrun::table_geometry(&cfg.table);
+    let geometry = cfg.table.geometry();
     let mut m = Motion {
         up_n: Vector3::z(),
         north_n: Vector3::y(),

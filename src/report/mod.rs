@@ -3,7 +3,7 @@
 //! pass/fail against the `[spec]` limits, and a unit's calibration history.
 //! Exports (json, csv, compensation file) are in [`crate::export`].
 
-mod config;
+pub mod config;
 pub mod convergence;
 mod document;
 pub mod history;

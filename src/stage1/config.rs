@@ -2,8 +2,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Checker, TableConfig};
+use crate::check::{Checker, ConfigIssue};
 use crate::path::{BodyAxis, PathConfig, Step};
+use crate::table::TableConfig;
 
 /// One table position of the multi-position test.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -129,7 +130,7 @@ impl Stage1Config {
     }
 
     /// Range problems of the path on this table (e.g. a one-axis table).
-    pub fn check_path(&self, table: &TableConfig) -> Vec<crate::config::ConfigIssue> {
+    pub fn check_path(&self, table: &TableConfig) -> Vec<ConfigIssue> {
         let mut c = Checker::new();
         c.section("stage1", |c| self.path().check(c, table));
         c.issues

@@ -16,7 +16,7 @@
 //!
 //! Pure and synchronous like the engine: samples in, a result out.
 
-mod config;
+pub mod config;
 pub mod estimator;
 pub mod store;
 
@@ -93,7 +93,7 @@ pub fn site_gravity_m_s2(site: &SiteConfig) -> f64 {
 /// inner axis direction if it is far from `up`, else takes the next body
 /// axis after `up` (cyclically) as the inner axis. Same rule as the simulator.
 pub fn mount_c0(table: &TableConfig, up: Option<BodyAxis>) -> Matrix3<f64> {
-    let g = crate::simrun::table_geometry(table);
+    let g = table.geometry();
     match up {
         None => g.c0(),
         Some(face) => g.remounted(face.vector(), None).c0(),
