@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use super::exit;
 use crate::control::client::Client;
-use crate::control::{Message, Request, RunMode, Stage, StartRequest, UnitRequest};
+use crate::control::{Message, Request, RunMode, StartRequest, UnitRequest};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -77,10 +77,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             operator: operator.clone(),
             unit: (serial.is_some() || model.is_some())
                 .then(|| UnitRequest { model: model.clone(), serial_number: serial.clone() }),
-            stage: match stage {
-                super::run::StageArg::Gyro => Stage::Gyro,
-                super::run::StageArg::Accel => Stage::Accel,
-            },
+            stage: stage.stage(),
             mode: mode.map(|m| match m {
                 super::run::ModeArg::Table => RunMode::Table,
                 super::run::ModeArg::Operator => RunMode::Operator,

@@ -197,7 +197,10 @@ fn print_record(rec: &RunRecord) {
     text += &format!("  result   {}\n", one_line(path(&rec.result_path)));
     if let Some(result) = rec.result.as_ref().and_then(|v| serde_json::from_value(v.clone()).ok()) {
         text += "\n";
-        text += &super::run::result_table(&result);
+        match crate::verify::station::RunVerification::of_result(&result) {
+            Some(v) => text += &super::verify::run_verification_text(&v),
+            None => text += &super::run::result_table(&result),
+        }
     }
     print!("{}", super::printable_text(&text));
 }

@@ -22,6 +22,19 @@ pub enum StageArg {
     Gyro,
     /// Stage 1: accelerometers, rigid mount.
     Accel,
+    /// The navigation acceptance test: a static capture of `verify.duration_s`
+    /// on the mount, navigated with the unit's newest stage-2 compensation.
+    Verify,
+}
+
+impl StageArg {
+    pub fn stage(self) -> Stage {
+        match self {
+            StageArg::Gyro => Stage::Gyro,
+            StageArg::Accel => Stage::Accel,
+            StageArg::Verify => Stage::Verify,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -160,10 +173,7 @@ async fn foreground(cfg: Config, args: Args) -> anyhow::Result<ExitCode> {
     let printer = tokio::spawn(print_events(hub.clone(), std::io::stdout().is_terminal()));
     spawn_stdin_confirm(hub.clone());
     let spec = JobSpec {
-        stage: match args.stage {
-            StageArg::Gyro => Stage::Gyro,
-            StageArg::Accel => Stage::Accel,
-        },
+        stage: args.stage.stage(),
         mode: args.mode.map(|m| match m {
             ModeArg::Table => RunMode::Table,
             ModeArg::Operator => RunMode::Operator,
@@ -195,6 +205,11 @@ async fn foreground(cfg: Config, args: Args) -> anyhow::Result<ExitCode> {
             match &rr.result {
                 // -q: the status lines below only.
                 Some(_) if crate::cli::quiet() => {}
+                Some(r) if crate::verify::station::RunVerification::of_result(r).is_some() => {
+                    if let Some(v) = crate::verify::station::RunVerification::of_result(r) {
+                        print!("{}", crate::cli::verify::run_verification_text(&v));
+                    }
+                }
                 Some(r) if r.accel_stage1.is_some() => {
                     print!("{}", crate::cli::stage1::result_text(r));
                     match crate::cli::stage1::stored_record(&cfg, r) {

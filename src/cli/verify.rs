@@ -169,3 +169,32 @@ pub fn table(v: &Verification) -> String {
     }
     s
 }
+
+/// The text of a stored verification (`station run --stage verify`,
+/// `station results show`).
+pub fn run_verification_text(v: &crate::verify::station::RunVerification) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
+    let c = &v.verified;
+    let _ = writeln!(
+        s,
+        "verification of the stage-2 calibration of run {} (station {}, {} to {}), on {:.1} min recorded still",
+        c.run,
+        super::printable(&c.station),
+        c.started,
+        c.ended.as_deref().unwrap_or("-"),
+        v.recorded_s / 60.0
+    );
+    s += &table(&v.with_comp);
+    let m = &v.without_comp.metrics;
+    let _ = writeln!(
+        s,
+        "without the compensation: drift {:.4} nmi/h, CEP {:.1} m, final radial error {:.1} m ({:.1} times the drift with it)",
+        m.drift_nmi_h,
+        m.cep_m,
+        m.final_radial_error_m,
+        v.improvement()
+    );
+    let _ = writeln!(s, "{}", v.rule_text());
+    s
+}

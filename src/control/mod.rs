@@ -65,6 +65,9 @@ pub enum Stage {
     Gyro,
     /// Stage 1: the accelerometers, multi-position.
     Accel,
+    /// The navigation acceptance test of the newest stage-2 compensation:
+    /// a static capture, no motion (docs/verify.md).
+    Verify,
 }
 
 impl Stage {
@@ -72,6 +75,7 @@ impl Stage {
         match self {
             Stage::Gyro => "gyro",
             Stage::Accel => "accel",
+            Stage::Verify => "verify",
         }
     }
 }

@@ -11,6 +11,7 @@
 pub mod notify;
 pub mod preflight;
 pub mod sim;
+pub mod verify;
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -174,6 +175,7 @@ impl Station {
         let mode = spec.mode.unwrap_or_else(|| match spec.stage {
             Stage::Accel => default_mode(&crate::stage1::run_config(cfg)),
             Stage::Gyro => default_mode(cfg),
+            Stage::Verify => default_mode(&verify::exec_config(cfg)),
         });
         let new = NewRun {
             model: spec.unit.model.clone(),
@@ -326,11 +328,21 @@ impl Station {
         if accel {
             stage1_preflight(cfg, &spec.unit.serial_number)?;
         }
+        // A verification needs the stage-2 result it verifies: refused before anything starts.
+        let target = if spec.stage == Stage::Verify {
+            let store = self.store.lock().unwrap_or_else(|e| e.into_inner());
+            let t = verify::newest_stage2(cfg, &**store, &spec.unit.serial_number).map_err(RunError::Setup)?;
+            tracing::info!(run = t.verified.run, "verifying the stage-2 compensation of run {}", t.verified.run);
+            Some(t)
+        } else {
+            None
+        };
         // Stage 2 applies the unit's newest stored stage-1 parameters. Stage 1
         // runs the `[stage1]` positions; the simulated unit is bolted rigidly
         // to the table with its gyros off (the offline stage-1 simulation's
         // unit). Its `[sim.accel]` errors are the same in both stages.
-        let stage1 = if accel {
+        let stage1 = if accel || target.is_some() {
+            // A verification applies the stage-1 record under its stage-2 result (`verify::Target`).
             None
         } else {
             let store = self.store.lock().unwrap_or_else(|e| e.into_inner());
@@ -344,7 +356,13 @@ impl Station {
         } else {
             cfg.clone()
         };
-        let exec_cfg = if accel { crate::stage1::run_config(cfg) } else { cfg.clone() };
+        let exec_cfg = if accel {
+            crate::stage1::run_config(cfg)
+        } else if target.is_some() {
+            verify::exec_config(cfg)
+        } else {
+            cfg.clone()
+        };
         // Nothing starts, nothing moves, unless the run can keep its data.
         preflight::check_storage(&exec_cfg).map_err(RunError::Setup)?;
         // The simulated devices, when the config asks for them.
@@ -389,6 +407,9 @@ impl Station {
         meta.extra.insert("run".into(), run_id.into());
         meta.extra.insert("path".into(), exec_cfg.path.name.clone().into());
         meta.extra.insert("stage".into(), spec.stage.name().into());
+        if let Some(t) = &target {
+            meta.extra.insert("verifies_run".into(), t.verified.run.into());
+        }
         if cfg.interface.kind == InterfaceKind::Sim {
             meta.extra.insert("simulated".into(), true.into());
             meta.extra.insert("sim_seed".into(), sim_cfg.sim.seed.into());
@@ -467,10 +488,12 @@ impl Station {
             let processed = processed.clone();
             let s1 = stage1.as_ref().map(|r| r.params().clone());
             let live = s1_live.clone();
+            let verifying = target.is_some();
             std::thread::Builder::new()
                 .name("engine".into())
                 .spawn(move || match live {
                     Some(shared) => stage1_thread(&cfg, engine_rx, state_tx, processed, shared),
+                    None if verifying => verify::verify_thread(&cfg, engine_rx, state_tx, processed),
                     None => engine_thread(&cfg, s1.as_ref(), engine_rx, state_tx, hub, run_id, processed)
                         .map(|_| ())
                         .map_err(|e| e.to_string()),
@@ -507,6 +530,25 @@ impl Station {
         .with_in_flight(in_flight);
         if let Some(shared) = &s1_live {
             exec = exec.with_stage1(shared.clone());
+        }
+        if target.is_some() {
+            // The only instruction a verification has (table or not: nothing moves).
+            let text = format!(
+                "verification: leave the unit still on its mount for {:.0} min ({:.0} s of alignment, then free-inertial navigation)",
+                cfg.verify.duration_s / 60.0,
+                cfg.verify.align_s
+            );
+            tracing::info!("{text}");
+            self.hub.publish(Message::Prompt(crate::control::Prompt {
+                run: run_id,
+                id: self.hub.next_prompt_id(),
+                step: 0,
+                text,
+                confirm: false,
+                up: None,
+                turn_deg: None,
+                rate_deg_s: None,
+            }));
         }
         // A source that fails to open ends the run at once, not after a timeout.
         let exec_result = tokio::select! {
@@ -565,6 +607,10 @@ impl Station {
         self.notifier.status(&format!("run {run_id}: final pass over the capture"));
         if accel {
             return self.finish_stage1(run_id, mode, &capture_path, table.as_ref().map(|t| t.ident()), &report).await;
+        }
+        if let Some(t) = target {
+            let table = table.as_ref().map(|t| t.ident().to_string());
+            return self.finish_verify(spec, run_id, mode, &capture_path, table, &report, t).await;
         }
         let mut result = {
             let cfg = cfg.clone();
@@ -680,6 +726,55 @@ impl Station {
             }
             Err(e) => Ok((result, Err(format!("the stage-1 record for stage 2 was not saved: {e}")))),
         }
+    }
+}
+
+impl Station {
+    /// A verification's final pass: the navigation over the recorded
+    /// capture with and without the compensation, stored in the run's
+    /// result (`run.verification`).
+    #[allow(clippy::too_many_arguments)]
+    async fn finish_verify(
+        &self,
+        spec: &JobSpec,
+        run_id: i64,
+        mode: RunMode,
+        capture: &Path,
+        table: Option<String>,
+        report: &crate::path::executor::ExecReport,
+        target: verify::Target,
+    ) -> Result<(CalibrationResult, Result<PathBuf, String>), RunError> {
+        let cfg = &self.cfg;
+        let (c, p, notifier) = (cfg.clone(), capture.to_path_buf(), self.notifier.clone());
+        let v = tokio::task::spawn_blocking(move || verify::verify_recorded(&c, &p, &target, &|| notifier.watchdog()))
+            .await
+            .map_err(|e| RunError::Engine(e.to_string()))?
+            .map_err(RunError::Engine)?;
+        release_freed_memory();
+        tracing::info!(
+            run = run_id,
+            verified_run = v.verified.run,
+            drift_nmi_h = v.with_comp.metrics.drift_nmi_h,
+            drift_without_comp_nmi_h = v.without_comp.metrics.drift_nmi_h,
+            passed = v.passed(),
+            "verification"
+        );
+        let mut result = CalibrationResult::new(spec.unit.clone());
+        result.run.insert("stage".into(), crate::verify::station::STAGE.into());
+        result.run.insert("run_id".into(), run_id.into());
+        record_who(cfg, spec, &mut result);
+        result.run.insert("mode".into(), mode.name().into());
+        result.run.insert("capture".into(), capture.display().to_string().into());
+        if let Some(t) = table {
+            result.run.insert("table".into(), t.into());
+        }
+        result.run.insert("executor".into(), serde_json::to_value(report).unwrap_or_default());
+        result.run.insert(
+            crate::verify::station::RESULT_KEY.into(),
+            serde_json::to_value(&v).map_err(|e| RunError::Engine(e.to_string()))?,
+        );
+        let path = write_result(cfg, run_id, &result);
+        Ok((result, path))
     }
 }
 

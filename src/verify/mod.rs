@@ -27,6 +27,7 @@ pub mod align;
 pub mod nav;
 pub mod plot;
 pub mod predict;
+pub mod station;
 
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
@@ -59,11 +60,14 @@ pub struct VerifyConfig {
     pub align_s: f64,
     /// Monte Carlo runs behind the prediction.
     pub prediction_runs: u32,
+    /// `station run --stage verify`: the static capture it records, s
+    /// (alignment included): at least `align_s` + [`MIN_NAVIGATE_S`].
+    pub duration_s: f64,
 }
 
 impl Default for VerifyConfig {
     fn default() -> Self {
-        Self { align_s: 600.0, prediction_runs: 200 }
+        Self { align_s: 600.0, prediction_runs: 200, duration_s: 1800.0 }
     }
 }
 
@@ -71,6 +75,18 @@ impl VerifyConfig {
     pub fn check(&self, c: &mut Checker) {
         c.range("align_s", self.align_s, 30.0, 7200.0, "s");
         c.range("prediction_runs", self.prediction_runs as f64, 20.0, 10_000.0, "runs");
+        c.range("duration_s", self.duration_s, 30.0 + MIN_NAVIGATE_S, 86_400.0, "s");
+        let need_s = self.align_s + MIN_NAVIGATE_S;
+        if self.duration_s.is_finite() && self.align_s.is_finite() && self.duration_s < need_s {
+            c.fail(
+                "duration_s",
+                format!(
+                    "{} s leaves too little navigation: the recording is verify.align_s ({} s) of alignment plus at \
+                     least {MIN_NAVIGATE_S:.0} s of navigation, so set verify.duration_s to {need_s} s or more (or lower verify.align_s)",
+                    self.duration_s, self.align_s
+                ),
+            );
+        }
     }
 }
 
