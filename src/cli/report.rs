@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 
 use crate::config::Config;
-use crate::report::{render, RunMeta, SpecConfig};
+use crate::report::{render_with, RunMeta, SpecConfig};
 use crate::result::CalibrationResult;
 
 #[derive(Debug, clap::Args)]
@@ -50,6 +50,9 @@ pub struct Source {
     pub spec: SpecConfig,
     /// For the default output directory.
     pub name: String,
+    /// The newest stored verification of this calibration (`station run
+    /// --stage verify`): the certificate's Verification section.
+    pub verification: Option<crate::verify::station::StoredVerification>,
 }
 
 /// `run` is a result file path or a run id from the store (`cfg.store.database`).
@@ -61,14 +64,53 @@ pub fn resolve(run: &str, cfg: &Config, explicit_config: bool) -> anyhow::Result
         meta.push("Result file", p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
         let name = p.file_stem().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "result".into());
         store_queued_note(&result, &mut meta);
-        return Ok(Source { result, meta, spec: cfg.spec.clone(), name });
+        return Ok(Source { result, meta, spec: cfg.spec.clone(), name, verification: None });
     }
     let Ok(id) = run.parse::<i64>() else {
         anyhow::bail!("'{run}' is neither a result file nor a run id (see `station results list`)");
     };
     let store = crate::cli::results::open_history(cfg, "pass a result file instead")?;
+    source_in(&*store, id, explicit_config.then_some(&cfg.spec), &cfg.spec)
+}
+
+/// Run `id` of `store` as a report's source, with its verification: a
+/// stage-2 run gets its newest stored verification; a verify run stands for
+/// the calibration it verified, with its own verification. Shared by
+/// `station report`, `station results export` and the web page.
+pub fn source_in<S: crate::store::RunHistory + ?Sized>(
+    store: &S,
+    id: i64,
+    explicit: Option<&SpecConfig>,
+    fallback: &SpecConfig,
+) -> anyhow::Result<Source> {
+    use crate::verify::station::{newest_for, RunVerification, StoredVerification, STAGE};
     let rec = store.get(id)?;
-    source_of_record(rec, explicit_config.then_some(&cfg.spec), &cfg.spec)
+    if rec.summary.stage == STAGE {
+        let v = rec
+            .result
+            .as_ref()
+            .and_then(|v| serde_json::from_value::<CalibrationResult>(v.clone()).ok())
+            .and_then(|r| RunVerification::of_result(&r))
+            .ok_or_else(|| {
+                anyhow::anyhow!(
+                    "run {id} is a verification that stored none ({}): nothing to report; run `station run --stage verify` again",
+                    rec.status()
+                )
+            })?;
+        let verified = store
+            .get(v.verified.run)
+            .with_context(|| format!("run {id} verified run {}, which is not in the store", v.verified.run))?;
+        let mut src = source_of_record(verified, explicit, fallback)?;
+        src.verification = Some(StoredVerification { run: id, ended: rec.summary.ended.clone(), verification: v });
+        return Ok(src);
+    }
+    let serial = rec.summary.serial_number.clone();
+    let gyro = rec.summary.stage == crate::control::Stage::Gyro.name();
+    let mut src = source_of_record(rec, explicit, fallback)?;
+    if gyro {
+        src.verification = newest_for(store, &serial, id)?;
+    }
+    Ok(src)
 }
 
 /// A stored run as a report's source. The spec limits: `explicit` when
@@ -114,12 +156,12 @@ pub fn source_of_record(
         meta.push("Capture SHA-256", format!("{sha} ({} bytes)", rec.capture_size.unwrap_or(0)));
     }
     store_queued_note(&result, &mut meta);
-    Ok(Source { result, meta, spec, name: format!("run-{id}") })
+    Ok(Source { result, meta, spec, name: format!("run-{id}"), verification: None })
 }
 
 /// Write the report of `src` under `dir`; returns the HTML path and whether it passed.
 pub fn write_report(src: &Source, dir: &Path) -> anyhow::Result<(PathBuf, bool)> {
-    let report = render(&src.result, &src.spec, &src.meta)?;
+    let report = render_with(&src.result, &src.spec, &src.meta, src.verification.as_ref())?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let html = dir.join("report.html");
     std::fs::write(&html, &report.html).with_context(|| format!("cannot write {}", html.display()))?;

@@ -7,6 +7,7 @@ use std::fmt::Write as _;
 use serde_json::Value;
 
 use crate::result::CalibrationResult;
+use crate::verify::station::StoredVerification;
 
 use super::config::{SpecConfig, Verdict};
 use super::convergence::Convergence;
@@ -503,15 +504,196 @@ tr.pass td:last-child{color:#1b5e20;font-weight:bold}tr.fail td{background:#ffeb
 .verdict.pass{background:#e8f5e9;color:#1b5e20}.verdict.fail{background:#ffebee;color:#b71c1c}\
 figure{margin:1em 0}figcaption{font-size:0.9em;color:#555}svg{max-width:100%;height:auto}";
 
+/// The Verification section (`station run --stage verify`): its text
+/// (HTML, Markdown) and its two figures, numbered from `first_figure`.
+struct VerificationSection {
+    html: String,
+    markdown: String,
+    figures: Vec<Figure>,
+}
+
+fn verification_section(sv: &StoredVerification, first_figure: usize) -> Result<VerificationSection, ReportError> {
+    let v = &sv.verification;
+    let (w, wo) = (&v.with_comp, &v.without_comp);
+    let c = &v.verified;
+    let stage1 = match c.stage1.as_ref().and_then(|s| s.get("id")).and_then(Value::as_str) {
+        Some(id) => format!(", with the stage-1 record {id} under it"),
+        None => String::new(),
+    };
+    let intro = format!(
+        "Navigation acceptance test (verification run {}, ended {}): the stage-2 compensation of run {} \
+         (calibrated {} to {} on station {}){stage1} applied to a static capture of {:.1} min recorded on the \
+         mount; alignment over the first {:.0} s of stillness, then {:.1} min of unaided free-inertial \
+         navigation. The same capture navigated without the compensation beside it.",
+        sv.run,
+        sv.ended.as_deref().unwrap_or("-"),
+        c.run,
+        c.started,
+        c.ended.as_deref().unwrap_or("-"),
+        c.station,
+        v.recorded_s / 60.0,
+        w.align_s,
+        w.metrics.duration_s / 60.0
+    );
+    let p = w.prediction.as_ref();
+    let predicted = |f: &dyn Fn(&crate::verify::Prediction) -> (f64, [f64; 2]), d: usize| match p {
+        Some(p) => {
+            let (m, [lo, hi]) = f(p);
+            format!("{} ({} to {})", fmt_num(m, d), fmt_num(lo, d), fmt_num(hi, d))
+        }
+        None => "—".into(),
+    };
+    let mut t = Table::new(&["Quantity", "With compensation", "Without compensation", "Predicted: median (95 %)"]);
+    t.row(
+        vec![
+            "Drift rate (nmi/h)".into(),
+            fmt_num(w.metrics.drift_nmi_h, 3),
+            fmt_num(wo.metrics.drift_nmi_h, 3),
+            predicted(&|p| (p.drift_nmi_h_median, p.drift_nmi_h_interval), 3),
+        ],
+        if v.passed() { "pass" } else { "fail" },
+    );
+    t.row(
+        vec![
+            "CEP (m)".into(),
+            fmt_num(w.metrics.cep_m, 1),
+            fmt_num(wo.metrics.cep_m, 1),
+            predicted(&|p| (p.cep_m_median, p.cep_m_interval), 1),
+        ],
+        "",
+    );
+    for (label, a, b, d) in [
+        ("Final radial error (m)", w.metrics.final_radial_error_m, wo.metrics.final_radial_error_m, 1),
+        ("Largest radial error (m)", w.metrics.max_radial_error_m, wo.metrics.max_radial_error_m, 1),
+        ("Velocity error, rms (m/s)", w.metrics.velocity_error_rms_m_s, wo.metrics.velocity_error_rms_m_s, 3),
+        ("Velocity error, largest (m/s)", w.metrics.velocity_error_max_m_s, wo.metrics.velocity_error_max_m_s, 3),
+        ("Navigation (min)", w.metrics.duration_s / 60.0, wo.metrics.duration_s / 60.0, 1),
+    ] {
+        t.row(vec![label.into(), fmt_num(a, d), fmt_num(b, d), "—".into()], "");
+    }
+    let rule = v.rule_text();
+    let improvement = format!("The compensation lowers the drift {:.1} times.", v.improvement());
+    let basis = p.map(|p| {
+        format!(
+            "Prediction: {} runs; gyro bias sigma {:.4} {:.4} {:.4} deg/h, accelerometer bias sigma {:.1} {:.1} {:.1} ug, \
+             ARW {} deg/sqrt(h), VRW {} ug/sqrt(Hz). {}.",
+            p.runs,
+            p.gyro_bias_sigma_deg_h[0],
+            p.gyro_bias_sigma_deg_h[1],
+            p.gyro_bias_sigma_deg_h[2],
+            p.accel_bias_sigma_ug[0],
+            p.accel_bias_sigma_ug[1],
+            p.accel_bias_sigma_ug[2],
+            p.arw_deg_rth,
+            p.vrw_ug_rthz,
+            p.rule
+        )
+    });
+    let n = &v.noise;
+    let mut nt = Table::new(&["Noise of the capture", "x", "y", "z", "Data sheet"]);
+    let cells = |x: &Option<[f64; 3]>, d: usize| match x {
+        Some(a) => a.iter().map(|v| fmt_num(*v, d)).collect::<Vec<_>>(),
+        None => vec!["—".into(); 3],
+    };
+    let mut row = vec!["ARW (deg/sqrt(h))".to_string()];
+    row.extend(cells(&n.measured_arw_deg_rth, 4));
+    row.push(fmt_num(n.datasheet_arw_deg_rth, 4));
+    nt.row(row, "");
+    let mut row = vec!["VRW (ug/sqrt(Hz))".to_string()];
+    row.extend(cells(&n.measured_vrw_ug_rthz, 2));
+    row.push(fmt_num(n.datasheet_vrw_ug_rthz, 2));
+    nt.row(row, "");
+    let noise_note = match &n.unavailable {
+        Some(why) => format!("No noise measurement from the capture: {why}."),
+        None => format!("Allan variance of {} still stretch(es), {:.0} s (`station noise`).", n.stretches, n.still_s),
+    };
+    let notes: Vec<String> = w.notes.iter().chain(&wo.notes).cloned().collect();
+    let mut figures = Vec::new();
+    for (file, caption, ver) in [
+        ("verify_position_error", "Position error of the static unit with the compensation: east, north, radial; dashed: the fitted drift rate and the predicted 97.5 % bound", w),
+        ("verify_position_error_no_comp", "Position error of the same capture without the compensation", wo),
+    ] {
+        let svg = crate::verify::plot::position_error_figure(ver).map_err(ReportError::Plot)?;
+        figures.push(Figure { file: format!("{file}.svg"), caption: caption.into(), svg });
+    }
+
+    let mut h = String::new();
+    h.push_str("<h2 id=\"verification\">Verification</h2>\n");
+    let _ = writeln!(h, "<p>{}</p>", esc(&intro));
+    t.html(&mut h);
+    let _ = writeln!(
+        h,
+        "<p id=\"verification-verdict\" class=\"{}\">{}</p>",
+        if v.passed() { "pass" } else { "fail" },
+        esc(&format!("{rule} {improvement}"))
+    );
+    if let Some(b) = &basis {
+        let _ = writeln!(h, "<p>{}</p>", esc(b));
+    }
+    nt.html(&mut h);
+    let _ = writeln!(h, "<p>{}</p>", esc(&noise_note));
+    for note in &notes {
+        let _ = writeln!(h, "<p>Note: {}</p>", esc(note));
+    }
+    for (i, f) in figures.iter().enumerate() {
+        let _ = write!(
+            h,
+            "<figure id=\"fig-{}\">\n{}\n<figcaption>Figure {}: {}</figcaption>\n</figure>\n",
+            f.file.trim_end_matches(".svg"),
+            inline_svg(&f.svg),
+            first_figure + i,
+            esc(&f.caption)
+        );
+    }
+
+    let mut m = String::new();
+    m.push_str("## Verification\n\n");
+    let _ = writeln!(m, "{}\n", md_esc(&intro));
+    t.markdown(&mut m);
+    let _ = writeln!(m, "**{}** {}\n", md_esc(&rule), md_esc(&improvement));
+    if let Some(b) = &basis {
+        let _ = writeln!(m, "{}\n", md_esc(b));
+    }
+    nt.markdown(&mut m);
+    let _ = writeln!(m, "{}\n", md_esc(&noise_note));
+    for note in &notes {
+        let _ = writeln!(m, "Note: {}\n", md_esc(note));
+    }
+    for (i, f) in figures.iter().enumerate() {
+        let _ = writeln!(m, "![Figure {}: {}]({})\n", first_figure + i, f.caption, f.file);
+        let _ = writeln!(m, "*Figure {}: {}*\n", first_figure + i, f.caption);
+    }
+    Ok(VerificationSection { html: h, markdown: m, figures })
+}
+
+/// An SVG document as an inline element (its XML declaration dropped).
+fn inline_svg(svg: &str) -> &str {
+    let svg = svg.trim_start_matches(|c| c != '<');
+    let svg = svg.strip_prefix("<?xml").map(|s| &s[s.find("?>").map_or(0, |i| i + 2)..]).unwrap_or(svg);
+    svg.trim()
+}
+
 /// Build the report. Deterministic: the same inputs give the same bytes.
 pub fn render(result: &CalibrationResult, spec: &SpecConfig, meta: &RunMeta) -> Result<Report, ReportError> {
+    render_with(result, spec, meta, None)
+}
+
+/// [`render`], with the Verification section when the calibration has a
+/// stored verification (`station run --stage verify`).
+pub fn render_with(
+    result: &CalibrationResult,
+    spec: &SpecConfig,
+    meta: &RunMeta,
+    verification: Option<&StoredVerification>,
+) -> Result<Report, ReportError> {
     let rows = assess(result, spec);
     let passed = !rows.is_empty() && rows.iter().all(|r| r.verdict.passed());
     let conv = Convergence::from_result(result).map_err(ReportError::Convergence)?;
-    let figs = match &conv {
+    let mut figs = match &conv {
         Some(c) => figures(result, c)?,
         None => Vec::new(),
     };
+    let vsec = verification.map(|v| verification_section(v, figs.len() + 1)).transpose()?;
     let title = format!("Calibration certificate: {} {}", result.imu.model, result.imu.serial_number);
     let verdict = if passed { "PASS" } else { "FAIL" };
     let failed: Vec<String> = rows.iter().filter(|r| !r.verdict.passed()).map(|r| r.param.symbol()).collect();
@@ -578,16 +760,17 @@ pub fn render(result: &CalibrationResult, spec: &SpecConfig, meta: &RunMeta) -> 
         h.push_str("<p>The result file carries no convergence history (run.convergence).</p>\n");
     }
     for (i, f) in figs.iter().enumerate() {
-        let svg = f.svg.trim_start_matches(|c| c != '<');
-        let svg = svg.strip_prefix("<?xml").map(|s| &s[s.find("?>").map_or(0, |i| i + 2)..]).unwrap_or(svg);
         let _ = write!(
             h,
             "<figure id=\"fig-{}\">\n{}\n<figcaption>Figure {}: {}</figcaption>\n</figure>\n",
             f.file.trim_end_matches(".svg"),
-            svg.trim(),
+            inline_svg(&f.svg),
             i + 1,
             esc(&f.caption)
         );
+    }
+    if let Some(v) = &vsec {
+        h.push_str(&v.html);
     }
     h.push_str("<h2>Notes</h2>\n<ul>\n");
     for n in notes {
@@ -625,6 +808,10 @@ pub fn render(result: &CalibrationResult, spec: &SpecConfig, meta: &RunMeta) -> 
     for (i, f) in figs.iter().enumerate() {
         let _ = writeln!(m, "![Figure {}: {}]({})\n", i + 1, f.caption, f.file);
         let _ = writeln!(m, "*Figure {}: {}*\n", i + 1, f.caption);
+    }
+    if let Some(v) = vsec {
+        m.push_str(&v.markdown);
+        figs.extend(v.figures);
     }
     m.push_str("## Notes\n\n");
     for n in notes {

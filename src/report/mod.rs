@@ -13,7 +13,7 @@ pub mod plots;
 pub use config::{Limit, SpecConfig, Verdict};
 pub use convergence::{calibrate_recorded, Convergence, ConvergenceRecorder};
 pub use document::{
-    assess, compensation_objections, decimals_for, render, spec_failures, Figure, ParamRow, Report, ReportError,
-    RunMeta,
+    assess, compensation_objections, decimals_for, render, render_with, spec_failures, Figure, ParamRow, Report,
+    ReportError, RunMeta,
 };
 pub use history::{analyse, History, HistoryEntry, MOVE_SIGMAS};

@@ -94,3 +94,38 @@ impl RunVerification {
         }
     }
 }
+
+/// A stored verification as the certificate shows it: the verify run's id
+/// and when it ended, and what it measured.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredVerification {
+    pub run: i64,
+    pub ended: Option<String>,
+    pub verification: RunVerification,
+}
+
+/// The newest completed verification of stage-2 run `verified_run` of
+/// `serial` in `store`, if any.
+pub fn newest_for<S: crate::store::RunHistory + ?Sized>(
+    store: &S,
+    serial: &str,
+    verified_run: i64,
+) -> Result<Option<StoredVerification>, crate::store::StoreError> {
+    // Newest first.
+    for s in store.list()?.into_iter().filter(|s| s.serial_number == serial && s.stage == STAGE) {
+        if s.status != "completed" {
+            continue;
+        }
+        let rec = store.get(s.id)?;
+        let Some(result) = rec.result.and_then(|v| serde_json::from_value::<CalibrationResult>(v).ok()) else {
+            continue;
+        };
+        match RunVerification::of_result(&result) {
+            Some(v) if v.verified.run == verified_run => {
+                return Ok(Some(StoredVerification { run: s.id, ended: s.ended.clone(), verification: v }))
+            }
+            _ => {}
+        }
+    }
+    Ok(None)
+}

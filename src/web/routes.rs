@@ -324,7 +324,7 @@ fn run_id(text: &str) -> Result<i64, Response> {
 async fn source(st: &Shared, id: &str) -> Result<crate::cli::report::Source, Response> {
     let id = run_id(id)?;
     let spec = st.spec.clone();
-    with_store(st, move |s| crate::cli::report::source_of_record(s.get(id)?, None, &spec)).await
+    with_store(st, move |s| crate::cli::report::source_in(s, id, None, &spec)).await
 }
 
 async fn report(State(st): State<Shared>, Path(id): Path<String>) -> Response {
@@ -332,7 +332,7 @@ async fn report(State(st): State<Shared>, Path(id): Path<String>) -> Response {
         Ok(s) => s,
         Err(r) => return r,
     };
-    match crate::report::render(&src.result, &src.spec, &src.meta) {
+    match crate::report::render_with(&src.result, &src.spec, &src.meta, src.verification.as_ref()) {
         Ok(rep) => (
             [
                 (header::CONTENT_TYPE, HeaderValue::from_static("text/html; charset=utf-8")),
