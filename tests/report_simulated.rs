@@ -4,7 +4,8 @@
 //!
 //! - The compensation file of the engine's result, applied to the simulated
 //!   unit's raw output, removes the injected errors to within the sigmas.
-//! - The HTML report opens in headless Chromium and its plots are there.
+//! - The HTML report opens in headless Chromium and its plots are there,
+//!   with the Verification section of a verification of that result.
 //!   Needs Chromium (`apt-get install -y chromium`; .ci/run installs it when
 //!   missing). Without it the test fails and says so: it never passes silently.
 
@@ -17,7 +18,7 @@ use station::config::Config;
 use station::drivers::imu::Sample;
 use station::drivers::sim::SimImu;
 use station::export::{export, Compensation, Format};
-use station::report::{render, ConvergenceRecorder, RunMeta, SpecConfig};
+use station::report::{render_with, ConvergenceRecorder, RunMeta, SpecConfig};
 use station::result::CalibrationResult;
 use station::simrun::{self, PathMotion, SimRun};
 
@@ -230,6 +231,55 @@ fn compensation_file_of_the_engine_result_removes_the_injected_errors() {
     assert!(c.raw_rms[1] > 5.0 * c.corrected_rms[1], "accel: raw {:e} vs {:e}", c.raw_rms[1], c.corrected_rms[1]);
 }
 
+/// What `station run --stage verify` stores for the simulated run: its
+/// compensation verified on a short static capture of the same unit (seed
+/// 2; 60 s of alignment, 340 s of navigation), for the certificate's
+/// Verification section. Its numbers are checked on the live station by
+/// tests/verify_station.rs.
+fn verification(sim: &Simulated) -> station::verify::station::StoredVerification {
+    use station::verify::station::{RunVerification, StoredVerification, VerifiedCalibration, RUN_VERIFY_SCHEMA};
+    let mut cfg = sim.cfg.clone();
+    cfg.sim.seed = 2;
+    cfg.verify.align_s = 60.0;
+    cfg.verify.prediction_runs = 20;
+    cfg.path = station::path::PathConfig {
+        name: "static".into(),
+        align_s: 60.0,
+        steps: vec![station::path::Step {
+            name: "still".into(),
+            inner_deg: None,
+            outer_deg: None,
+            up: None,
+            inner_axis: None,
+            settle_s: 340.0,
+            turns: Vec::new(),
+        }],
+    };
+    let (samples, _) = simrun::simulate_to_vec(&cfg).expect("simulate a static capture");
+    let comp = Compensation::from_result(&sim.result).unwrap();
+    let with_comp = station::verify::verify_samples(&cfg, Some(comp), samples.iter().copied()).unwrap();
+    let without_comp = station::verify::verify_samples(&cfg, None, samples.iter().copied()).unwrap();
+    let noise = station::noise::dwell::RunNoise::measure(&cfg, samples.iter().copied());
+    StoredVerification {
+        run: 2,
+        ended: Some("2026-01-02T00:07:00.000Z".into()),
+        verification: RunVerification {
+            schema: RUN_VERIFY_SCHEMA.into(),
+            verified: VerifiedCalibration {
+                run: 1,
+                station: "sim".into(),
+                started: "2026-01-01T00:00:00.000Z".into(),
+                ended: Some("2026-01-01T00:27:00.000Z".into()),
+                stage1: None,
+            },
+            recorded_s: samples.len() as f64 / cfg.imu.sample_rate_hz,
+            with_comp,
+            without_comp,
+            noise,
+        },
+    }
+}
+
 fn chromium() -> PathBuf {
     if let Ok(p) = std::env::var("STATION_CHROMIUM") {
         return PathBuf::from(p);
@@ -276,7 +326,8 @@ fn html_report_of_a_simulated_run_renders_in_headless_chromium_with_its_plots() 
     std::fs::write(dir.join("result.json"), sim.result.to_json_pretty()).unwrap();
     let mut meta = RunMeta::default();
     meta.push("Run", "simulated (default station.toml, seed 1)");
-    let rep = render(&sim.result, &SpecConfig::default(), &meta).unwrap();
+    let verified = verification(sim);
+    let rep = render_with(&sim.result, &SpecConfig::default(), &meta, Some(&verified)).unwrap();
     let html = dir.join("report.html");
     std::fs::write(&html, &rep.html).unwrap();
     let url = format!("file://{}", html.display());
@@ -286,8 +337,9 @@ fn html_report_of_a_simulated_run_renders_in_headless_chromium_with_its_plots() 
     assert!(out.status.success(), "chromium --dump-dom failed: {}", String::from_utf8_lossy(&out.stderr));
     let dom = String::from_utf8_lossy(&out.stdout);
     assert!(dom.contains("Calibration certificate"), "Chromium did not load the report:\n{dom:.2000}");
-    // Figures 2-4, the accelerometer bias, the velocity residuals.
-    assert_eq!(rep.figures.len(), 5, "{:?}", rep.figures.iter().map(|f| &f.file).collect::<Vec<_>>());
+    // Figures 2-4, the accelerometer bias, the velocity residuals; the
+    // verification's position error with and without the compensation.
+    assert_eq!(rep.figures.len(), 7, "{:?}", rep.figures.iter().map(|f| &f.file).collect::<Vec<_>>());
     assert_eq!(dom.matches("<figure").count(), rep.figures.len(), "every figure in the DOM");
     assert_eq!(dom.matches("<svg").count(), rep.figures.len(), "every plot parsed as inline SVG");
     assert!(dom.matches("<polygon").count() >= 15, "a 1-sigma band per parameter");
@@ -295,6 +347,18 @@ fn html_report_of_a_simulated_run_renders_in_headless_chromium_with_its_plots() 
     assert!(dom.matches("<circle").count() >= 100, "velocity residual points");
     assert!(dom.matches("<text").count() >= 100, "axis labels as SVG text");
     assert!(dom.contains("Observability per step"));
+    // The Verification section, as Chromium parsed it.
+    assert!(dom.contains("<h2 id=\"verification\">Verification</h2>"), "no Verification section in the DOM");
+    assert!(dom.contains("the stage-2 compensation of run 1"));
+    assert!(dom.contains("Drift rate (nmi/h)") && dom.contains("Without compensation"));
+    assert!(dom.contains("id=\"verification-verdict\"") && dom.contains("Rule: PASS when the drift"));
+    assert!(dom.contains("Noise of the capture") && dom.contains("ARW (deg/sqrt(h))"));
+    for fig in ["fig-verify_position_error", "fig-verify_position_error_no_comp"] {
+        let at = dom.find(&format!("<figure id=\"{fig}\">")).unwrap_or_else(|| panic!("{fig} not in the DOM"));
+        let figure = &dom[at..at + dom[at..].find("</figure>").expect("the figure ends")];
+        assert!(figure.contains("<svg") && figure.contains("<polyline"), "{fig}: no inline SVG plot");
+    }
+    assert!(dom.contains("drift rate"), "the position-error plots' legend as SVG text");
 
     let png = dir.join("report.png");
     let shot = format!("--screenshot={}", png.display());
