@@ -86,6 +86,7 @@ fn stage2_then_verify_on_the_simulated_station_stores_the_verification_and_the_c
     );
     assert!(w.drift_nmi_h > 0.0 && 5.0 * w.drift_nmi_h <= wo.drift_nmi_h, "{} vs {}", w.drift_nmi_h, wo.drift_nmi_h);
     assert!(v.passed() && v.with_comp.within_prediction == Some(true), "{}", v.rule_text());
+    assert!(verify.spec_failures.is_empty(), "a verification that passes is in spec: {:?}", verify.spec_failures);
     let arw = v.noise.measured_arw_deg_rth.expect("the capture's ARW");
     assert!(arw.iter().all(|a| (a / cfg.sim.gyro.arw_deg_rth - 1.0).abs() < 0.5), "ARW {arw:?}");
 

@@ -295,7 +295,13 @@ impl Station {
             }
             _ => {}
         }
-        let spec_failures = result.as_ref().map(|r| crate::report::spec_failures(r, &cfg.spec)).unwrap_or_default();
+        let mut spec_failures = result.as_ref().map(|r| crate::report::spec_failures(r, &cfg.spec)).unwrap_or_default();
+        // A verification that fails its rule is out of spec too (exit code, status line).
+        if let Some(v) = result.as_ref().and_then(crate::verify::station::RunVerification::of_result) {
+            if !v.passed() {
+                spec_failures.push(format!("verification: {}", v.rule_text()));
+            }
+        }
         let rr = RunResult {
             run: run_id,
             status: status.name().into(),
