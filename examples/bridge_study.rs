@@ -13,6 +13,7 @@ use station::config::Config;
 use station::engine::frontend::FrontEnd;
 use station::simrun::simulate;
 
+const HISTORY: usize = 5000;
 const ARCSEC: f64 = std::f64::consts::PI / 648_000.0;
 
 fn main() {
@@ -39,7 +40,8 @@ fn main() {
             let (mut e2, mut s2, mut z2, mut ve2, mut vs2, mut vz2, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0);
             for _ in 0..gaps {
                 let at = rng.gen_range(200_000..samples.len() - 2000);
-                let slice = &samples[at - 1000..at + 1000];
+                // 2 s before the gap: the history the stationary bridge measures.
+                let slice = &samples[at - HISTORY..at + 1000];
                 let run = |skip: Option<usize>| {
                     let mut fe = FrontEnd::new(&cfg, None).unwrap();
                     let mut out = Vec::new();
@@ -57,7 +59,7 @@ fn main() {
                     (th, dv, var, vvar, fe.counters())
                 };
                 let clean = run(None);
-                let lossy = run(Some(1000));
+                let lossy = run(Some(HISTORY));
                 if lossy.4.bridged_samples != m as u64 {
                     continue;
                 }

@@ -272,6 +272,154 @@ fn dither_bridge(pre: &Side, post: &Side, gap_t_s: &[f64], f: f64) -> Option<Cha
     Some(bridge)
 }
 
+/// The dithered gyro's bridge as a stationary process (universal kriging
+/// on the increments). Per sample the increment is a drift (a quadratic
+/// rate over the local window, plus the dither sinusoid's increment at the
+/// measured `dither_hz`) plus a zero-mean stationary rest: absorber sway,
+/// and the counter's quantisation, which is white on the cumulative and so
+/// a first difference (lag-1 correlation -1/2) on the increments. The
+/// rest's autocovariance is measured on `history` (the increments of up to
+/// half a second before the gap, a cubic rate and the sinusoid removed);
+/// the missing total is its best linear unbiased prediction from `pre_p`
+/// samples before and the `post` samples after, and its variance (the
+/// kriging variance, drift uncertainty included) is what the data say the
+/// gap is known to. `history` ends with the last sample before the gap;
+/// `post` starts with the first after it; samples are `1 / fs_hz` apart.
+pub fn stationary_bridge(
+    history: &[f64],
+    pre_p: usize,
+    post: &[f64],
+    missing: usize,
+    fs_hz: f64,
+    dither_hz: Option<f64>,
+) -> Option<ChannelBridge> {
+    let m = missing;
+    let (pp, qp) = (pre_p.min(history.len()), post.len());
+    if m == 0 || pp < 4 || qp < 4 {
+        return None;
+    }
+    let lag_max = pp + m + qp;
+    let n_hist = history.len();
+    if n_hist < STATIONARY_MIN_HISTORY.max(2 * lag_max) {
+        return None;
+    }
+    let w = dither_hz.map(|f| std::f64::consts::TAU * f / fs_hz);
+    // The sinusoid's increment over sample `i` (index in samples, gap at 0..m).
+    let sine_cols = |i: f64| -> [f64; 2] {
+        match w {
+            Some(w) => {
+                let (a, b) = (w * (i + 1.0), w * i);
+                [a.cos() - b.cos(), a.sin() - b.sin()]
+            }
+            None => [0.0; 2],
+        }
+    };
+    let n_sine = if w.is_some() { 2 } else { 0 };
+    // 1. The rest of the history: least squares on a cubic rate and the sinusoid.
+    let hist_first = -(n_hist as f64);
+    let half = 0.5 * n_hist as f64;
+    let q_h = 4 + n_sine;
+    let mut ata = DMatrix::<f64>::zeros(q_h, q_h);
+    let mut atb = DVector::<f64>::zeros(q_h);
+    let mut rows = Vec::with_capacity(n_hist);
+    for (k, &y) in history.iter().enumerate() {
+        let i = hist_first + k as f64;
+        let x = (i + half) / half;
+        let mut row = vec![1.0, x, x * x, x * x * x];
+        if n_sine > 0 {
+            row.extend_from_slice(&sine_cols(i));
+        }
+        for a in 0..q_h {
+            atb[a] += row[a] * y;
+            for b in 0..q_h {
+                ata[(a, b)] += row[a] * row[b];
+            }
+        }
+        rows.push(row);
+    }
+    let beta = ata.cholesky()?.solve(&atb);
+    let resid: Vec<f64> = history
+        .iter()
+        .zip(&rows)
+        .map(|(y, row)| y - row.iter().zip(beta.iter()).map(|(a, b)| a * b).sum::<f64>())
+        .collect();
+    // 2. Its autocovariance (biased: positive semi-definite), floored at the
+    //    quantisation's own (1/6, -1/12) so the white part is never lost.
+    let gamma: Vec<f64> = (0..lag_max)
+        .map(|h| resid[..n_hist - h].iter().zip(&resid[h..]).map(|(a, b)| a * b).sum::<f64>() / n_hist as f64)
+        .collect();
+    let g = |a: f64, b: f64| gamma[(a - b).abs() as usize];
+    // 3. Kriging: observations at -pp..-1 and m..m+qp-1, targets 0..m-1.
+    let obs_i: Vec<f64> = (0..pp).map(|k| -((pp - k) as f64)).chain((0..qp).map(|k| (m + k) as f64)).collect();
+    let obs_y: Vec<f64> = history[n_hist - pp..].iter().chain(post.iter()).copied().collect();
+    let n = obs_i.len();
+    let centre = 0.5 * (m as f64 - 1.0);
+    let scale = 0.5 * (obs_i[n - 1] - obs_i[0]).max(1.0);
+    let q = 3 + n_sine;
+    let drift = |i: f64| -> Vec<f64> {
+        let x = (i - centre) / scale;
+        let mut r = vec![1.0, x, x * x];
+        if n_sine > 0 {
+            r.extend_from_slice(&sine_cols(i));
+        }
+        r
+    };
+    let sigma = DMatrix::<f64>::from_fn(n, n, |a, b| g(obs_i[a], obs_i[b]));
+    let chol = sigma.cholesky()?;
+    let f_obs = DMatrix::<f64>::from_fn(n, q, |a, c| drift(obs_i[a])[c]);
+    // Per target sample j: covariance with the observations and drift row.
+    let c_og = DMatrix::<f64>::from_fn(n, m, |a, j| g(obs_i[a], j as f64));
+    let f_g = DMatrix::<f64>::from_fn(q, m, |c, j| drift(j as f64)[c]);
+    let k_f = chol.solve(&f_obs); // Sigma^-1 F
+    let k_c = chol.solve(&c_og); // Sigma^-1 c
+    let ftkf = f_obs.transpose() * &k_f;
+    let ftkf_chol = ftkf.cholesky()?;
+    let resid_drift = &f_g - f_obs.transpose() * &k_c; // q x m
+    let lambda = ftkf_chol.solve(&resid_drift);
+    let weights = &k_c + &k_f * &lambda; // n x m
+    let y = DVector::from_vec(obs_y);
+    let pred = weights.transpose() * &y; // per gap sample
+                                         // Variance of the total: sum over targets j, j'.
+    let ones = DVector::<f64>::from_element(m, 1.0);
+    let c_tot = &c_og * &ones;
+    let r_tot = &resid_drift * &ones;
+    let mut c_ss = 0.0;
+    for j in 0..m {
+        for k in 0..m {
+            c_ss += g(j as f64, k as f64);
+        }
+    }
+    let var = c_ss - c_tot.dot(&chol.solve(&c_tot)) + r_tot.dot(&ftkf_chol.solve(&r_tot));
+    let total: f64 = pred.iter().sum();
+    if !(total.is_finite() && var.is_finite() && var > 0.0) || total.abs() > 1e15 {
+        return None;
+    }
+    let mut cum = 0.0;
+    let cum_at: Vec<f64> = pred
+        .iter()
+        .map(|v| {
+            cum += v;
+            cum
+        })
+        .collect();
+    let counts = distribute_index(&cum_at, total);
+    Some(ChannelBridge { counts, var_counts2: var })
+}
+
+/// [`stationary_bridge`] needs at least this many samples of history.
+pub const STATIONARY_MIN_HISTORY: usize = 256;
+
+fn distribute_index(cum_at: &[f64], total: f64) -> Vec<i64> {
+    let (mut prev, mut counts) = (0i64, Vec::with_capacity(cum_at.len()));
+    for (k, &c) in cum_at.iter().enumerate() {
+        let v = if k + 1 == cum_at.len() { total } else { c };
+        let cum = if v.is_finite() { v.round() as i64 } else { prev };
+        counts.push(cum - prev);
+        prev = cum;
+    }
+    counts
+}
+
 /// Whole counts for the missing samples: the model's cumulative (pre-side
 /// frame) at each one's end, rounded, the last forced to the rounded total.
 fn distribute(gap_t_s: &[f64], total: f64, cum_at: impl Fn(f64) -> f64) -> Vec<i64> {

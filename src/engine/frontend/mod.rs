@@ -124,6 +124,11 @@ struct OpenGap {
 const BRIDGE_WINDOW_S: f64 = 0.024;
 const BRIDGE_MIN_SIDE: usize = 12;
 const BRIDGE_MAX_SIDE: usize = 1024;
+/// A dithered gyro's gap is bridged as a stationary process whose
+/// autocovariance is measured on this much history before the gap
+/// ([`bridge::stationary_bridge`]; at least [`BRIDGE_MAX_SIDE`] samples).
+const STATIONARY_HISTORY_S: f64 = 2.0;
+const STATIONARY_MAX_HISTORY: usize = 8192;
 /// The dither frequency is measured on at least this many samples before a
 /// gap, and again after this long (it drifts with temperature).
 const DITHER_MIN_SAMPLES: usize = 512;
@@ -162,6 +167,8 @@ pub struct FrontEnd {
     accel_comp: Option<(Matrix3<f64>, Vector3<f64>)>,
     /// The most recent samples of the segment (bridge fits' "before" side).
     recent: VecDeque<([i64; 6], i64)>,
+    /// How many samples `recent` keeps.
+    recent_cap: usize,
     /// How many of the newest `recent` samples were received (not bridged):
     /// a fit never leans on an earlier bridge's output, whose error it
     /// would inherit unseen.
@@ -195,6 +202,7 @@ impl FrontEnd {
             return Err(FrontEndError::Decimation { nav_hz: nav, fs_hz: fs, suggest_hz });
         }
         let d = d as usize;
+        let recent_cap = ((STATIONARY_HISTORY_S * fs).ceil() as usize).clamp(BRIDGE_MAX_SIDE, STATIONARY_MAX_HISTORY);
         let (fir, taps, shift, delay) = if cfg.interface.strip_dither() {
             let f = &cfg.filter;
             let fir = Fir::design(fs, d, f.fir_passband_hz, f.fir_stopband_hz, f.fir_rejection_db)?;
@@ -239,7 +247,8 @@ impl FrontEnd {
             gyro_w_rad: cfg.imu.gyro_pulse_arcsec.map(|w| w * ARCSEC_RAD),
             accel_w_m_s: cfg.imu.accel_pulse_m_s,
             accel_comp,
-            recent: VecDeque::with_capacity(BRIDGE_MAX_SIDE),
+            recent: VecDeque::with_capacity(recent_cap),
+            recent_cap,
             received_run: 0,
             open_gap: None,
             side_len: ((BRIDGE_WINDOW_S * fs).ceil() as usize).clamp(BRIDGE_MIN_SIDE, BRIDGE_MAX_SIDE),
@@ -476,7 +485,8 @@ impl FrontEnd {
             }
             let dither_hz = match (ch < 3, self.dither_band_hz) {
                 (true, Some(band_hz)) => {
-                    let counts = || self.recent.iter().map(|(c, _)| c[ch]).collect::<Vec<i64>>();
+                    let skip = self.recent.len().saturating_sub(BRIDGE_MAX_SIDE);
+                    let counts = || self.recent.iter().skip(skip).map(|(c, _)| c[ch]).collect::<Vec<i64>>();
                     let stale =
                         self.dither_measured[ch].is_none_or(|(_, t)| (t_before - t).abs() > DITHER_REMEASURE_US);
                     if stale && self.recent.len() >= DITHER_MIN_SAMPLES {
@@ -492,7 +502,15 @@ impl FrontEnd {
                 }
                 _ => None,
             };
-            let b = bridge_channel(&pre, &post, &gap_t, dither_hz)?;
+            let stationary = dither_hz.and_then(|f| {
+                let history: Vec<f64> = self.recent.iter().map(|(c, _)| c[ch] as f64).collect();
+                let after: Vec<f64> = g.post.iter().map(|(c, _, _)| c[ch] as f64).collect();
+                bridge::stationary_bridge(&history, k_pre, &after, g.missing, self.fs_hz, Some(f))
+            });
+            let b = match stationary {
+                Some(b) => b,
+                None => bridge_channel(&pre, &post, &gap_t, dither_hz)?,
+            };
             for (k, c) in b.counts.iter().enumerate() {
                 counts[k][ch] = (*c).clamp(-self.max_counts[ch], self.max_counts[ch]);
             }
@@ -512,7 +530,7 @@ impl FrontEnd {
         self.hist[w + len] = c;
         self.t_hist[w] = t_unw_us;
         self.t_hist[w + len] = t_unw_us;
-        if self.recent.len() == BRIDGE_MAX_SIDE {
+        if self.recent.len() == self.recent_cap {
             self.recent.pop_front();
         }
         self.recent.push_back((c, t_unw_us));
