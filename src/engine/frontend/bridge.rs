@@ -343,8 +343,7 @@ pub fn stationary_bridge(
         .zip(&rows)
         .map(|(y, row)| y - row.iter().zip(beta.iter()).map(|(a, b)| a * b).sum::<f64>())
         .collect();
-    // 2. Its autocovariance (biased: positive semi-definite), floored at the
-    //    quantisation's own (1/6, -1/12) so the white part is never lost.
+    // 2. Its autocovariance (biased, so positive semi-definite).
     let gamma: Vec<f64> = (0..lag_max)
         .map(|h| resid[..n_hist - h].iter().zip(&resid[h..]).map(|(a, b)| a * b).sum::<f64>() / n_hist as f64)
         .collect();
@@ -499,6 +498,90 @@ mod tests {
         // One count is 0.9 arcsec; unbridged, the dither alone is up to 2 x 170.
         assert!(worst <= 2.0, "worst bridge error {worst} counts");
         assert!((z2 / n as f64).sqrt() < 3.0, "error/sigma rms {}", (z2 / n as f64).sqrt());
+    }
+
+    /// A dithered gyro on a swaying mount: 150 counts of dither at 420 Hz,
+    /// a 35 Hz resonance (damping 0.1, about 2 counts rms) driven by white
+    /// noise, on a slow turn; 0.9 arcsec pulses quantised by the counter.
+    fn swaying_counter(n: usize, seed: u64, sway_drive: f64) -> Vec<i64> {
+        let fs = 2000.0;
+        let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        let mut uniform = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (wn, z, h) = (std::f64::consts::TAU * 35.0, 0.1, 1.0 / fs);
+        let r = (-z * wn * h).exp();
+        let (a1, a2) = (2.0 * r * (wn * (1.0 - z * z).sqrt() * h).cos(), -r * r);
+        let mut x = [0.0f64; 2];
+        let mut prev = 0i64;
+        (0..n)
+            .map(|k| {
+                let g = (-2.0 * (1.0 - uniform()).ln()).sqrt() * (std::f64::consts::TAU * uniform()).cos();
+                let v = a1 * x[1] + a2 * x[0] + sway_drive * g;
+                x = [x[1], v];
+                let t = (k + 1) as f64 / fs;
+                let theta = 4000.0 * t + 3000.0 * t * t + 150.0 * (std::f64::consts::TAU * 420.0 * t + 0.3).sin() + v;
+                let c = theta.round() as i64;
+                let d = c - prev;
+                prev = c;
+                d
+            })
+            .skip(1)
+            .collect()
+    }
+
+    /// Over 6 seeds x 14 gaps of 1 or 2 samples: (rms error of the
+    /// stationary bridge, of the cubic, counts; rms error/sigma of the
+    /// stationary bridge).
+    fn bridge_errors(sway_drive: f64) -> (f64, f64, f64) {
+        let fs = 2000.0;
+        let (mut e2_krig, mut e2_cubic, mut z2, mut n) = (0.0, 0.0, 0.0, 0);
+        for seed in 1..=6u64 {
+            let c = swaying_counter(12_000, seed, sway_drive);
+            for (k, start) in (4500..11_500).step_by(500).enumerate() {
+                let m = 1 + k % 2;
+                let truth: i64 = c[start..start + m].iter().sum();
+                let history: Vec<f64> = c[start - 4000..start].iter().map(|&v| v as f64).collect();
+                let post: Vec<f64> = c[start + m..start + m + 48].iter().map(|&v| v as f64).collect();
+                let b = stationary_bridge(&history, 48, &post, m, fs, Some(420.0)).unwrap();
+                assert_eq!(b.counts.len(), m);
+                let (pre, post_side, gap_t, _) = sides(&c, start..start + m, 48, fs);
+                let cubic = bridge_channel(&pre, &post_side, &gap_t, Some(420.0)).unwrap();
+                let e = (b.counts.iter().sum::<i64>() - truth) as f64;
+                e2_krig += e * e;
+                e2_cubic += ((cubic.counts.iter().sum::<i64>() - truth) as f64).powi(2);
+                z2 += e * e / b.var_counts2;
+                n += 1;
+            }
+        }
+        let nf = n as f64;
+        ((e2_krig / nf).sqrt(), (e2_cubic / nf).sqrt(), (z2 / nf).sqrt())
+    }
+
+    #[test]
+    fn the_stationary_bridge_is_no_worse_than_the_cubic_and_knows_its_error() {
+        // Sway of about 2 counts rms at 35 Hz.
+        let (krig, cubic, z_rms) = bridge_errors(0.045);
+        assert!(krig <= cubic, "stationary {krig:.3} vs cubic {cubic:.3} counts rms");
+        assert!((1.0 / 1.5..=1.5).contains(&z_rms), "rms(error/sigma) {z_rms:.2}");
+    }
+
+    #[test]
+    fn without_sway_the_stationary_bridge_sees_the_quantisation_through() {
+        // Dither, turn and quantisation only: the cubic's 12 samples each
+        // side leave the quantisation; the stationary bridge's model of it
+        // (a first difference of white noise) recovers the lost counts.
+        let (krig, cubic, _) = bridge_errors(0.0);
+        assert!(krig < 0.5 * cubic, "stationary {krig:.3} vs cubic {cubic:.3} counts rms");
+    }
+
+    #[test]
+    fn a_short_history_is_not_bridged_as_a_stationary_process() {
+        let c: Vec<f64> = swaying_counter(400, 1, 0.045).iter().map(|&v| v as f64).collect();
+        assert!(stationary_bridge(&c[..200], 48, &c[201..249], 1, 2000.0, Some(420.0)).is_none());
     }
 
     #[test]
