@@ -239,11 +239,13 @@ fn serial_link_faults_cost_information_never_correctness() {
 }
 
 /// Known open failure (issue "Honest calibration on a real link"): at 1e-3
-/// every family's Monte Carlo rms(error/sigma) is 0.82-0.95, but one of the
-/// 150 errors (seed 7, a misalignment) is 3.15 sigma. Run it with
+/// every family's Monte Carlo rms(error/sigma) is 0.88-1.11, but one of the
+/// 150 errors (seed 1, a gyro bias) is 3.14 sigma (with the cubic bridge it
+/// was seed 7, a misalignment, at 3.15; the same seeds' clean captures
+/// reach 2.75 in gyro bias). Run it with
 /// `cargo test --release --test link_faults -- --ignored --nocapture`.
 #[test]
-#[ignore = "open: one error of 150 at 3.15 sigma at a 1e-3 drop rate (see the issue's note)"]
+#[ignore = "open: one error of 150 at 3.14 sigma at a 1e-3 drop rate (see the issue's note)"]
 fn serial_link_drops_at_1e_3() {
     let cases = [Fault::Clean, Fault::Drop(1e-3)];
     let outcomes = run(&realistic, &cases);
