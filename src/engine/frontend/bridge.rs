@@ -17,7 +17,13 @@
 //!   (at least the gap's length) each side: slow motion and absorber sway
 //!   are locally cubic. Accelerometers, and gyros whose dither the unit
 //!   strips itself (CAN).
-//! - a dithered gyro: first the dither sinusoid `A cos 2 pi f t + B sin 2 pi f t`
+//! - a dithered gyro with at least [`STATIONARY_MIN_HISTORY`] samples
+//!   before the gap: [`stationary_bridge`], universal kriging on the
+//!   increments (drift: a quadratic rate and the dither sinusoid; the rest
+//!   a stationary process whose autocovariance is measured on the history
+//!   before the gap), so the absorber sway and the counter's quantisation
+//!   are predicted across the gap from both sides rather than smoothed;
+//! - otherwise, a dithered gyro: first the dither sinusoid `A cos 2 pi f t + B sin 2 pi f t`
 //!   at the frequency [`dither_frequency_hz`] measured on the stream, fitted
 //!   on the longer window beside a degree-7 polynomial (where the two are
 //!   well separated); then the sinusoid is removed and the rest bridged by
