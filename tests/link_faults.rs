@@ -10,10 +10,12 @@
 //! In every case every error is within 3 sigma and the Monte Carlo
 //! rms(error/sigma) of each parameter family is between 1/1.5 and 1.5.
 //! The sigma growth against the clean capture is printed, not asserted:
-//! the issue asks for 1.1x at 1e-5 and the bridge reaches 1.13-1.22x there
-//! (each lost frame costs about 0.4 arcsec of attitude on the simulated
-//! unit's absorber sway; `examples/bridge_study.rs`). The table the test
-//! prints (`-- --nocapture`) is the one in the issue's note.
+//! the issue asks for 1.1x at 1e-5; with the stationary bridge the largest
+//! growth there is 1.01-1.09x per family (gyro scale factor 1.093; with the
+//! cubic bridge it was 1.13-1.22x): each lost frame costs about 0.3 arcsec
+//! of attitude on the simulated unit's absorber sway
+//! (`examples/bridge_study.rs`). The table the test prints
+//! (`-- --nocapture`) is the one in the issue's note.
 
 mod seeds_support;
 
