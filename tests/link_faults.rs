@@ -10,10 +10,12 @@
 //! In every case every error is within 3 sigma and the Monte Carlo
 //! rms(error/sigma) of each parameter family is between 1/1.5 and 1.5.
 //! The sigma growth against the clean capture is printed, not asserted:
-//! the issue asks for 1.1x at 1e-5 and the bridge reaches 1.13-1.22x there
-//! (each lost frame costs about 0.4 arcsec of attitude on the simulated
-//! unit's absorber sway; `examples/bridge_study.rs`). The table the test
-//! prints (`-- --nocapture`) is the one in the issue's note.
+//! the issue asks for 1.1x at 1e-5; with the stationary bridge the largest
+//! growth there is 1.01-1.09x per family (gyro scale factor 1.093; with the
+//! cubic bridge it was 1.13-1.22x): each lost frame costs about 0.3 arcsec
+//! of attitude on the simulated unit's absorber sway
+//! (`examples/bridge_study.rs`). The table the test prints
+//! (`-- --nocapture`) is the one in the issue's note.
 
 mod seeds_support;
 
@@ -239,11 +241,13 @@ fn serial_link_faults_cost_information_never_correctness() {
 }
 
 /// Known open failure (issue "Honest calibration on a real link"): at 1e-3
-/// every family's Monte Carlo rms(error/sigma) is 0.82-0.95, but one of the
-/// 150 errors (seed 7, a misalignment) is 3.15 sigma. Run it with
+/// every family's Monte Carlo rms(error/sigma) is 0.88-1.11, but one of the
+/// 150 errors (seed 1, a gyro bias) is 3.14 sigma (with the cubic bridge it
+/// was seed 7, a misalignment, at 3.15; the same seeds' clean captures
+/// reach 2.75 in gyro bias). Run it with
 /// `cargo test --release --test link_faults -- --ignored --nocapture`.
 #[test]
-#[ignore = "open: one error of 150 at 3.15 sigma at a 1e-3 drop rate (see the issue's note)"]
+#[ignore = "open: one error of 150 at 3.14 sigma at a 1e-3 drop rate (see the issue's note)"]
 fn serial_link_drops_at_1e_3() {
     let cases = [Fault::Clean, Fault::Drop(1e-3)];
     let outcomes = run(&realistic, &cases);
