@@ -41,7 +41,7 @@ pub struct Config {
     pub spec: SpecConfig,
     pub web: WebConfig,
     pub noise: crate::noise::config::NoiseConfig,
-    pub verify: crate::verify::VerifyConfig,
+    pub verify: crate::verify::config::VerifyConfig,
 }
 
 /// No station config comes near this; anything larger is not one.

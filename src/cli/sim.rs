@@ -14,7 +14,7 @@ use station_drivers::imu::capture::{CaptureInterface, CaptureMeta, CaptureWriter
 use station_drivers::imu::frame::encode_sample;
 use station_drivers::sim::faults::FaultInjector;
 
-use crate::cli::run::load_config;
+use crate::cli::locate::load_config;
 use crate::simrun::{serve_config, simulate};
 use station_drivers::sim::SimServer;
 

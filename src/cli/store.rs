@@ -40,7 +40,7 @@ pub enum Command {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let cfg = super::run::load_config(args.config.as_deref())?;
+    let cfg = super::locate::load_config(args.config.as_deref())?;
     match args.command {
         Command::Check { json } => check(&cfg, json),
         Command::Migrate { from, json } => migrate(&cfg, from, json),

@@ -56,7 +56,7 @@ pub fn load_comp(path: &std::path::Path) -> anyhow::Result<Compensation> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let cfg = super::run::load_config(args.config.as_deref())?;
+    let cfg = super::locate::load_config(args.config.as_deref())?;
     let comp = match (&args.comp, args.no_comp) {
         (_, true) => None,
         (Some(p), false) => Some(load_comp(p)?),

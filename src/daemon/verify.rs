@@ -147,7 +147,7 @@ pub(super) fn verify_thread(
     state_tx: watch::Sender<ImuState>,
     processed: Arc<AtomicU64>,
 ) -> Result<(), String> {
-    let mut front = FrontEnd::new(cfg, None).map_err(|e| e.to_string())?;
+    let mut front = FrontEnd::new(&cfg.engine(), None).map_err(|e| e.to_string())?;
     let mut out = Vec::new();
     let mut st = ImuState { connected: true, last_motion_t_s: -1.0, ..Default::default() };
     let mut clock = ImuClock::default();

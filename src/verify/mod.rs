@@ -24,6 +24,7 @@
 //! - velocity error: the horizontal speed the static unit computes.
 
 pub mod align;
+pub mod config;
 pub mod nav;
 pub mod plot;
 pub mod predict;
@@ -32,63 +33,22 @@ pub mod station;
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Checker, Config};
+use crate::config::Config;
 use crate::engine::frontend::{FrontEnd, FrontEndError, NavIncrement};
 use crate::engine::units::{DEG, DEG_H, UG_M_S2};
 use crate::export::Compensation;
 use align::StillAlign;
 use nav::FreeInertial;
 
+pub use config::{VerifyConfig, MIN_NAVIGATE_S};
+
 pub const VERIFY_SCHEMA: &str = "station.verify/1";
 /// Metres in one nautical mile.
 pub const NMI_M: f64 = 1852.0;
 /// Spacing of the error series, s.
 pub const SAMPLE_EVERY_S: f64 = 10.0;
-/// Shortest navigation worth a drift rate, s.
-pub const MIN_NAVIGATE_S: f64 = 300.0;
 /// Seed of the prediction's Monte Carlo: the same capture gives the same numbers.
 const PREDICTION_SEED: u64 = 0x5645_5249_4659;
-
-/// `[verify]`: how `station verify` aligns and predicts.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct VerifyConfig {
-    /// Unbroken stillness averaged for the alignment, s. The heading error
-    /// the gyro noise leaves is ARW / sqrt(align_s) / (W cos L) and acts on
-    /// the navigation like an east gyro bias of ARW / sqrt(align_s):
-    /// 0.002 deg/sqrt(h) over 10 min is 0.005 deg/h, 0.3 nmi/h.
-    pub align_s: f64,
-    /// Monte Carlo runs behind the prediction.
-    pub prediction_runs: u32,
-    /// `station run --stage verify`: the static capture it records, s
-    /// (alignment included): at least `align_s` + [`MIN_NAVIGATE_S`].
-    pub duration_s: f64,
-}
-
-impl Default for VerifyConfig {
-    fn default() -> Self {
-        Self { align_s: 600.0, prediction_runs: 200, duration_s: 1800.0 }
-    }
-}
-
-impl VerifyConfig {
-    pub fn check(&self, c: &mut Checker) {
-        c.range("align_s", self.align_s, 30.0, 7200.0, "s");
-        c.range("prediction_runs", self.prediction_runs as f64, 20.0, 10_000.0, "runs");
-        c.range("duration_s", self.duration_s, 30.0 + MIN_NAVIGATE_S, 86_400.0, "s");
-        let need_s = self.align_s + MIN_NAVIGATE_S;
-        if self.duration_s.is_finite() && self.align_s.is_finite() && self.duration_s < need_s {
-            c.fail(
-                "duration_s",
-                format!(
-                    "{} s leaves too little navigation: the recording is verify.align_s ({} s) of alignment plus at \
-                     least {MIN_NAVIGATE_S:.0} s of navigation, so set verify.duration_s to {need_s} s or more (or lower verify.align_s)",
-                    self.duration_s, self.align_s
-                ),
-            );
-        }
-    }
-}
 
 #[derive(Debug, thiserror::Error)]
 pub enum VerifyError {
