@@ -13,6 +13,7 @@ pub mod report;
 pub mod results;
 pub mod run;
 pub mod sim;
+pub mod source;
 pub mod stage1;
 pub mod verify;
 

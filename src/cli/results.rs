@@ -6,6 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 
+use super::source::open_history;
 use crate::store::{RunHistory, RunRecord};
 
 #[derive(Debug, clap::Args)]
@@ -87,15 +88,6 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         Command::History { serial, json, plot } => history(store, &serial, json, plot),
         Command::Export { .. } => unreachable!("handled above"),
     }
-}
-
-/// The run history of `[store]`: the shared store, or this station's SQLite
-/// file (which must exist; `hint` says what to do when it does not).
-pub fn open_history(cfg: &crate::config::Config, hint: &str) -> anyhow::Result<Box<dyn RunHistory>> {
-    if cfg.store.kind == crate::config::StoreKind::Sqlite && !cfg.store.database.exists() {
-        anyhow::bail!("no run history at {} (store.database) yet: {hint}", cfg.store.database.display());
-    }
-    Ok(crate::store::open_history(cfg)?)
 }
 
 /// The id of `serial`'s newest run whose compensation may leave the
@@ -210,7 +202,7 @@ fn export(
     out: Option<&std::path::Path>,
     force: bool,
 ) -> anyhow::Result<ExitCode> {
-    let src = super::report::resolve(run, cfg, explicit_config)?;
+    let src = super::source::resolve(run, cfg, explicit_config)?;
     let format: crate::export::Format = format.parse()?;
     let mut text = crate::export::export(&src.result, format)?;
     if format == crate::export::Format::Comp {

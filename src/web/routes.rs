@@ -321,10 +321,10 @@ fn run_id(text: &str) -> Result<i64, Response> {
 }
 
 /// A stored run with its result, as the certificate and the exports see it.
-async fn source(st: &Shared, id: &str) -> Result<crate::cli::report::Source, Response> {
+async fn source(st: &Shared, id: &str) -> Result<crate::cli::source::Source, Response> {
     let id = run_id(id)?;
     let spec = st.spec.clone();
-    with_store(st, move |s| crate::cli::report::source_of_record(s.get(id)?, None, &spec)).await
+    with_store(st, move |s| crate::cli::source::source_of_record(s.get(id)?, None, &spec)).await
 }
 
 async fn report(State(st): State<Shared>, Path(id): Path<String>) -> Response {
