@@ -2,6 +2,8 @@
 //! the table on loopback TCP, accelerated. Short paths keep each run to a
 //! few seconds of wall time.
 
+mod station_support;
+
 use std::io::{BufRead, BufReader, Write};
 use std::net::{TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
@@ -16,53 +18,15 @@ use station::path::{BodyAxis, PathConfig, Step, Turn, TurnAxis};
 use station::result::UnitIdent;
 use station::store::{RunStatus, Store};
 use station_drivers::imu::capture::read_serial_capture;
-use station_drivers::sim::server::{ServeConfig, SimServer};
+use station_drivers::sim::server::SimServer;
 use tokio_util::sync::CancellationToken;
-
-fn rt() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap()
-}
-
-fn turn(axis: TurnAxis, deg: f64, rate_deg_s: f64, dwell_s: f64) -> Turn {
-    Turn { axis, deg, rate_deg_s, dwell_s }
-}
-
-/// A short table path: alignment, then half turns and a full turn.
-fn short_config(dir: &Path) -> Config {
-    let mut cfg = Config::default();
-    cfg.sim.speedup = 100.0;
-    cfg.capture.dir = dir.join("captures");
-    cfg.store.database = dir.join("station.db");
-    cfg.store.results_dir = dir.join("results");
-    cfg.control.socket = dir.join("station.sock");
-    cfg.control.imu_lost_timeout_s = 10.0;
-    cfg.path = PathConfig {
-        name: "short test path".into(),
-        align_s: 60.0,
-        steps: vec![Step {
-            name: "1: half turns about the vertical".into(),
-            inner_deg: Some(0.0),
-            outer_deg: Some(0.0),
-            up: None,
-            inner_axis: None,
-            settle_s: 5.0,
-            turns: vec![
-                turn(TurnAxis::Outer, 180.0, 30.0, 10.0),
-                turn(TurnAxis::Outer, -180.0, 30.0, 10.0),
-                turn(TurnAxis::Inner, 360.0, 30.0, 10.0),
-            ],
-        }],
-    };
-    assert!(cfg.check().is_empty(), "{:?}", cfg.check());
-    cfg
-}
 
 fn unit() -> UnitIdent {
     UnitIdent { model: "RLG-IMU".into(), serial_number: "SN-E2E".into() }
 }
 
 fn run_once(cfg: Config) -> (station::control::RunResult, Vec<Message>) {
-    let rt = rt();
+    let rt = station_support::rt();
     rt.block_on(async move {
         let (hub, _cmds) = Hub::new();
         let mut rx = hub.subscribe();
@@ -90,7 +54,7 @@ fn capture_frames(path: &Path) -> (u64, station_drivers::imu::DecodeCounters) {
 #[test]
 fn a_table_run_over_ptys_completes_and_is_stored() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = short_config(dir.path());
+    let cfg = station_support::short_config(dir.path());
     let (rr, seen) = run_once(cfg.clone());
     assert_eq!(rr.status, "completed", "{:?}", rr.reason);
     let result_path = PathBuf::from(rr.result_path.as_deref().unwrap());
@@ -153,18 +117,7 @@ fn logging_proxy(upstream: std::net::SocketAddr) -> (String, Arc<Mutex<Vec<Strin
 /// The simulated station started by the test, the station pointed at it as
 /// at real devices: the IMU as a serial device, the table over TCP.
 fn external_sim(cfg: &mut Config) -> (SimServer, Arc<Mutex<Vec<String>>>) {
-    let server = SimServer::start(ServeConfig {
-        sim: cfg.sim.clone(),
-        site: station::simrun::site(&cfg.site),
-        nominal: station::simrun::imu_nominal(&cfg.imu),
-        geometry: station::simrun::table_geometry(&cfg.table),
-        operator: false,
-        table_address: Some("127.0.0.1:0".into()),
-        table_pty: false,
-        imu_link: None,
-        duration_s: None,
-    })
-    .unwrap();
+    let server = SimServer::start(station_support::external_serve_config(cfg)).unwrap();
     let (addr, log) = logging_proxy(server.table_addr().unwrap());
     cfg.interface.kind = InterfaceKind::Serial;
     cfg.interface.serial.device = server.imu_path();
@@ -176,7 +129,7 @@ fn external_sim(cfg: &mut Config) -> (SimServer, Arc<Mutex<Vec<String>>>) {
 #[test]
 fn a_table_fault_mid_move_stops_the_table_and_fails_the_run_keeping_the_capture() {
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = short_config(dir.path());
+    let mut cfg = station_support::short_config(dir.path());
     // Moves: inner to 0, outer to 0, then the first half turn faults halfway.
     cfg.sim.faults.table_fault_on_move = Some(3);
     let (server, log) = external_sim(&mut cfg);
@@ -200,7 +153,7 @@ fn a_table_fault_mid_move_stops_the_table_and_fails_the_run_keeping_the_capture(
 #[test]
 fn the_imu_port_vanishing_mid_run_is_reported_and_the_run_recovers() {
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = short_config(dir.path());
+    let mut cfg = station_support::short_config(dir.path());
     // Gone for a wall second (100 s of IMU time at this speed) during the alignment dwell.
     cfg.sim.faults.vanish_at_s = Some(30.0);
     cfg.sim.faults.vanish_for_s = 1.0;
@@ -220,7 +173,7 @@ fn the_imu_port_vanishing_mid_run_is_reported_and_the_run_recovers() {
 #[test]
 fn an_operator_run_driven_over_the_control_socket_completes() {
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = short_config(dir.path());
+    let mut cfg = station_support::short_config(dir.path());
     cfg.table.kind = TableKind::None;
     cfg.control.auto_confirm = Some(false);
     cfg.path = PathConfig {
@@ -233,25 +186,13 @@ fn an_operator_run_driven_over_the_control_socket_completes() {
             up: Some(BodyAxis::PlusX),
             inner_axis: None,
             settle_s: 10.0,
-            turns: vec![turn(TurnAxis::Vertical, 180.0, 30.0, 10.0)],
+            turns: vec![Turn { axis: TurnAxis::Vertical, deg: 180.0, rate_deg_s: 30.0, dwell_s: 10.0 }],
         }],
     };
     assert!(cfg.check().is_empty(), "{:?}", cfg.check());
     let socket = cfg.control.socket.clone();
-    let rt = rt();
-    let shutdown = CancellationToken::new();
-    let daemon = rt.spawn(station::daemon::serve(cfg.clone(), shutdown.clone()));
-    let mut tries = 0;
-    let mut ctl = loop {
-        match Client::connect(&socket) {
-            Ok(c) => break c,
-            Err(_) if tries < 100 => {
-                tries += 1;
-                std::thread::sleep(Duration::from_millis(50));
-            }
-            Err(e) => panic!("{e}"),
-        }
-    };
+    let rt = station_support::rt();
+    let station_support::Daemon { shutdown, task: daemon, mut ctl } = station_support::start_daemon(&rt, &cfg);
     let mut watch = Client::connect(&socket).unwrap();
     watch.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
     assert!(matches!(watch.call(&Request::Watch).unwrap(), Message::Status(_)));
@@ -339,7 +280,7 @@ fn an_operator_run_driven_over_the_control_socket_completes() {
 #[test]
 fn sigterm_mid_run_leaves_an_interrupted_run_whose_capture_replays() {
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = short_config(dir.path());
+    let mut cfg = station_support::short_config(dir.path());
     cfg.sim.speedup = 20.0;
     let cfg_path = dir.path().join("station.toml");
     std::fs::write(&cfg_path, cfg.to_toml()).unwrap();
@@ -388,7 +329,7 @@ fn sigterm_mid_run_leaves_an_interrupted_run_whose_capture_replays() {
 #[test]
 fn a_can_run_without_the_interface_fails_at_once_saying_what_to_check() {
     let dir = tempfile::tempdir().unwrap();
-    let mut cfg = short_config(dir.path());
+    let mut cfg = station_support::short_config(dir.path());
     cfg.interface.kind = InterfaceKind::Can;
     cfg.interface.can.interface = "can7".into();
     cfg.imu.sample_rate_hz = 500.0;

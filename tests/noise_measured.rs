@@ -8,25 +8,11 @@
 //! `imu.arw_deg_rth = 0.002`); one capture of the default path, replayed
 //! both ways. The default unit (ARW as its data sheet) gets no warning.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod cli_support;
 
-fn station() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_station"))
-}
+use std::path::Path;
 
-fn ok(o: Output, what: &str) -> String {
-    assert!(o.status.success(), "{what}: {}", String::from_utf8_lossy(&o.stderr));
-    String::from_utf8(o.stdout).unwrap()
-}
-
-fn config(dir: &Path, name: &str, body: &str) -> PathBuf {
-    let p = dir.join(name);
-    let text =
-        format!("{body}\n[store]\nresults_dir = \"{0}/results\"\ndatabase = \"{0}/station.db\"\n", dir.display());
-    std::fs::write(&p, text).unwrap();
-    p
-}
+use cli_support::{config, sim, station};
 
 /// Replay `cap` with `cfg`; the result and the certificate's Markdown.
 fn calibrate(dir: &Path, cap: &Path, cfg: &Path, name: &str) -> (serde_json::Value, String) {
@@ -56,7 +42,7 @@ fn an_optimistic_data_sheet_is_told_and_measured_noise_widens_the_sigmas() {
     let d = dir.path();
     let sim_cfg = config(d, "noisy.toml", "[sim]\nseed = 3\n[sim.gyro]\narw_deg_rth = 0.004\n");
     let cap = d.join("noisy.bin");
-    ok(station().arg("sim").arg("--config").arg(&sim_cfg).arg("--out").arg(&cap).output().unwrap(), "sim");
+    sim(&sim_cfg, &cap);
 
     let (ds, ds_md) = calibrate(d, &cap, &sim_cfg, "datasheet");
     let n = &ds["run"]["noise"];
@@ -95,7 +81,7 @@ fn the_default_unit_matches_its_data_sheet() {
     let d = dir.path();
     let cfg = config(d, "default.toml", "[sim]\nseed = 4\n");
     let cap = d.join("default.bin");
-    ok(station().arg("sim").arg("--config").arg(&cfg).arg("--out").arg(&cap).output().unwrap(), "sim");
+    sim(&cfg, &cap);
     let (r, md) = calibrate(d, &cap, &cfg, "default");
     let n = &r["run"]["noise"];
     assert_eq!(n["datasheet_optimistic"], false, "{n}");

@@ -5,6 +5,8 @@
 //! back, dwelt at and judged from the data; a disturbed dwell re-measured;
 //! a persistent disturbance refused with the position named.
 
+mod station_support;
+
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -24,17 +26,14 @@ fn config(dir: &Path) -> Config {
     cfg.sim.accel = station_drivers::sim::SimAccelConfig::stage1_example();
     // 24 positions of 60 s: about 1850 s of IMU time, a few seconds here.
     cfg.sim.speedup = 400.0;
-    cfg.capture.dir = dir.join("captures");
-    cfg.store.database = dir.join("station.db");
-    cfg.store.results_dir = dir.join("results");
-    cfg.control.socket = dir.join("station.sock");
     cfg.control.imu_lost_timeout_s = 10.0;
+    let cfg = station_support::in_dir(cfg, dir);
     assert!(cfg.check().is_empty(), "{:?}", cfg.check());
     cfg
 }
 
 fn run(cfg: &Config) -> (RunResult, Vec<Message>) {
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let rt = station_support::rt();
     rt.block_on(async {
         let (hub, _cmds) = Hub::new();
         let mut rx = hub.subscribe();
@@ -181,20 +180,8 @@ fn ctl_start_stage_accel_runs_stage1_in_the_daemon_with_the_re_mount_confirmed_o
     // The re-mount prompt is confirmed by the client below, as an operator would.
     cfg.control.auto_confirm = Some(false);
     let socket = cfg.control.socket.clone();
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
-    let shutdown = CancellationToken::new();
-    let daemon = rt.spawn(station::daemon::serve(cfg.clone(), shutdown.clone()));
-    let mut tries = 0;
-    let mut ctl = loop {
-        match Client::connect(&socket) {
-            Ok(c) => break c,
-            Err(_) if tries < 100 => {
-                tries += 1;
-                std::thread::sleep(Duration::from_millis(50));
-            }
-            Err(e) => panic!("{e}"),
-        }
-    };
+    let rt = station_support::rt();
+    let station_support::Daemon { shutdown, task: daemon, mut ctl } = station_support::start_daemon(&rt, &cfg);
     let mut watch = Client::connect(&socket).unwrap();
     watch.set_read_timeout(Some(Duration::from_secs(120))).unwrap();
     assert!(matches!(watch.call(&Request::Watch).unwrap(), Message::Status(_)));

@@ -5,6 +5,7 @@
 //! and stage 2 on another, and the server stopped in the middle of a run.
 
 mod pg_support;
+mod station_support;
 
 use std::path::Path;
 use std::time::Duration;
@@ -13,49 +14,20 @@ use pg_support::PgCluster;
 use station::config::{Config, StoreKind};
 use station::control::{Hub, Message, RunResult, Stage};
 use station::daemon::{JobSpec, Station};
-use station::path::{PathConfig, Step, Turn, TurnAxis};
 use station::result::{CalibrationResult, UnitIdent};
 use station::store::{self, RunStatus};
 use tokio_util::sync::CancellationToken;
 
-fn turn(axis: TurnAxis, deg: f64) -> Turn {
-    Turn { axis, deg, rate_deg_s: 30.0, dwell_s: 10.0 }
-}
-
 /// A station of the fleet with a short table path (a few seconds a run).
 fn station_config(dir: &Path, name: &str, url: &str) -> Config {
-    let mut cfg = Config::default();
+    let mut cfg = station_support::short_config(&dir.join(name));
     cfg.station.name = Some(name.into());
     cfg.store.kind = StoreKind::Postgres;
     cfg.store.url = url.into();
     cfg.store.retry_interval_s = 0.2;
     cfg.store.connect_timeout_s = 1.0;
-    let dir = dir.join(name);
-    cfg.sim.speedup = 100.0;
-    cfg.capture.dir = dir.join("captures");
-    cfg.store.database = dir.join("station.db");
-    cfg.store.results_dir = dir.join("results");
-    cfg.control.socket = dir.join("station.sock");
-    cfg.control.imu_lost_timeout_s = 10.0;
-    cfg.path = PathConfig {
-        name: "short test path".into(),
-        align_s: 60.0,
-        steps: vec![Step {
-            name: "1: half turns about the vertical".into(),
-            inner_deg: Some(0.0),
-            outer_deg: Some(0.0),
-            up: None,
-            inner_axis: None,
-            settle_s: 5.0,
-            turns: vec![turn(TurnAxis::Outer, 180.0), turn(TurnAxis::Outer, -180.0), turn(TurnAxis::Inner, 360.0)],
-        }],
-    };
     assert!(cfg.check().is_empty(), "{:?}", cfg.check());
     cfg
-}
-
-fn rt() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap()
 }
 
 async fn calibrate(station: &Station, stage: Stage, serial: &str) -> RunResult {
@@ -79,7 +51,7 @@ fn two_stations_calibrate_into_one_database_at_once() {
     let dir = tempfile::tempdir().unwrap();
     let a = station_config(dir.path(), "lab-a", &server.url());
     let b = station_config(dir.path(), "lab-b", &server.url());
-    let (ra, rb) = rt().block_on(async {
+    let (ra, rb) = station_support::rt().block_on(async {
         let sa = Station::open(a.clone(), Hub::new().0).unwrap();
         let sb = Station::open(b.clone(), Hub::new().0).unwrap();
         let one =
@@ -147,7 +119,7 @@ fn stage_2_on_station_b_applies_the_stage_1_record_of_station_a() {
     let mut a = station_config(dir.path(), "lab-a", &server.url());
     a.sim.speedup = 400.0;
     let b = station_config(dir.path(), "lab-b", &server.url());
-    let (s1, s2) = rt().block_on(async {
+    let (s1, s2) = station_support::rt().block_on(async {
         let sa = Station::open(a.clone(), Hub::new().0).unwrap();
         let s1 = calibrate(&sa, Stage::Accel, "SN-X").await;
         sa.store.lock().unwrap().flush().unwrap();
@@ -170,7 +142,7 @@ fn the_server_stopped_during_a_run_gets_it_once_when_back() {
     let mut server = PgCluster::start();
     let dir = tempfile::tempdir().unwrap();
     let cfg = station_config(dir.path(), "lab-a", &server.url());
-    let rt = rt();
+    let rt = station_support::rt();
     let (hub, _cmds) = Hub::new();
     let station = Station::open(cfg.clone(), hub.clone()).unwrap();
     let mut rx = hub.subscribe();

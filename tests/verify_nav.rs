@@ -15,29 +15,11 @@
 //! And the clear errors: no compensation file, one of the wrong format, and
 //! a capture that never holds still long enough to align.
 
+mod cli_support;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-fn station() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_station"))
-}
-
-fn ok(o: Output, what: &str) -> String {
-    assert!(o.status.success(), "{what}: {}", String::from_utf8_lossy(&o.stderr));
-    String::from_utf8(o.stdout).unwrap()
-}
-
-fn config(dir: &Path, name: &str, body: &str) -> PathBuf {
-    let p = dir.join(name);
-    let text =
-        format!("{body}\n[store]\nresults_dir = \"{0}/results\"\ndatabase = \"{0}/station.db\"\n", dir.display());
-    std::fs::write(&p, text).unwrap();
-    p
-}
-
-fn sim(cfg: &Path, out: &Path) {
-    ok(station().arg("sim").arg("--config").arg(cfg).arg("--out").arg(out).output().unwrap(), "sim");
-}
+use cli_support::{config, ok, sim, station};
 
 /// A still capture: `minutes` on the table, seed `seed`.
 fn static_config(dir: &Path, seed: u64, minutes: f64) -> PathBuf {

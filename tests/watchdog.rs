@@ -46,7 +46,7 @@ fn the_final_passes_over_the_capture_feed_the_watchdog() {
     let mut cfg = station_support::in_dir(Config::default(), dir.path());
     // The run itself only has to get to its final passes: at 200x, not the default 50x.
     cfg.sim.speedup = 200.0;
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let rt = station_support::rt();
     let (rr, finishing) = rt.block_on(async move {
         let (hub, _cmds) = Hub::new();
         let mut status = hub.watch_status();
