@@ -49,6 +49,7 @@ pub mod result;
 pub mod simrun;
 pub mod stage1;
 pub mod store;
+pub mod svg;
 pub mod verify;
 pub mod web;
 

@@ -8,24 +8,15 @@ use plotters::prelude::*;
 
 use super::fit::AllanTerms;
 use super::TriadNoise;
+use crate::svg::{self, draw_err};
 
-const AXIS_COLOURS: [RGBColor; 3] =
-    [RGBColor(0xc6, 0x28, 0x28), RGBColor(0x2e, 0x7d, 0x32), RGBColor(0x15, 0x65, 0xc0)];
-const TERM_COLOUR: RGBColor = RGBColor(0x75, 0x75, 0x75);
-const FONT: &str = "sans-serif";
+const AXIS_COLOURS: [RGBColor; 3] = [svg::RED, svg::GREEN, svg::BLUE];
 const TERM_LABELS: [&str; 4] =
     ["bounded angle noise (-1)", "random walk (-1/2)", "bias instability (0)", "rate random walk (+1/2)"];
 
-fn draw_err<E: std::fmt::Debug>(e: E) -> String {
-    format!("{e:?}")
-}
-
 /// `unit`: "deg/h" or "ug"; `title`: e.g. "Gyro Allan deviation".
 pub fn allan_figure(t: &TriadNoise, window_s: f64, title: &str, unit: &str) -> Result<String, String> {
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (760, 520)).into_drawing_area();
-        root.fill(&WHITE).map_err(draw_err)?;
+    svg::document((760, 520), |root| {
         let all = t.averaged.iter().chain(t.plain.iter()).flatten();
         let (mut tau_lo, mut tau_hi, mut y_lo, mut y_hi) = (f64::MAX, 0.0f64, f64::MAX, 0.0f64);
         for p in all {
@@ -37,28 +28,21 @@ pub fn allan_figure(t: &TriadNoise, window_s: f64, title: &str, unit: &str) -> R
             }
         }
         if !(tau_hi > 0.0 && y_hi > 0.0) {
-            root.titled(&format!("{title}: no still data"), (FONT, 14)).map_err(draw_err)?;
-            root.present().map_err(draw_err)?;
-            drop(root);
-            return Ok(svg);
+            return svg::title_only(root, &format!("{title}: no still data"), 14);
         }
         let (x0, x1) = (tau_lo / 1.5, tau_hi * 1.5);
         let (y0, y1) = (y_lo / 3.0, y_hi * 2.0);
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, (FONT, 16))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(64)
-            .build_cartesian_2d((x0..x1).log_scale(), (y0..y1).log_scale())
-            .map_err(draw_err)?;
-        chart
-            .configure_mesh()
-            .x_desc("tau (s)")
-            .y_desc(format!("Allan deviation ({unit})"))
-            .label_style((FONT, 12))
-            .draw()
-            .map_err(draw_err)?;
-        let taus: Vec<f64> = (0..=200).map(|i| x0 * (x1 / x0).powf(i as f64 / 200.0)).collect();
+        let frame = svg::Frame {
+            caption: title,
+            caption_px: 16,
+            margin_px: 12,
+            margin_right_px: None,
+            x_label_px: 40,
+            y_label_px: 64,
+        };
+        let mut chart = frame.chart(root, (x0..x1).log_scale(), (y0..y1).log_scale())?;
+        svg::axes(&mut chart, "tau (s)", &format!("Allan deviation ({unit})"), 12).draw().map_err(draw_err)?;
+        let taus = svg::log_grid(x0, x1, 200);
         let mean =
             AllanTerms::from_array(std::array::from_fn(|k| t.terms.iter().map(|c| c.as_array()[k]).sum::<f64>() / 3.0));
         for (k, label) in TERM_LABELS.iter().enumerate() {
@@ -72,10 +56,10 @@ pub fn allan_figure(t: &TriadNoise, window_s: f64, title: &str, unit: &str) -> R
                 .filter(|(_, y)| *y >= y0 && *y <= y1)
                 .collect();
             chart
-                .draw_series(LineSeries::new(line, TERM_COLOUR.stroke_width(1)))
+                .draw_series(LineSeries::new(line, svg::GREY.stroke_width(1)))
                 .map_err(draw_err)?
                 .label(*label)
-                .legend(|(x, y)| PathElement::new([(x, y), (x + 16, y)], TERM_COLOUR));
+                .legend(|(x, y)| PathElement::new([(x, y), (x + 16, y)], svg::GREY));
         }
         for (a, name) in ["x", "y", "z"].iter().enumerate() {
             let colour = AXIS_COLOURS[a];
@@ -96,15 +80,6 @@ pub fn allan_figure(t: &TriadNoise, window_s: f64, title: &str, unit: &str) -> R
                 .collect();
             chart.draw_series(LineSeries::new(model, colour.stroke_width(2))).map_err(draw_err)?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .label_font((FONT, 11))
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .draw()
-            .map_err(draw_err)?;
-        root.present().map_err(draw_err)?;
-    }
-    Ok(svg)
+        svg::legend(&mut chart, Some(SeriesLabelPosition::UpperRight), 0.85)
+    })
 }

@@ -1,26 +1,22 @@
-//! SVG plots (plotters' SVG backend: text is written as `<text>` elements,
-//! so no font files are needed): the convergence of each parameter with its
+//! SVG plots (drawn with `crate::svg`): the convergence of each parameter with its
 //! 1-sigma band and the steps marked (the paper's figures 2-4), the velocity
 //! residuals, and the history trend plots.
 
-use plotters::coord::Shift;
+use plotters::chart::MeshStyle;
+use plotters::coord::ranged1d::ValueFormatter;
 use plotters::prelude::*;
 
 use super::convergence::{Convergence, ParamHistory};
+use crate::svg::{self, draw_err, tick_label};
 
 const BAND: RGBColor = RGBColor(0x9e, 0xc5, 0xfe);
 const LINE: RGBColor = RGBColor(0x0d, 0x47, 0xa1);
 const STEP: RGBColor = RGBColor(0xb0, 0xb0, 0xb0);
-const FONT: &str = "sans-serif";
 
 /// One panel of a figure: a parameter's history and how to label it.
 pub struct Panel<'a> {
     pub title: String,
     pub history: &'a ParamHistory,
-}
-
-fn draw_err<E: std::fmt::Debug>(e: E) -> String {
-    format!("{e:?}")
 }
 
 /// The y range that shows convergence: the final value +- 4 sigma, widened
@@ -48,35 +44,24 @@ fn minutes(t_s: f64, t0_s: f64) -> f64 {
     (t_s - t0_s) / 60.0
 }
 
-fn draw_panel<DB: DrawingBackend>(
-    area: &DrawingArea<DB, Shift>,
-    conv: &Convergence,
-    panel: &Panel,
-    x_max_min: f64,
-) -> Result<(), String> {
+fn draw_panel(area: &svg::Area<'_>, conv: &Convergence, panel: &Panel, x_max_min: f64) -> Result<(), String> {
     let h = panel.history;
     let Some((lo, hi)) = y_range(h) else {
-        area.titled(&format!("{}: no estimate (unobservable)", panel.title), (FONT, 13)).map_err(draw_err)?;
-        return Ok(());
+        return svg::title_only(area, &format!("{}: no estimate (unobservable)", panel.title), 13);
     };
-    let mut chart = ChartBuilder::on(area)
-        .caption(&panel.title, (FONT, 13))
-        .margin(6)
-        .margin_right(16)
-        .x_label_area_size(28)
-        .y_label_area_size(62)
-        .build_cartesian_2d(0.0..x_max_min, lo..hi)
-        .map_err(draw_err)?;
-    chart
-        .configure_mesh()
-        .light_line_style(WHITE.mix(0.0))
-        .x_desc("time, min")
-        .y_desc(h.unit.as_str())
-        .label_style((FONT, 10))
-        .axis_desc_style((FONT, 11))
+    let frame = svg::Frame {
+        caption: &panel.title,
+        caption_px: 13,
+        margin_px: 6,
+        margin_right_px: Some(16),
+        x_label_px: 28,
+        y_label_px: 62,
+    };
+    let mut chart = frame.chart(area, 0.0..x_max_min, lo..hi)?;
+    certificate_axes(&mut chart, "time, min", &h.unit)
         .x_labels(6)
         .y_labels(5)
-        .y_label_formatter(&|y| fmt_tick(snap_zero(*y, hi - lo)))
+        .y_label_formatter(&|y| tick_label(*y, hi - lo))
         .draw()
         .map_err(draw_err)?;
     let clamp = |y: f64| y.clamp(lo, hi);
@@ -112,32 +97,20 @@ fn draw_panel<DB: DrawingBackend>(
     Ok(())
 }
 
-/// A tick a rounding error away from zero is zero (not `-2.78e-17`).
-fn snap_zero(y: f64, span: f64) -> f64 {
-    if y.abs() < 1e-9 * span.abs() {
-        0.0
-    } else {
-        y
-    }
-}
-
-/// Short tick labels: at most 5 significant digits, no trailing zeros.
-fn fmt_tick(y: f64) -> String {
-    if y == 0.0 {
-        return "0".into();
-    }
-    let a = y.abs();
-    if (1e-3..1e5).contains(&a) {
-        let digits = (4 - a.log10().floor() as i32).clamp(0, 7) as usize;
-        let s = format!("{y:.digits$}");
-        if s.contains('.') {
-            s.trim_end_matches('0').trim_end_matches('.').to_string()
-        } else {
-            s
-        }
-    } else {
-        format!("{y:.2e}")
-    }
+/// The certificate's axes: no minor grid, 10 px ticks, 11 px descriptions.
+fn certificate_axes<'a, 'b, DB, X, Y, XT, YT>(
+    chart: &'b mut ChartContext<'a, DB, Cartesian2d<X, Y>>,
+    x_desc: &str,
+    y_desc: &str,
+) -> MeshStyle<'a, 'b, X, Y, DB>
+where
+    DB: DrawingBackend,
+    X: Ranged<ValueType = XT> + ValueFormatter<XT>,
+    Y: Ranged<ValueType = YT> + ValueFormatter<YT>,
+{
+    let mut mesh = svg::axes(chart, x_desc, y_desc, 10);
+    mesh.light_line_style(WHITE.mix(0.0)).axis_desc_style((svg::FONT, 11));
+    mesh
 }
 
 fn x_extent(conv: &Convergence) -> f64 {
@@ -155,28 +128,21 @@ pub fn convergence_figure(conv: &Convergence, panels: &[Panel], cols: usize) -> 
     let cols = cols.max(1);
     let rows = panels.len().div_ceil(cols).max(1);
     let (w, h) = (330 * cols as u32, 230 * rows as u32);
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (w, h)).into_drawing_area();
-        root.fill(&WHITE).map_err(draw_err)?;
+    svg::document((w, h), |root| {
         let areas = root.split_evenly((rows, cols));
         let x_max = x_extent(conv);
         for (area, panel) in areas.iter().zip(panels) {
             draw_panel(area, conv, panel, x_max)?;
         }
-        root.present().map_err(draw_err)?;
-    }
-    Ok(svg)
+        Ok(())
+    })
 }
 
 /// The zero-velocity residuals, E/N/U in mm/s, with the steps marked.
 pub fn residual_figure(conv: &Convergence) -> Result<Option<String>, String> {
     let Some(r) = &conv.velocity_residuals else { return Ok(None) };
-    let series: [(&str, &Vec<Option<f64>>, RGBColor); 3] = [
-        ("east", &r.e_m_s, RGBColor(0xc6, 0x28, 0x28)),
-        ("north", &r.n_m_s, RGBColor(0x2e, 0x7d, 0x32)),
-        ("up", &r.u_m_s, LINE),
-    ];
+    let series: [(&str, &Vec<Option<f64>>, RGBColor); 3] =
+        [("east", &r.e_m_s, svg::RED), ("north", &r.n_m_s, svg::GREEN), ("up", &r.u_m_s, LINE)];
     let mut m = 0.0f64;
     for (_, v, _) in &series {
         for x in v.iter().flatten() {
@@ -184,27 +150,18 @@ pub fn residual_figure(conv: &Convergence) -> Result<Option<String>, String> {
         }
     }
     let m = if m > 0.0 { m * 1.1 } else { 1.0 };
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (990, 300)).into_drawing_area();
-        root.fill(&WHITE).map_err(draw_err)?;
+    let svg = svg::document((990, 300), |root| {
         let x_max = x_extent(conv);
-        let mut chart = ChartBuilder::on(&root)
-            .caption("Velocity residuals at the zero-velocity updates", (FONT, 14))
-            .margin(8)
-            .x_label_area_size(30)
-            .y_label_area_size(60)
-            .build_cartesian_2d(0.0..x_max, -m..m)
-            .map_err(draw_err)?;
-        chart
-            .configure_mesh()
-            .light_line_style(WHITE.mix(0.0))
-            .x_desc("time, min")
-            .y_desc("mm/s")
-            .label_style((FONT, 10))
-            .axis_desc_style((FONT, 11))
-            .draw()
-            .map_err(draw_err)?;
+        let frame = svg::Frame {
+            caption: "Velocity residuals at the zero-velocity updates",
+            caption_px: 14,
+            margin_px: 8,
+            margin_right_px: None,
+            x_label_px: 30,
+            y_label_px: 60,
+        };
+        let mut chart = frame.chart(root, 0.0..x_max, -m..m)?;
+        certificate_axes(&mut chart, "time, min", "mm/s").draw().map_err(draw_err)?;
         for s in &conv.steps {
             let x = minutes(s.t_s, conv.t0_s);
             chart.draw_series(std::iter::once(PathElement::new(vec![(x, -m), (x, m)], STEP))).map_err(draw_err)?;
@@ -222,15 +179,8 @@ pub fn residual_figure(conv: &Convergence) -> Result<Option<String>, String> {
                 .label(name)
                 .legend(move |(x, y)| Circle::new((x + 8, y), 3, color.filled()));
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font((FONT, 11))
-            .draw()
-            .map_err(draw_err)?;
-        root.present().map_err(draw_err)?;
-    }
+        svg::legend(&mut chart, None, 0.8)
+    })?;
     Ok(Some(svg))
 }
 
@@ -247,10 +197,7 @@ pub fn trend_figure(panels: &[TrendPanel], cols: usize) -> Result<String, String
     let cols = cols.max(1);
     let rows = panels.len().div_ceil(cols).max(1);
     let (w, h) = (330 * cols as u32, 220 * rows as u32);
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (w, h)).into_drawing_area();
-        root.fill(&WHITE).map_err(draw_err)?;
+    svg::document((w, h), |root| {
         for (area, p) in root.split_evenly((rows, cols)).iter().zip(panels) {
             let n = p.points.len();
             let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
@@ -262,28 +209,24 @@ pub fn trend_figure(panels: &[TrendPanel], cols: usize) -> Result<String, String
                 }
             }
             if !lo.is_finite() {
-                area.titled(&format!("{}: no values", p.title), (FONT, 13)).map_err(draw_err)?;
+                svg::title_only(area, &format!("{}: no values", p.title), 13)?;
                 continue;
             }
             let pad = if hi > lo { 0.1 * (hi - lo) } else { lo.abs().max(1e-9) * 0.1 };
             let (lo, hi) = (lo - pad, hi + pad);
-            let mut chart = ChartBuilder::on(area)
-                .caption(&p.title, (FONT, 13))
-                .margin(6)
-                .x_label_area_size(26)
-                .y_label_area_size(62)
-                .build_cartesian_2d(0.5..(n as f64 + 0.5), lo..hi)
-                .map_err(draw_err)?;
-            chart
-                .configure_mesh()
-                .light_line_style(WHITE.mix(0.0))
-                .x_desc("calibration #")
-                .y_desc(p.unit.as_str())
-                .label_style((FONT, 10))
-                .axis_desc_style((FONT, 11))
+            let frame = svg::Frame {
+                caption: &p.title,
+                caption_px: 13,
+                margin_px: 6,
+                margin_right_px: None,
+                x_label_px: 26,
+                y_label_px: 62,
+            };
+            let mut chart = frame.chart(area, 0.5..(n as f64 + 0.5), lo..hi)?;
+            certificate_axes(&mut chart, "calibration #", &p.unit)
                 .x_labels(n.min(10))
                 .x_label_formatter(&|x| format!("{x:.0}"))
-                .y_label_formatter(&|y| fmt_tick(snap_zero(*y, hi - lo)))
+                .y_label_formatter(&|y| tick_label(*y, hi - lo))
                 .draw()
                 .map_err(draw_err)?;
             for (i, (v, s, moved)) in p.points.iter().enumerate() {
@@ -298,7 +241,6 @@ pub fn trend_figure(panels: &[TrendPanel], cols: usize) -> Result<String, String
                 chart.draw_series(std::iter::once(Circle::new((x, *v), 3, color.filled()))).map_err(draw_err)?;
             }
         }
-        root.present().map_err(draw_err)?;
-    }
-    Ok(svg)
+        Ok(())
+    })
 }
