@@ -252,16 +252,13 @@ impl CaptureWriter {
         self.out.flush().map_err(|source| CaptureError::Write { path: self.path.clone(), source })
     }
 
-    /// Rewrite the sidecar (atomically: temp file, then rename).
+    /// Rewrite the sidecar (atomically: `crate::atomic`).
     pub fn write_sidecar(&mut self) -> Result<(), CaptureError> {
         let side = self.sidecar_path();
-        let mut tmp = side.clone().into_os_string();
-        tmp.push(".tmp");
-        let tmp = PathBuf::from(tmp);
         let text = serde_json::to_string_pretty(&self.meta)
             .map_err(|e| CaptureError::Write { path: side.clone(), source: io::Error::other(e) })?;
-        std::fs::write(&tmp, text + "\n").map_err(|source| CaptureError::Write { path: tmp.clone(), source })?;
-        std::fs::rename(&tmp, &side).map_err(|source| CaptureError::Write { path: side, source })
+        crate::atomic::write_atomically(&side, (text + "\n").as_bytes())
+            .map_err(|source| CaptureError::Write { path: side, source })
     }
 
     /// Flush, sync to disk, and complete the sidecar (end time, size).

@@ -152,10 +152,7 @@ impl TableClient {
     /// interlock, set the limits, position mode.
     pub async fn prepare(&mut self, axes: &[Axis]) -> Result<(), TableError> {
         let r = self.prepare_inner(axes).await;
-        if r.is_err() {
-            self.safe_stop().await;
-        }
-        r
+        self.stopped_on_error(r).await
     }
 
     async fn prepare_inner(&mut self, axes: &[Axis]) -> Result<(), TableError> {
@@ -183,6 +180,15 @@ impl TableClient {
         }
     }
 
+    /// `r` as it is, after the safe stop when it is an error: how every
+    /// command sequence that moves (or readies) the table ends.
+    async fn stopped_on_error<T>(&mut self, r: Result<T, TableError>) -> Result<T, TableError> {
+        if r.is_err() {
+            self.safe_stop().await;
+        }
+        r
+    }
+
     /// End of a run (or a re-mount): all axes off, interlocks open.
     pub async fn shutdown(&mut self) {
         match self.ok(Command::SetMode(AxisSel::All, Mode::Off)).await {
@@ -204,10 +210,7 @@ impl TableClient {
         cancel: &CancellationToken,
     ) -> Result<MoveReport, TableError> {
         let r = self.move_to_inner(axis, deg, rate_deg_s, cancel).await;
-        if r.is_err() {
-            self.safe_stop().await;
-        }
-        r
+        self.stopped_on_error(r).await
     }
 
     async fn move_to_inner(
@@ -273,10 +276,7 @@ impl TableClient {
         cancel: &CancellationToken,
     ) -> Result<MoveReport, TableError> {
         let r = self.turn_inner(axis, deg, rate_deg_s, cancel).await;
-        if r.is_err() {
-            self.safe_stop().await;
-        }
-        r
+        self.stopped_on_error(r).await
     }
 
     async fn turn_inner(
