@@ -71,7 +71,7 @@ pub const MAX_UNIT_NAME: usize = 64;
 /// The one rule for a serial number, wherever it enters (config, `--serial`,
 /// the control socket, stage 1): 1 to 64 of `A-Z a-z 0-9 . _ -`, not `.` or
 /// `..`. It names files and directories, so nothing else is safe.
-pub fn check_serial_number(serial: &str) -> Result<(), String> {
+pub fn check_serial_number(serial: &str) -> Result<(), UnitNameError> {
     let ok_char = |c: char| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-');
     if serial.is_empty()
         || serial.len() > MAX_UNIT_NAME
@@ -79,21 +79,32 @@ pub fn check_serial_number(serial: &str) -> Result<(), String> {
         || serial == "."
         || serial == ".."
     {
-        return Err(format!(
-            "serial number {:?} is not 1 to {MAX_UNIT_NAME} of A-Z a-z 0-9 . _ - (and not \".\" or \"..\")",
-            crate::cli::printable(&truncated(serial))
-        ));
+        return Err(UnitNameError::SerialNumber(crate::cli::printable(&truncated(serial)).into_owned()));
     }
     Ok(())
 }
 
+/// A unit's serial number or model refused: the name as it may be shown
+/// (control characters escaped, cut at [`MAX_UNIT_NAME`]) and the rule.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum UnitNameError {
+    #[error("serial number {0:?} is not 1 to {max} of A-Z a-z 0-9 . _ - (and not \".\" or \"..\")", max = MAX_UNIT_NAME)]
+    SerialNumber(String),
+    #[error("model {0:?} is not 1 to {max} printable characters", max = MAX_UNIT_NAME)]
+    Model(String),
+}
+
+/// For the places that collect reasons as text (the config checker).
+impl From<UnitNameError> for String {
+    fn from(e: UnitNameError) -> String {
+        e.to_string()
+    }
+}
+
 /// A model name: 1 to 64 printable characters (it goes on the certificate).
-pub fn check_model(model: &str) -> Result<(), String> {
+pub fn check_model(model: &str) -> Result<(), UnitNameError> {
     if model.trim().is_empty() || model.chars().count() > MAX_UNIT_NAME || model.chars().any(char::is_control) {
-        return Err(format!(
-            "model {:?} is not 1 to {MAX_UNIT_NAME} printable characters",
-            crate::cli::printable(&truncated(model))
-        ));
+        return Err(UnitNameError::Model(crate::cli::printable(&truncated(model)).into_owned()));
     }
     Ok(())
 }
@@ -107,7 +118,7 @@ fn truncated(s: &str) -> String {
 }
 
 impl UnitIdent {
-    pub fn check(&self) -> Result<(), String> {
+    pub fn check(&self) -> Result<(), UnitNameError> {
         check_serial_number(&self.serial_number)?;
         check_model(&self.model)
     }
@@ -262,7 +273,7 @@ mod unit_name_tests {
         }
         for bad in ["", ".", "..", "a/b", "SN 1", "SN\u{1b}[31m", "x\0", "é", &"9".repeat(65), "../etc"] {
             let e = check_serial_number(bad).unwrap_err();
-            assert!(!e.chars().any(char::is_control), "{e:?}");
+            assert!(!e.to_string().chars().any(char::is_control), "{e:?}");
         }
         assert!(check_model("RLG-IMU Mk 2").is_ok());
         assert!(check_model("a\u{7}b").is_err() && check_model(" ").is_err() && check_model(&"m".repeat(65)).is_err());

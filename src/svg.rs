@@ -27,28 +27,35 @@ pub const NEAR_BLACK: RGBColor = RGBColor(0x21, 0x21, 0x21);
 /// A figure's drawing area (the whole document, or one panel of it).
 pub type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
 
-/// A plotters error as the figure's error text.
-pub fn draw_err<E: std::fmt::Debug>(e: E) -> String {
-    format!("{e:?}")
-}
+/// Drawing a figure failed: plotters' error (its text is plotters' own
+/// debug form, as the station has always shown it).
+#[derive(Debug, thiserror::Error)]
+#[error("{0:?}")]
+pub struct DrawError(#[from] DrawingAreaErrorKind<std::io::Error>);
 
 /// An SVG document `size_px` wide and high, on white; `draw` fills it.
-pub fn document(size_px: (u32, u32), draw: impl FnOnce(&Area<'_>) -> Result<(), String>) -> Result<String, String> {
+pub fn document(
+    size_px: (u32, u32),
+    draw: impl FnOnce(&Area<'_>) -> Result<(), DrawError>,
+) -> Result<String, DrawError> {
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, size_px).into_drawing_area();
-        root.fill(&WHITE).map_err(draw_err)?;
+        root.fill(&WHITE)?;
         draw(&root)?;
-        root.present().map_err(draw_err)?;
+        root.present()?;
     }
     Ok(svg)
 }
 
 /// A figure or panel with nothing to plot: only its title, which says why.
-pub fn title_only(area: &Area<'_>, title: &str, font_px: u32) -> Result<(), String> {
-    area.titled(title, (FONT, font_px)).map_err(draw_err)?;
+pub fn title_only(area: &Area<'_>, title: &str, font_px: u32) -> Result<(), DrawError> {
+    area.titled(title, (FONT, font_px))?;
     Ok(())
 }
+
+/// A chart on an [`Area`], over x by y.
+pub type Chart<'a, 'b, X, Y> = ChartContext<'a, SVGBackend<'b>, Cartesian2d<X, Y>>;
 
 /// A chart's frame: the caption above it and the room (px) around it and
 /// for the tick labels.
@@ -69,7 +76,7 @@ impl Frame<'_> {
         area: &'a Area<'b>,
         x: X,
         y: Y,
-    ) -> Result<ChartContext<'a, SVGBackend<'b>, Cartesian2d<X::CoordDescType, Y::CoordDescType>>, String> {
+    ) -> Result<Chart<'a, 'b, X::CoordDescType, Y::CoordDescType>, DrawError> {
         let mut b = ChartBuilder::on(area);
         b.caption(self.caption, (FONT, self.caption_px)).margin(self.margin_px);
         if let Some(r) = self.margin_right_px {
@@ -78,7 +85,7 @@ impl Frame<'_> {
         b.x_label_area_size(self.x_label_px)
             .y_label_area_size(self.y_label_px)
             .build_cartesian_2d(x, y)
-            .map_err(draw_err)
+            .map_err(DrawError)
     }
 }
 
@@ -103,11 +110,11 @@ where
 /// The legend box: the series' labels on white at `background_alpha`, a
 /// black border, 11 px text; at `position` (plotters' default, middle
 /// right, when `None`).
-pub fn legend<'a, DB: DrawingBackend + 'a, X: Ranged, Y: Ranged>(
-    chart: &mut ChartContext<'a, DB, Cartesian2d<X, Y>>,
+pub fn legend<'a, 'b: 'a, X: Ranged, Y: Ranged>(
+    chart: &mut ChartContext<'a, SVGBackend<'b>, Cartesian2d<X, Y>>,
     position: Option<SeriesLabelPosition>,
     background_alpha: f64,
-) -> Result<(), String> {
+) -> Result<(), DrawError> {
     let mut labels = chart.configure_series_labels();
     if let Some(p) = position {
         labels.position(p);
@@ -117,7 +124,7 @@ pub fn legend<'a, DB: DrawingBackend + 'a, X: Ranged, Y: Ranged>(
         .background_style(WHITE.mix(background_alpha))
         .border_style(BLACK)
         .draw()
-        .map_err(draw_err)
+        .map_err(DrawError)
 }
 
 /// A tick label: a rounding error away from zero is zero (not `-2.78e-17`;

@@ -29,14 +29,23 @@ pub struct Args {
     pub json: bool,
 }
 
-fn parse_id(s: &str) -> Result<u16, String> {
+/// `--id-base` refused.
+#[derive(Debug, thiserror::Error)]
+enum IdError {
+    #[error("'{given}' is not an id: {source}")]
+    NotANumber { given: String, source: std::num::ParseIntError },
+    #[error("{0:#x} leaves no room for base+3 in 11-bit ids (max 0x7fc)")]
+    TooHigh(u16),
+}
+
+fn parse_id(s: &str) -> Result<u16, IdError> {
     let v = match s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
         Some(h) => u16::from_str_radix(h, 16),
         None => s.parse(),
     }
-    .map_err(|e| format!("'{s}' is not an id: {e}"))?;
+    .map_err(|source| IdError::NotANumber { given: s.to_string(), source })?;
     if v > 0x7FC {
-        return Err(format!("{v:#x} leaves no room for base+3 in 11-bit ids (max 0x7fc)"));
+        return Err(IdError::TooHigh(v));
     }
     Ok(v)
 }

@@ -93,7 +93,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
 /// The id of `serial`'s newest run whose compensation may leave the
 /// station: completed, stage 2, within its own config's spec, not degraded.
 fn newest_valid(cfg: &crate::config::Config, serial: &str) -> anyhow::Result<i64> {
-    crate::result::check_serial_number(serial).map_err(anyhow::Error::msg)?;
+    crate::result::check_serial_number(serial)?;
     let store = open_history(cfg, "run `station run` first")?;
     let mut refused = Vec::new();
     // Newest first.
@@ -257,7 +257,7 @@ pub fn history_entries<S: RunHistory + ?Sized>(
 fn history(store: &dyn RunHistory, serial: &str, json: bool, plot: Option<PathBuf>) -> anyhow::Result<ExitCode> {
     use crate::report::history::analyse;
     // It names the plot's file.
-    crate::result::check_serial_number(serial).map_err(anyhow::Error::msg)?;
+    crate::result::check_serial_number(serial)?;
     let entries = history_entries(store, serial)?;
     if entries.is_empty() {
         anyhow::bail!("no calibration of '{serial}' with a result in {}", store.describe());

@@ -16,6 +16,22 @@ pub enum ControlCommand {
     Abort(Option<String>, oneshot::Sender<Result<Status, String>>),
 }
 
+/// A confirm or a start/abort the hub could not pass on; its text is what
+/// the client is told.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum HubError {
+    #[error("nothing to confirm: no prompt is waiting for the operator")]
+    NothingToConfirm,
+    #[error("nothing to confirm: no prompt is waiting for the operator (prompt {0} was already confirmed)")]
+    AlreadyConfirmed(u64),
+    /// The job runner is gone (its channel closed: nothing more to say).
+    #[error("the station is shutting down")]
+    ShuttingDown,
+    /// The job runner's own answer, as it gave it.
+    #[error("{0}")]
+    Refused(String),
+}
+
 pub struct Hub {
     events: broadcast::Sender<Message>,
     status: watch::Sender<Status>,
@@ -127,7 +143,7 @@ impl Hub {
     /// The operator says the prompted step is done. Taken at once (the
     /// prompt leaves the status), so that of two confirms of one prompt (the
     /// page and `station ctl confirm`) the first wins and the second is told.
-    pub fn confirm(&self) -> Result<Status, String> {
+    pub fn confirm(&self) -> Result<Status, HubError> {
         // Held across the take: a confirm that loses the race sees the winner's id.
         let mut last = self.last_confirmed.lock().unwrap_or_else(|e| e.into_inner());
         let mut taken = None;
@@ -147,10 +163,8 @@ impl Hub {
                 Ok(self.status())
             }
             None => Err(match *last {
-                Some(id) if self.status().prompt.is_none() => format!(
-                    "nothing to confirm: no prompt is waiting for the operator (prompt {id} was already confirmed)"
-                ),
-                _ => "nothing to confirm: no prompt is waiting for the operator".into(),
+                Some(id) if self.status().prompt.is_none() => HubError::AlreadyConfirmed(id),
+                _ => HubError::NothingToConfirm,
             }),
         }
     }
@@ -184,9 +198,9 @@ impl Hub {
     pub async fn command(
         &self,
         make: impl FnOnce(oneshot::Sender<Result<Status, String>>) -> ControlCommand,
-    ) -> Result<Status, String> {
+    ) -> Result<Status, HubError> {
         let (tx, rx) = oneshot::channel();
-        self.commands.send(make(tx)).await.map_err(|_| "the station is shutting down".to_string())?;
-        rx.await.map_err(|_| "the station is shutting down".to_string())?
+        self.commands.send(make(tx)).await.map_err(|_| HubError::ShuttingDown)?;
+        rx.await.map_err(|_| HubError::ShuttingDown)?.map_err(HubError::Refused)
     }
 }

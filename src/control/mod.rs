@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::result::CalibrationResult;
 
-pub use hub::Hub;
+pub use hub::{Hub, HubError};
 
 /// The longest request line accepted (bytes).
 pub const MAX_LINE: usize = 64 * 1024;
@@ -270,14 +270,24 @@ impl Message {
     }
 }
 
-/// Parse one request line; the error text is what the client is told.
-pub fn parse_request(line: &str) -> Result<Request, String> {
-    let v: serde_json::Value =
-        serde_json::from_str(line).map_err(|e| format!("not JSON ({e}); send one JSON object per line"))?;
+/// A request line refused; its text is what the client is told.
+#[derive(Debug, thiserror::Error)]
+pub enum RequestError {
+    #[error("not JSON ({0}); send one JSON object per line")]
+    NotJson(#[source] serde_json::Error),
+    #[error("every request needs a \"class\": status, result, watch, start, confirm or abort")]
+    NoClass,
+    #[error("bad \"{class}\" request: {source}")]
+    Bad { class: String, source: serde_json::Error },
+}
+
+/// Parse one request line.
+pub fn parse_request(line: &str) -> Result<Request, RequestError> {
+    let v: serde_json::Value = serde_json::from_str(line).map_err(RequestError::NotJson)?;
     let class = v.get("class").and_then(|c| c.as_str()).map(str::to_string);
     match class {
-        None => Err("every request needs a \"class\": status, result, watch, start, confirm or abort".into()),
-        Some(c) => serde_json::from_value(v).map_err(|e| format!("bad \"{c}\" request: {e}")),
+        None => Err(RequestError::NoClass),
+        Some(class) => serde_json::from_value(v).map_err(|source| RequestError::Bad { class, source }),
     }
 }
 
@@ -297,9 +307,9 @@ mod tests {
                 operator: None
             })
         );
-        assert!(parse_request("{").unwrap_err().contains("not JSON"));
-        assert!(parse_request(r#"{"stage":"gyro"}"#).unwrap_err().contains("class"));
-        assert!(parse_request(r#"{"class":"launch"}"#).unwrap_err().contains("launch"));
+        assert!(parse_request("{").unwrap_err().to_string().contains("not JSON"));
+        assert!(parse_request(r#"{"stage":"gyro"}"#).unwrap_err().to_string().contains("class"));
+        assert!(parse_request(r#"{"class":"launch"}"#).unwrap_err().to_string().contains("launch"));
         assert!(parse_request(r#"{"class":"start","stage":"both"}"#).is_err());
         assert!(parse_request(r#"[1,2]"#).is_err());
     }
@@ -319,7 +329,7 @@ mod tests {
             })
         );
         assert_eq!(parse_request(r#"{"class":"result","run":4}"#).unwrap(), Request::Result { run: Some(4) });
-        assert!(parse_request(r#"{"class":"poll"}"#).unwrap_err().contains("poll"));
+        assert!(parse_request(r#"{"class":"poll"}"#).unwrap_err().to_string().contains("poll"));
     }
 
     #[test]

@@ -141,7 +141,7 @@ async fn connection(stream: UnixStream, hub: Arc<Hub>, cancel: CancellationToken
                         continue;
                     }
                     match parse_request(&line) {
-                        Err(e) => Message::error(e),
+                        Err(e) => Message::error(e.to_string()),
                         Ok(Request::Watch) => {
                             watch = Some(hub.subscribe());
                             Message::Status(Box::new(hub.status()))
@@ -182,6 +182,6 @@ pub async fn handle(hub: &Hub, req: Request) -> Message {
     };
     match reply {
         Ok(status) => Message::Status(Box::new(status)),
-        Err(e) => Message::error(e),
+        Err(e) => Message::error(e.to_string()),
     }
 }

@@ -8,7 +8,7 @@ use plotters::prelude::*;
 
 use super::fit::AllanTerms;
 use super::TriadNoise;
-use crate::svg::{self, draw_err};
+use crate::svg;
 
 const AXIS_COLOURS: [RGBColor; 3] = [svg::RED, svg::GREEN, svg::BLUE];
 const TERM_LABELS: [&str; 4] =
@@ -41,7 +41,7 @@ pub fn allan_figure(t: &TriadNoise, window_s: f64, title: &str, unit: &str) -> R
             y_label_px: 64,
         };
         let mut chart = frame.chart(root, (x0..x1).log_scale(), (y0..y1).log_scale())?;
-        svg::axes(&mut chart, "tau (s)", &format!("Allan deviation ({unit})"), 12).draw().map_err(draw_err)?;
+        svg::axes(&mut chart, "tau (s)", &format!("Allan deviation ({unit})"), 12).draw()?;
         let taus = svg::log_grid(x0, x1, 200);
         let mean =
             AllanTerms::from_array(std::array::from_fn(|k| t.terms.iter().map(|c| c.as_array()[k]).sum::<f64>() / 3.0));
@@ -56,8 +56,7 @@ pub fn allan_figure(t: &TriadNoise, window_s: f64, title: &str, unit: &str) -> R
                 .filter(|(_, y)| *y >= y0 && *y <= y1)
                 .collect();
             chart
-                .draw_series(LineSeries::new(line, svg::GREY.stroke_width(1)))
-                .map_err(draw_err)?
+                .draw_series(LineSeries::new(line, svg::GREY.stroke_width(1)))?
                 .label(*label)
                 .legend(|(x, y)| PathElement::new([(x, y), (x + 16, y)], svg::GREY));
         }
@@ -65,12 +64,11 @@ pub fn allan_figure(t: &TriadNoise, window_s: f64, title: &str, unit: &str) -> R
             let colour = AXIS_COLOURS[a];
             let plain: Vec<(f64, f64)> =
                 t.plain[a].iter().filter(|p| p.avar > 0.0).map(|p| (p.tau_s, p.avar.sqrt())).collect();
-            chart.draw_series(LineSeries::new(plain, colour.mix(0.45).stroke_width(1))).map_err(draw_err)?;
+            chart.draw_series(LineSeries::new(plain, colour.mix(0.45).stroke_width(1)))?;
             let pts: Vec<(f64, f64)> =
                 t.averaged[a].iter().filter(|p| p.avar > 0.0).map(|p| (p.tau_s, p.avar.sqrt())).collect();
             chart
-                .draw_series(pts.iter().map(|&(x, y)| Circle::new((x, y), 3, colour.filled())))
-                .map_err(draw_err)?
+                .draw_series(pts.iter().map(|&(x, y)| Circle::new((x, y), 3, colour.filled())))?
                 .label(format!("{name}: averaged over {window_s:.2} s (points), plain (thin)"))
                 .legend(move |(x, y)| Circle::new((x + 8, y), 3, colour.filled()));
             let model: Vec<(f64, f64)> = taus
@@ -78,8 +76,9 @@ pub fn allan_figure(t: &TriadNoise, window_s: f64, title: &str, unit: &str) -> R
                 .filter(|&&tau| tau >= window_s && tau <= tau_hi)
                 .map(|&tau| (tau, t.terms[a].avar(tau, window_s).sqrt()))
                 .collect();
-            chart.draw_series(LineSeries::new(model, colour.stroke_width(2))).map_err(draw_err)?;
+            chart.draw_series(LineSeries::new(model, colour.stroke_width(2)))?;
         }
         svg::legend(&mut chart, Some(SeriesLabelPosition::UpperRight), 0.85)
     })
+    .map_err(|e| e.to_string())
 }

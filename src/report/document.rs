@@ -31,7 +31,7 @@ pub enum ReportError {
     #[error("the result file's run.convergence is malformed ({0}); re-run `station replay` to rebuild it")]
     Convergence(serde_json::Error),
     #[error("drawing a plot: {0}")]
-    Plot(String),
+    Plot(#[source] crate::svg::DrawError),
 }
 
 /// A figure: caption, file name for the Markdown version, SVG text.

@@ -180,7 +180,7 @@ impl History {
 
     /// The trend plot: one panel per parameter, value with 1-sigma bars per
     /// calibration, flagged moves in red.
-    pub fn trend_svg(&self) -> Result<String, String> {
+    pub fn trend_svg(&self) -> Result<String, crate::svg::DrawError> {
         let panels: Vec<TrendPanel> = self
             .columns
             .iter()

@@ -7,7 +7,7 @@ use plotters::coord::ranged1d::ValueFormatter;
 use plotters::prelude::*;
 
 use super::convergence::{Convergence, ParamHistory};
-use crate::svg::{self, draw_err, tick_label};
+use crate::svg::{self, tick_label, DrawError};
 
 const BAND: RGBColor = RGBColor(0x9e, 0xc5, 0xfe);
 const LINE: RGBColor = RGBColor(0x0d, 0x47, 0xa1);
@@ -44,7 +44,7 @@ fn minutes(t_s: f64, t0_s: f64) -> f64 {
     (t_s - t0_s) / 60.0
 }
 
-fn draw_panel(area: &svg::Area<'_>, conv: &Convergence, panel: &Panel, x_max_min: f64) -> Result<(), String> {
+fn draw_panel(area: &svg::Area<'_>, conv: &Convergence, panel: &Panel, x_max_min: f64) -> Result<(), DrawError> {
     let h = panel.history;
     let Some((lo, hi)) = y_range(h) else {
         return svg::title_only(area, &format!("{}: no estimate (unobservable)", panel.title), 13);
@@ -62,8 +62,7 @@ fn draw_panel(area: &svg::Area<'_>, conv: &Convergence, panel: &Panel, x_max_min
         .x_labels(6)
         .y_labels(5)
         .y_label_formatter(&|y| tick_label(*y, hi - lo))
-        .draw()
-        .map_err(draw_err)?;
+        .draw()?;
     let clamp = |y: f64| y.clamp(lo, hi);
     // The 1-sigma band, one polygon per run of numbers.
     let pts: Vec<Option<(f64, f64, f64)>> = conv
@@ -79,20 +78,18 @@ fn draw_panel(area: &svg::Area<'_>, conv: &Convergence, panel: &Panel, x_max_min
         }
         let mut poly: Vec<(f64, f64)> = run.iter().map(|(t, v, s)| (*t, clamp(v + s))).collect();
         poly.extend(run.iter().rev().map(|(t, v, s)| (*t, clamp(v - s))));
-        chart.draw_series(std::iter::once(Polygon::new(poly, BAND.mix(0.6).filled()))).map_err(draw_err)?;
+        chart.draw_series(std::iter::once(Polygon::new(poly, BAND.mix(0.6).filled())))?;
         // The estimate where it is on the axis; off it, the line is left out
         // rather than drawn along the edge.
         for seg in run.split(|(_, v, _)| *v < lo || *v > hi) {
             if seg.len() >= 2 {
-                chart
-                    .draw_series(LineSeries::new(seg.iter().map(|(t, v, _)| (*t, *v)), LINE.stroke_width(1)))
-                    .map_err(draw_err)?;
+                chart.draw_series(LineSeries::new(seg.iter().map(|(t, v, _)| (*t, *v)), LINE.stroke_width(1)))?;
             }
         }
     }
     for s in &conv.steps {
         let x = minutes(s.t_s, conv.t0_s);
-        chart.draw_series(std::iter::once(PathElement::new(vec![(x, lo), (x, hi)], STEP))).map_err(draw_err)?;
+        chart.draw_series(std::iter::once(PathElement::new(vec![(x, lo), (x, hi)], STEP)))?;
     }
     Ok(())
 }
@@ -124,7 +121,7 @@ fn x_extent(conv: &Convergence) -> f64 {
 }
 
 /// A figure of panels (`cols` per row) as an SVG document.
-pub fn convergence_figure(conv: &Convergence, panels: &[Panel], cols: usize) -> Result<String, String> {
+pub fn convergence_figure(conv: &Convergence, panels: &[Panel], cols: usize) -> Result<String, DrawError> {
     let cols = cols.max(1);
     let rows = panels.len().div_ceil(cols).max(1);
     let (w, h) = (330 * cols as u32, 230 * rows as u32);
@@ -139,7 +136,7 @@ pub fn convergence_figure(conv: &Convergence, panels: &[Panel], cols: usize) -> 
 }
 
 /// The zero-velocity residuals, E/N/U in mm/s, with the steps marked.
-pub fn residual_figure(conv: &Convergence) -> Result<Option<String>, String> {
+pub fn residual_figure(conv: &Convergence) -> Result<Option<String>, DrawError> {
     let Some(r) = &conv.velocity_residuals else { return Ok(None) };
     let series: [(&str, &Vec<Option<f64>>, RGBColor); 3] =
         [("east", &r.e_m_s, svg::RED), ("north", &r.n_m_s, svg::GREEN), ("up", &r.u_m_s, LINE)];
@@ -161,10 +158,10 @@ pub fn residual_figure(conv: &Convergence) -> Result<Option<String>, String> {
             y_label_px: 60,
         };
         let mut chart = frame.chart(root, 0.0..x_max, -m..m)?;
-        certificate_axes(&mut chart, "time, min", "mm/s").draw().map_err(draw_err)?;
+        certificate_axes(&mut chart, "time, min", "mm/s").draw()?;
         for s in &conv.steps {
             let x = minutes(s.t_s, conv.t0_s);
-            chart.draw_series(std::iter::once(PathElement::new(vec![(x, -m), (x, m)], STEP))).map_err(draw_err)?;
+            chart.draw_series(std::iter::once(PathElement::new(vec![(x, -m), (x, m)], STEP)))?;
         }
         for (name, v, color) in series {
             chart
@@ -174,8 +171,7 @@ pub fn residual_figure(conv: &Convergence) -> Result<Option<String>, String> {
                         .zip(v.iter())
                         .filter_map(|(t, v)| Some((minutes(*t, conv.t0_s), (*v)? * 1e3)))
                         .map(move |p| Circle::new(p, 1, color.filled())),
-                )
-                .map_err(draw_err)?
+                )?
                 .label(name)
                 .legend(move |(x, y)| Circle::new((x + 8, y), 3, color.filled()));
         }
@@ -193,7 +189,7 @@ pub struct TrendPanel {
     pub points: Vec<(Option<f64>, Option<f64>, bool)>,
 }
 
-pub fn trend_figure(panels: &[TrendPanel], cols: usize) -> Result<String, String> {
+pub fn trend_figure(panels: &[TrendPanel], cols: usize) -> Result<String, DrawError> {
     let cols = cols.max(1);
     let rows = panels.len().div_ceil(cols).max(1);
     let (w, h) = (330 * cols as u32, 220 * rows as u32);
@@ -227,18 +223,15 @@ pub fn trend_figure(panels: &[TrendPanel], cols: usize) -> Result<String, String
                 .x_labels(n.min(10))
                 .x_label_formatter(&|x| format!("{x:.0}"))
                 .y_label_formatter(&|y| tick_label(*y, hi - lo))
-                .draw()
-                .map_err(draw_err)?;
+                .draw()?;
             for (i, (v, s, moved)) in p.points.iter().enumerate() {
                 let Some(v) = v else { continue };
                 let x = i as f64 + 1.0;
                 let color = if *moved { RED } else { LINE };
                 if let Some(s) = s {
-                    chart
-                        .draw_series(std::iter::once(PathElement::new(vec![(x, v - s), (x, v + s)], color)))
-                        .map_err(draw_err)?;
+                    chart.draw_series(std::iter::once(PathElement::new(vec![(x, v - s), (x, v + s)], color)))?;
                 }
-                chart.draw_series(std::iter::once(Circle::new((x, *v), 3, color.filled()))).map_err(draw_err)?;
+                chart.draw_series(std::iter::once(Circle::new((x, *v), 3, color.filled())))?;
             }
         }
         Ok(())

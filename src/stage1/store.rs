@@ -21,7 +21,7 @@ use crate::result::{AccelStage1Result, CalibrationResult};
 #[derive(Debug, thiserror::Error)]
 pub enum Stage1StoreError {
     #[error("{0}: it cannot name a stage-1 record directory; fix imu.serial_number or --serial")]
-    BadSerial(String),
+    BadSerial(#[source] crate::result::UnitNameError),
     #[error("stage-1 store {path}: {source}; check store.results_dir and its permissions")]
     Io { path: PathBuf, source: std::io::Error },
     #[error("stage-1 record {path} cannot be read ({reason}); move it out of {dir} (the next newest record is then used) or run stage 1 again")]

@@ -7,7 +7,7 @@
 use plotters::prelude::*;
 
 use super::{Verification, NMI_M};
-use crate::svg::{self, draw_err, GREY};
+use crate::svg::{self, GREY};
 
 const EAST: RGBColor = svg::RED;
 const NORTH: RGBColor = svg::BLUE;
@@ -41,7 +41,7 @@ pub fn position_error_figure(v: &Verification) -> Result<String, String> {
             y_label_px: 70,
         };
         let mut chart = frame.chart(root, 0.0..t_end_min, y_lo..y_hi)?;
-        svg::axes(&mut chart, "time since alignment (min)", "position error (m)", 12).draw().map_err(draw_err)?;
+        svg::axes(&mut chart, "time since alignment (min)", "position error (m)", 12).draw()?;
         let line = |f: fn(&super::ErrorPoint) -> f64| -> Vec<(f64, f64)> {
             std::iter::once((0.0, 0.0)).chain(v.series.iter().map(|p| (p.t_s / 60.0, f(p)))).collect()
         };
@@ -51,26 +51,24 @@ pub fn position_error_figure(v: &Verification) -> Result<String, String> {
             ("radial", RADIAL, 2, |p: &super::ErrorPoint| p.radial_m),
         ] {
             chart
-                .draw_series(LineSeries::new(line(f), colour.stroke_width(width)))
-                .map_err(draw_err)?
+                .draw_series(LineSeries::new(line(f), colour.stroke_width(width)))?
                 .label(name)
                 .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], colour.stroke_width(width)));
         }
         let dashed = |slope_m_s: f64| svg::dashes(t_end_min, 40, |t_min| slope_m_s * t_min * 60.0);
         if drift_m_s.is_finite() {
             chart
-                .draw_series(dashed(drift_m_s).into_iter().map(|d| PathElement::new(d, RADIAL.stroke_width(1))))
-                .map_err(draw_err)?
+                .draw_series(dashed(drift_m_s).into_iter().map(|d| PathElement::new(d, RADIAL.stroke_width(1))))?
                 .label(format!("drift rate {:.3} nmi/h (least squares)", v.metrics.drift_nmi_h))
                 .legend(|(x, y)| PathElement::new([(x, y), (x + 6, y)], RADIAL));
         }
         if let (Some(b), Some(p)) = (bound_m_s, &v.prediction) {
             chart
-                .draw_series(dashed(b).into_iter().map(|d| PathElement::new(d, GREY.stroke_width(2))))
-                .map_err(draw_err)?
+                .draw_series(dashed(b).into_iter().map(|d| PathElement::new(d, GREY.stroke_width(2))))?
                 .label(format!("predicted 97.5 % bound {:.3} nmi/h", p.drift_nmi_h_interval[1]))
                 .legend(|(x, y)| PathElement::new([(x, y), (x + 6, y)], GREY.stroke_width(2)));
         }
         svg::legend(&mut chart, Some(SeriesLabelPosition::UpperLeft), 0.85)
     })
+    .map_err(|e| e.to_string())
 }

@@ -6,7 +6,7 @@
 //! server applies [`Access::decide`] to every request before its handler.
 
 use std::net::{IpAddr, SocketAddr};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use super::config::{WebConfig, MIN_TOKEN_CHARS};
 
@@ -50,7 +50,7 @@ pub struct RequestHead<'a> {
 
 impl Access {
     /// From `[web]`, reading the token file.
-    pub fn from_config(cfg: &WebConfig, listen: SocketAddr) -> Result<Self, String> {
+    pub fn from_config(cfg: &WebConfig, listen: SocketAddr) -> Result<Self, TokenError> {
         let token = if cfg.has_token() { Some(read_token(&cfg.token_file)?) } else { None };
         Ok(Self::new(token, cfg.read_only_without_token, listen.ip().is_loopback()))
     }
@@ -164,28 +164,37 @@ fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
+/// The token file unreadable or its token unfit (`web.token_file`).
+#[derive(Debug, thiserror::Error)]
+pub enum TokenError {
+    #[error("web.token_file {}: {source}", path.display())]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error(
+        "web.token_file {}: the token is shorter than {min} characters; e.g. \
+         `head -c 24 /dev/urandom | base64 > {}`",
+        path.display(),
+        path.display(),
+        min = MIN_TOKEN_CHARS
+    )]
+    TooShort { path: PathBuf },
+    #[error("web.token_file {}: the token must be one line of printable ASCII without ; , \" or \\", path.display())]
+    NotPrintable { path: PathBuf },
+}
+
 /// The token file: one line of at least [`MIN_TOKEN_CHARS`] printable
 /// characters (no spaces, `;` or `,`: it travels in a cookie).
-pub fn read_token(path: &Path) -> Result<String, String> {
+pub fn read_token(path: &Path) -> Result<String, TokenError> {
     use std::io::Read;
     let mut text = String::new();
     std::fs::File::open(path)
         .and_then(|f| f.take(4096).read_to_string(&mut text))
-        .map_err(|e| format!("web.token_file {}: {e}", path.display()))?;
+        .map_err(|source| TokenError::Read { path: path.to_path_buf(), source })?;
     let token = text.trim();
     if token.chars().count() < MIN_TOKEN_CHARS {
-        return Err(format!(
-            "web.token_file {}: the token is shorter than {MIN_TOKEN_CHARS} characters; e.g. \
-             `head -c 24 /dev/urandom | base64 > {}`",
-            path.display(),
-            path.display()
-        ));
+        return Err(TokenError::TooShort { path: path.to_path_buf() });
     }
     if token.chars().any(|c| !c.is_ascii_graphic() || c == ';' || c == ',' || c == '"' || c == '\\') {
-        return Err(format!(
-            "web.token_file {}: the token must be one line of printable ASCII without ; , \" or \\",
-            path.display()
-        ));
+        return Err(TokenError::NotPrintable { path: path.to_path_buf() });
     }
     Ok(token.to_string())
 }
@@ -286,10 +295,10 @@ mod tests {
         std::fs::write(&p, format!("{TOKEN}\n")).unwrap();
         assert_eq!(read_token(&p).unwrap(), TOKEN);
         std::fs::write(&p, "short\n").unwrap();
-        assert!(read_token(&p).unwrap_err().contains("shorter than 16"));
+        assert!(read_token(&p).unwrap_err().to_string().contains("shorter than 16"));
         std::fs::write(&p, "0123456789abcdef; x=1").unwrap();
-        assert!(read_token(&p).unwrap_err().contains("printable"));
-        assert!(read_token(&dir.join("missing")).unwrap_err().contains("web.token_file"));
+        assert!(read_token(&p).unwrap_err().to_string().contains("printable"));
+        assert!(read_token(&dir.join("missing")).unwrap_err().to_string().contains("web.token_file"));
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -29,8 +29,8 @@ use crate::store::RunStore;
 pub enum WebError {
     #[error("web.listen {addr}: {source}; is another program (or station) on that port? change web.listen")]
     Bind { addr: SocketAddr, source: std::io::Error },
-    #[error("{0}")]
-    Token(String),
+    #[error(transparent)]
+    Token(#[from] auth::TokenError),
 }
 
 /// What the handlers share.

@@ -27,6 +27,35 @@ use super::timeline::{Remount, TableKinematics};
 /// The simulated table's hardware limits (what `:LIM:*` may set at most).
 pub const MAX_RATE_DEG_S: f64 = 400.0;
 pub const MAX_ACCEL_DEG_S2: f64 = 200.0;
+
+/// A command the table refuses: its reply `ERR <code> <text>` (the code
+/// first in the text; docs/icd.md section 6).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CommandError {
+    #[error("10 unknown command '{0}'")]
+    Unknown(String),
+    #[error("11 empty command")]
+    Empty,
+    #[error("11 bad axis '{0}': 1 (inner) or 2 (outer)")]
+    BadAxis(String),
+    #[error("11 '{0}' is not a number")]
+    NotANumber(String),
+    /// The arguments' shape, e.g. `:DEM:POS <axis>,<value>`.
+    #[error("11 expected {0}")]
+    Expected(String),
+    #[error("12 axis {axis} has a latched fault: :INTERLOCK:RESET it first")]
+    LatchedFaultReset { axis: usize },
+    #[error("12 axis {axis} has a latched fault")]
+    LatchedFault { axis: usize },
+    #[error("13 axis {axis} interlock is open: :INTERLOCK:CLOSE it first")]
+    InterlockOpen { axis: usize },
+    #[error("14 axis {axis} is not in {mode} mode ({command})")]
+    WrongMode { axis: usize, mode: &'static str, command: &'static str },
+    #[error("15 {value} is outside 0 < limit <= {max} {unit}")]
+    LimitOutOfRange { value: f64, max: f64, unit: &'static str },
+    #[error("16 no axis 1: this table has only the outer axis (2)")]
+    NoInnerAxis,
+}
 /// In position: within this of the target and at rest.
 pub const IN_POSITION_DEG: f64 = 0.001;
 
@@ -200,20 +229,20 @@ impl SimTable {
         bits
     }
 
-    fn axis_index(&self, s: &str) -> Result<usize, String> {
+    fn axis_index(&self, s: &str) -> Result<usize, CommandError> {
         let i = match s.trim() {
             "1" => 0,
             "2" => 1,
-            other => return Err(format!("11 bad axis '{other}': 1 (inner) or 2 (outer)")),
+            other => return Err(CommandError::BadAxis(other.to_string())),
         };
         if i == 0 && self.kin.geometry.axes < 2 {
-            return Err("16 no axis 1: this table has only the outer axis (2)".into());
+            return Err(CommandError::NoInnerAxis);
         }
         Ok(i)
     }
 
     /// One axis or `ALL` (for commands that change state).
-    fn axis_sel(&self, s: &str) -> Result<Vec<usize>, String> {
+    fn axis_sel(&self, s: &str) -> Result<Vec<usize>, CommandError> {
         if s.trim().eq_ignore_ascii_case("ALL") {
             Ok(if self.kin.geometry.axes < 2 { vec![1] } else { vec![0, 1] })
         } else {
@@ -231,26 +260,26 @@ impl SimTable {
         }
     }
 
-    fn dispatch(&mut self, line: &str) -> Result<Option<String>, String> {
+    fn dispatch(&mut self, line: &str) -> Result<Option<String>, CommandError> {
         let (word, args) = match line.split_once(char::is_whitespace) {
             Some((w, a)) => (w, a.trim()),
             None => (line, ""),
         };
         let word = word.to_ascii_uppercase();
         let now = self.now_s;
-        let num = |s: &str| -> Result<f64, String> {
+        let num = |s: &str| -> Result<f64, CommandError> {
             s.trim()
                 .parse::<f64>()
                 .ok()
                 .filter(|v| v.is_finite())
-                .ok_or_else(|| format!("11 '{}' is not a number", s.trim()))
+                .ok_or_else(|| CommandError::NotANumber(s.trim().to_string()))
         };
         match word.as_str() {
             "*IDN?" => Ok(Some(self.ident.clone())),
             ":INTERLOCK:CLOSE" => {
                 let sel = self.axis_sel(args)?;
                 if let Some(&i) = sel.iter().find(|&&i| self.axes[i].interlock == Interlock::Fault) {
-                    return Err(format!("12 axis {} has a latched fault: :INTERLOCK:RESET it first", i + 1));
+                    return Err(CommandError::LatchedFaultReset { axis: i + 1 });
                 }
                 for i in sel {
                     self.axes[i].interlock = Interlock::Closed;
@@ -315,14 +344,14 @@ impl SimTable {
             ":LIM:RATE" | ":LIM:ACC" => {
                 let parts: Vec<&str> = args.split(',').collect();
                 if parts.len() != 3 || !parts[0].trim().eq_ignore_ascii_case("POS") {
-                    return Err(format!("11 expected {word} POS,<axis>,<value>"));
+                    return Err(CommandError::Expected(format!("{word} POS,<axis>,<value>")));
                 }
                 let i = self.axis_index(parts[1])?;
                 let v = num(parts[2])?;
                 let (max, unit) =
                     if word == ":LIM:RATE" { (MAX_RATE_DEG_S, "deg/s") } else { (MAX_ACCEL_DEG_S2, "deg/s^2") };
                 if v <= 0.0 || v > max {
-                    return Err(format!("15 {v} is outside 0 < limit <= {max} {unit}"));
+                    return Err(CommandError::LimitOutOfRange { value: v, max, unit });
                 }
                 if word == ":LIM:RATE" {
                     self.axes[i].rate_limit_deg_s = v;
@@ -332,24 +361,25 @@ impl SimTable {
                 Ok(None)
             }
             ":DEM:POS" | ":DEM:RATE" => {
-                let (a, v) = args.split_once(',').ok_or_else(|| format!("11 expected {word} <axis>,<value>"))?;
+                let (a, v) =
+                    args.split_once(',').ok_or_else(|| CommandError::Expected(format!("{word} <axis>,<value>")))?;
                 let i = self.axis_index(a)?;
                 let v = num(v)?;
                 let ax = &self.axes[i];
                 if ax.interlock == Interlock::Fault {
-                    return Err(format!("12 axis {} has a latched fault", i + 1));
+                    return Err(CommandError::LatchedFault { axis: i + 1 });
                 }
                 if ax.interlock != Interlock::Closed {
-                    return Err(format!("13 axis {} interlock is open: :INTERLOCK:CLOSE it first", i + 1));
+                    return Err(CommandError::InterlockOpen { axis: i + 1 });
                 }
                 if word == ":DEM:POS" {
                     if ax.mode != Mode::Position {
-                        return Err(format!("14 axis {} is not in position mode (:MODE:POS)", i + 1));
+                        return Err(CommandError::WrongMode { axis: i + 1, mode: "position", command: ":MODE:POS" });
                     }
                     self.demand_position(i, v);
                 } else {
                     if ax.mode != Mode::Rate {
-                        return Err(format!("14 axis {} is not in rate mode (:MODE:RATE)", i + 1));
+                        return Err(CommandError::WrongMode { axis: i + 1, mode: "rate", command: ":MODE:RATE" });
                     }
                     self.demand_rate(i, v);
                 }
@@ -367,8 +397,8 @@ impl SimTable {
                 let i = self.axis_index(args)?;
                 Ok(Some(self.status_bits(i).to_string()))
             }
-            "" => Err("11 empty command".into()),
-            _ => Err(format!("10 unknown command '{}'", word.chars().take(40).collect::<String>())),
+            "" => Err(CommandError::Empty),
+            _ => Err(CommandError::Unknown(word.chars().take(40).collect())),
         }
     }
 
