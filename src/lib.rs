@@ -1,38 +1,60 @@
 //! The IMU calibration station: library half of the `station` binary.
 //!
-//! The layers, outermost first, each with its one rule:
+//! The code map: each top-level module, what it owns, and its one rule.
+//! Outermost first.
 //!
-//! - `cli`: one file per subcommand; arguments, printing, exit codes
-//!   (`cli::exit`), finding the config (`cli::locate`). Nothing below it prints.
+//! - `cli`: one file per subcommand (its `Args` and `run`); arguments,
+//!   printing, exit codes (`cli::exit`), finding the config (`cli::locate`),
+//!   a report's source (`cli::source`). Rule: nothing below it prints.
 //! - `daemon`: the run as tokio tasks (IMU source, sample loop, engine
-//!   thread, executor, control socket, sd_notify); the only async room
-//!   besides `control` and the drivers. `daemon::preflight` checks storage
-//!   before anything moves.
+//!   thread, executor, control socket, sd_notify; `daemon::preflight` checks
+//!   storage before anything moves). Rule: a run always ends stored, with
+//!   its outcome; device and data trouble never panic it.
+//! - `web`: the page beside the table (`[web]`, docs/web.md): an HTTP
+//!   server over the same hub as the control socket, its page compiled in.
+//!   Rule: every request passes `web::auth` (token, read-only switch,
+//!   same-origin) before its handler.
 //! - `control`: the control-socket protocol (docs/control-protocol.md), its
-//!   server, client and the hub that joins a run to its watchers.
+//!   server, client and the hub that joins a run to its watchers. Rule: one
+//!   request, one reply; what a client is told is the error's text.
 //! - `path`: the path as data (`compile`) and the executor that drives the
-//!   table or prompts the operator through it.
+//!   table or prompts the operator through it. Rule: the table is stopped
+//!   (`:MODE:OFF ALL`) on any error.
 //! - `replay`: the one place a capture becomes a result (stage 1 and 2),
-//!   used by `station replay` and the daemon's final passes alike.
-//! - `engine`: the pure calibration engine: no I/O, no clock, no tokio;
-//!   samples in, events and a result out (docs/method.md).
-//! - `stage1`: the multi-position accelerometer calibration and its record store
-//!   (its command-line side, which runs the station, is `cli::stage1`).
-//! - `web`: the page beside the table (`[web]`): an HTTP server over the
-//!   same hub as the control socket, its page compiled in (docs/web.md).
-//! - `noise`: Allan variance of still stretches and the IEEE 952 noise terms
-//!   (pure, like the engine; `station noise`).
+//!   used by `station replay` and the daemon's final passes alike. Rule:
+//!   same capture and config, bit-identical result.
+//! - `engine`: the calibration engine (docs/method.md): samples in, events
+//!   and a result out. Rule: pure and synchronous: no I/O, no clock, no tokio.
+//! - `stage1`: the multi-position accelerometer calibration and its record
+//!   store (its command-line side is `cli::stage1`). Rule: pure but for the
+//!   record store.
+//! - `noise`: Allan variance of still stretches and the IEEE 952 noise
+//!   terms (docs/noise.md; `station noise`). Rule: pure, like the engine.
 //! - `verify`: the navigation acceptance test: alignment and free-inertial
 //!   navigation of a static capture with the compensation file applied
-//!   (pure; `station verify`).
-//! - `report`, `export`: the certificate, history and the files that leave the station.
-//! - `store`: the run database (SQLite) and its one-station lock.
-//! - `config` (station.toml, docs/icd.md section 4), `result` (the result
-//!   file, section 5, and the rule for a serial number), `simrun` (the
-//!   simulated station's offline runs), `logging`.
+//!   (docs/verify.md; `station verify`). Rule: pure, like the engine.
+//! - `report`: the certificate (HTML, Markdown, plots) and the unit's
+//!   history. Rule: it renders a result it is given; it opens no store.
+//! - `export`: the files that leave the station (result JSON, CSV, the
+//!   compensation file, docs/compensation.md). Rule: a compensation file
+//!   from a failed or degraded result only with `--force`, marked as such.
+//! - `svg`: what the figures share (document, axes, legend, ticks,
+//!   colours). Rule: a leaf: it imports nothing from the crate.
+//! - `store`: the run history (SQLite, or the shared PostgreSQL store with
+//!   its local queue; docs/store.md) and the one-station lock. Rule: the
+//!   schema and its migrations live here alone.
+//! - `config`: station.toml (docs/icd.md section 4) and its checks. Rule:
+//!   checked whole at load (`Config::check`), each issue naming its key.
+//! - `result`: the result file (docs/icd.md section 5) and the rule for a
+//!   unit's serial number and model, wherever they enter.
+//! - `simrun`: the simulated station's offline runs and its mock devices'
+//!   settings (`station sim`). Rule: the config-to-simulator mapping
+//!   (site, nominal IMU, table geometry) is written here once.
+//! - `logging`: tracing to the journal or the terminal.
 //!
-//! Drivers (serial, CAN, captures, the table client) and the simulator are
-//! in the `station-drivers` crate.
+//! Drivers (serial, CAN, captures, the table client, the atomic file write)
+//! and the simulator are in the `station-drivers` crate, behind small
+//! traits.
 
 pub mod cli;
 pub mod config;

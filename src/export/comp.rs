@@ -7,7 +7,7 @@
 //! dimensionless). docs/compensation.md describes it for the navigation
 //! computer's team.
 //!
-//! From the error model (ICD 5, docs/conventions.md):
+//! From the error model (docs/icd.md section 5, docs/conventions.md):
 //! - gyro: `w_meas = w + eps + (dK + M) w`, so `C = (I + dK + M)^-1`, `b = eps`;
 //! - accel, stage 2 only: `f_meas = f + nabla`, so `C = I`, `b = nabla`;
 //! - accel with stage 1 (`accel_stage1` in the result, applied before stage 2):

@@ -1,4 +1,4 @@
-//! Exports of a result: the ICD result file (`json`), one row per parameter
+//! Exports of a result: the result file (`json`, docs/icd.md section 5), one row per parameter
 //! (`csv`), and the compensation file for the unit's navigation computer
 //! (`comp`, format `station.comp/1`, or `station.comp/2` for an
 //! extended-model result; see docs/compensation.md). Each has a

@@ -1,4 +1,4 @@
-//! Capture files (ICD section 3): the station's raw recordings, their JSON
+//! Capture files (docs/icd.md section 3): the station's raw recordings, their JSON
 //! sidecars, and readers for serial captures and candump logs.
 //!
 //! A serial capture is the byte stream exactly as read from the port; a CAN
@@ -43,7 +43,7 @@ pub enum CaptureError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum CaptureFormat {
-    /// Raw ICD section 1 bytes.
+    /// Raw docs/icd.md section 1 bytes.
     Serial,
     /// candump log lines.
     Candump,

@@ -1,4 +1,4 @@
-//! The IMU on a serial port (RS-422 adapter, ICD section 1).
+//! The IMU on a serial port (RS-422 adapter, docs/icd.md section 1).
 //!
 //! [`SerialSource`] opens the device, reads it in batches (when the port
 //! has nothing more it fills for [`READ_COALESCE`] before the next read, so

@@ -36,7 +36,7 @@ pub enum SourceEvent {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct SourceStats {
     /// The frame counters (for a CAN source: complete samples as `frames`
-    /// and its `lost_samples`; the full ICD 2 counters are in `can`).
+    /// and its `lost_samples`; the full docs/icd.md section 2 counters are in `can`).
     pub decode: DecodeCounters,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub can: Option<CanCounters>,

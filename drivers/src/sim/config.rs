@@ -9,7 +9,7 @@
 use serde::{Deserialize, Serialize};
 
 /// The six off-diagonal coefficients in arcsec, `xy` = row x (the sensing
-/// axis), column y (the axis it is sensitive to); same keys as the ICD result.
+/// axis), column y (the axis it is sensitive to); same keys as the result file (docs/icd.md section 5).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MisalignmentArcsec {
@@ -79,7 +79,7 @@ impl Default for SimConfig {
     }
 }
 
-/// True gyro errors (ICD 5: `w_meas = w + eps + dK w + M w`) and noise.
+/// True gyro errors (docs/icd.md section 5: `w_meas = w + eps + dK w + M w`) and noise.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimGyroConfig {

@@ -15,7 +15,7 @@ fn sel(s: &AxisSel) -> String {
     }
 }
 
-/// Decode the `:STAT?` bit field (ICD 6): 0 interlock closed, 1 in position,
+/// Decode the `:STAT?` bit field (docs/icd.md section 6): 0 interlock closed, 1 in position,
 /// 2 profile complete, 3 moving, 4 fault latched, 5 at a limit.
 pub fn status_from_bits(raw: u32) -> AxisStatus {
     AxisStatus {

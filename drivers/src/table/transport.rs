@@ -34,7 +34,7 @@ impl<S: AsyncRead + AsyncWrite + Unpin + Send> StreamLink<S> {
 }
 
 impl StreamLink<tokio::net::TcpStream> {
-    /// Connect over TCP (ICD default port 9878).
+    /// Connect over TCP (docs/icd.md section 6: default port 9878).
     pub async fn tcp(address: &str, reply_timeout: Duration) -> Result<Self, TableError> {
         let connect = tokio::net::TcpStream::connect(address);
         let stream = match tokio::time::timeout(reply_timeout.max(Duration::from_secs(1)), connect).await {

@@ -1,6 +1,7 @@
-//! Live serving: the simulated IMU as a mock serial device on a pty (ICD
-//! frames, paced at `sim.speedup` times real time, the IMU clock in the
-//! frames), and the simulated rate table on loopback TCP and on a pty.
+//! Live serving: the simulated IMU as a mock serial device on a pty
+//! (docs/icd.md section 1 frames, paced at `sim.speedup` times real time,
+//! the IMU clock in the frames), and the simulated rate table on loopback
+//! TCP and on a pty.
 //!
 //! The IMU follows whatever the table is commanded to do: one world, one
 //! clock (the IMU's), shared under a mutex by the IMU thread and the
