@@ -92,7 +92,7 @@ fn stage2_then_verify_on_the_simulated_station_stores_the_verification_and_the_c
 
     // The certificate of the stage-2 run has the section; so has the verify run's.
     for id in [stage2.run, verify.run] {
-        let src = station::cli::report::source_in(&store, id, None, &cfg.spec).unwrap();
+        let src = station::cli::source::source_in(&store, id, None, &cfg.spec).unwrap();
         let sv = src.verification.as_ref().expect("the verification found for the certificate");
         assert_eq!((sv.run, sv.verification.verified.run), (verify.run, stage2.run));
         let rep = station::report::render_with(&src.result, &src.spec, &src.meta, Some(sv)).unwrap();

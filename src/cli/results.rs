@@ -6,6 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 
+use super::source::open_history;
 use crate::store::{RunHistory, RunRecord};
 
 #[derive(Debug, clap::Args)]
@@ -89,19 +90,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
 }
 
-/// The run history of `[store]`: the shared store, or this station's SQLite
-/// file (which must exist; `hint` says what to do when it does not).
-pub fn open_history(cfg: &crate::config::Config, hint: &str) -> anyhow::Result<Box<dyn RunHistory>> {
-    if cfg.store.kind == crate::config::StoreKind::Sqlite && !cfg.store.database.exists() {
-        anyhow::bail!("no run history at {} (store.database) yet: {hint}", cfg.store.database.display());
-    }
-    Ok(crate::store::open_history(cfg)?)
-}
-
 /// The id of `serial`'s newest run whose compensation may leave the
 /// station: completed, stage 2, within its own config's spec, not degraded.
 fn newest_valid(cfg: &crate::config::Config, serial: &str) -> anyhow::Result<i64> {
-    crate::result::check_serial_number(serial).map_err(anyhow::Error::msg)?;
+    crate::result::check_serial_number(serial)?;
     let store = open_history(cfg, "run `station run` first")?;
     let mut refused = Vec::new();
     // Newest first.
@@ -213,7 +205,7 @@ fn export(
     out: Option<&std::path::Path>,
     force: bool,
 ) -> anyhow::Result<ExitCode> {
-    let src = super::report::resolve(run, cfg, explicit_config)?;
+    let src = super::source::resolve(run, cfg, explicit_config)?;
     let format: crate::export::Format = format.parse()?;
     let mut text = crate::export::export(&src.result, format)?;
     if format == crate::export::Format::Comp {
@@ -268,7 +260,7 @@ pub fn history_entries<S: RunHistory + ?Sized>(
 fn history(store: &dyn RunHistory, serial: &str, json: bool, plot: Option<PathBuf>) -> anyhow::Result<ExitCode> {
     use crate::report::history::analyse;
     // It names the plot's file.
-    crate::result::check_serial_number(serial).map_err(anyhow::Error::msg)?;
+    crate::result::check_serial_number(serial)?;
     let entries = history_entries(store, serial)?;
     if entries.is_empty() {
         anyhow::bail!("no calibration of '{serial}' with a result in {}", store.describe());

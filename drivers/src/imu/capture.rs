@@ -1,4 +1,4 @@
-//! Capture files (ICD section 3): the station's raw recordings, their JSON
+//! Capture files (docs/icd.md section 3): the station's raw recordings, their JSON
 //! sidecars, and readers for serial captures and candump logs.
 //!
 //! A serial capture is the byte stream exactly as read from the port; a CAN
@@ -43,7 +43,7 @@ pub enum CaptureError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum CaptureFormat {
-    /// Raw ICD section 1 bytes.
+    /// Raw docs/icd.md section 1 bytes.
     Serial,
     /// candump log lines.
     Candump,
@@ -252,16 +252,13 @@ impl CaptureWriter {
         self.out.flush().map_err(|source| CaptureError::Write { path: self.path.clone(), source })
     }
 
-    /// Rewrite the sidecar (atomically: temp file, then rename).
+    /// Rewrite the sidecar (atomically: `crate::atomic`).
     pub fn write_sidecar(&mut self) -> Result<(), CaptureError> {
         let side = self.sidecar_path();
-        let mut tmp = side.clone().into_os_string();
-        tmp.push(".tmp");
-        let tmp = PathBuf::from(tmp);
         let text = serde_json::to_string_pretty(&self.meta)
             .map_err(|e| CaptureError::Write { path: side.clone(), source: io::Error::other(e) })?;
-        std::fs::write(&tmp, text + "\n").map_err(|source| CaptureError::Write { path: tmp.clone(), source })?;
-        std::fs::rename(&tmp, &side).map_err(|source| CaptureError::Write { path: side, source })
+        crate::atomic::write_atomically(&side, (text + "\n").as_bytes())
+            .map_err(|source| CaptureError::Write { path: side, source })
     }
 
     /// Flush, sync to disk, and complete the sidecar (end time, size).
