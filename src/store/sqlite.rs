@@ -449,3 +449,12 @@ impl Store {
         rows.collect::<Result<_, _>>().map_err(|e| self.err(e))
     }
 }
+
+#[cfg(test)]
+#[test]
+fn bundled_sqlite_has_the_2025_security_fixes() {
+    // CVE-2025-6965 is fixed in 3.50.2 (CVE-2025-29087 and CVE-2025-3277 in
+    // 3.49.1); rusqlite 0.32 bundled 3.46.
+    let v = rusqlite::version_number();
+    assert!(v >= 3_050_002, "bundled SQLite {} is older than 3.50.2", rusqlite::version());
+}
