@@ -261,3 +261,59 @@ pub fn fit(m: &[Measurement], o: &FitOptions) -> Result<Fit, FitError> {
         });
     }
 }
+
+#[cfg(test)]
+mod geometry_check {
+    use nalgebra::{Matrix4, Vector4};
+
+    /// The geometry check's matrix for a set of "up" directions, as `fit_axis` builds it.
+    fn design(ups: &[[f64; 3]]) -> Matrix4<f64> {
+        let mut m = Matrix4::zeros();
+        for u in ups {
+            let h = Vector4::new(1.0, u[0], u[1], u[2]);
+            m += h * h.transpose();
+        }
+        m / ups.len() as f64
+    }
+
+    /// `symmetric_eigenvalues` (nalgebra 0.34.2 fixed its 2x2-deflation
+    /// case, nalgebra#1210) against the SVD, a separate algorithm: for a
+    /// symmetric positive semidefinite matrix the two sets are equal.
+    #[test]
+    fn smallest_eigenvalue_matches_the_svd() {
+        let s = std::f64::consts::FRAC_1_SQRT_2;
+        let cases: Vec<Vec<[f64; 3]>> = vec![
+            // The six faces: every regressor varies.
+            vec![[1., 0., 0.], [-1., 0., 0.], [0., 1., 0.], [0., -1., 0.], [0., 0., 1.], [0., 0., -1.]],
+            // Only z up and down: x and y never vary (singular).
+            vec![[0., 0., 1.], [0., 0., -1.], [0., 0., 1.], [0., 0., -1.], [0., 0., 1.], [0., 0., -1.]],
+            // Four faces and two diagonals in the x-y plane: z never varies.
+            vec![[1., 0., 0.], [-1., 0., 0.], [0., 1., 0.], [0., -1., 0.], [s, s, 0.], [-s, -s, 0.]],
+            // Tilted twelve-position set.
+            (0..12)
+                .map(|i| {
+                    let a = i as f64 * 0.9 + 0.3;
+                    let b = (i as f64 * 1.7).sin() * 1.2;
+                    [b.cos() * a.cos(), b.cos() * a.sin(), b.sin()]
+                })
+                .collect(),
+        ];
+        for (n, ups) in cases.iter().enumerate() {
+            let m = design(ups);
+            let eig = m.symmetric_eigenvalues();
+            let mut e: Vec<f64> = eig.iter().copied().collect();
+            let mut sv: Vec<f64> = m.svd(false, false).singular_values.iter().copied().collect();
+            e.sort_by(f64::total_cmp);
+            sv.sort_by(f64::total_cmp);
+            for (a, b) in e.iter().zip(&sv) {
+                assert!((a.max(0.0) - b).abs() < 1e-12, "case {n}: eigenvalues {e:?}, singular values {sv:?}");
+            }
+            let trace: f64 = e.iter().sum();
+            assert!((trace - m.trace()).abs() < 1e-12, "case {n}");
+        }
+        // The check's verdicts: the six faces pass, the degenerate sets fail.
+        let min = |k: usize| design(&cases[k]).symmetric_eigenvalues().min();
+        assert!(min(0) > 1e-3 && min(3) > 1e-3);
+        assert!(min(1) < 1e-3 && min(2) < 1e-3);
+    }
+}
