@@ -239,7 +239,7 @@ fn until_error<'a>(
             }
         })
         .inspect(move |_| {
-            if n % ALIVE_EVERY_SAMPLES == 0 {
+            if n.is_multiple_of(ALIVE_EVERY_SAMPLES) {
                 alive();
             }
             n += 1;

@@ -90,7 +90,7 @@ fn offline(config: Option<PathBuf>, out: PathBuf, truth_path: Option<PathBuf>) -
     let mut samples = 0u64;
     let run = simulate(&cfg, &mut |s| {
         samples += 1;
-        if samples % samples_per_update == 0 && bar.is_drawn() {
+        if samples.is_multiple_of(samples_per_update) && bar.is_drawn() {
             let done_s = samples as f64 / cfg.imu.sample_rate_hz;
             let what = format!("simulating {} of {} s", done_s.round(), total_s.round());
             let (fraction, status) = crate::cli::progress::over_imu_time(&what, done_s, total_s, started);

@@ -171,7 +171,7 @@ impl StillStretches {
             s.cum[3 + i] += inc.dv_m_s[i];
         }
         s.increments += 1;
-        if s.increments % self.plain_stride == 0 {
+        if s.increments.is_multiple_of(self.plain_stride) {
             s.plain.push(s.cum);
         }
         for i in 0..6 {

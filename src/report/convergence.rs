@@ -42,7 +42,7 @@ impl<T: Clone> Series<T> {
     }
 
     fn push(&mut self, t_s: f64, v: T) {
-        if self.seen % self.stride == 0 {
+        if self.seen.is_multiple_of(self.stride) {
             self.points.push((t_s, v));
             self.tail = None;
             if self.points.len() > self.max_points {

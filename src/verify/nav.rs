@@ -91,7 +91,7 @@ impl FreeInertial {
         // C(k) = Rot(-w_in dt) C(k-1) Rot(phi_b): n turns with the Earth and the motion.
         self.q_bn = UnitQuaternion::from_scaled_axis(-zeta_n) * self.q_bn * UnitQuaternion::from_scaled_axis(phi_b);
         self.steps += 1;
-        if self.steps % 1024 == 0 {
+        if self.steps.is_multiple_of(1024) {
             self.q_bn.renormalize();
         }
         self.prev_dtheta = *dtheta_rad;

@@ -74,7 +74,7 @@ impl CanSampleFrames {
 
 /// Whether the unit sends base+3 with sample `seq` (every 100th sample).
 pub fn carries_time(seq: u64) -> bool {
-    seq % 100 == 0
+    seq.is_multiple_of(100)
 }
 
 fn put_i24(out: &mut [u8], v: i32, field: &'static str) -> Result<(), CanEncodeError> {

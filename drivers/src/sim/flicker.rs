@@ -68,7 +68,7 @@ impl FlickerBias {
         self.k += 1;
         let mut changed = false;
         for c in self.components.iter_mut() {
-            if self.k % c.period_samples == 0 {
+            if self.k.is_multiple_of(c.period_samples) {
                 let q = c.sigma * (1.0 - c.phi * c.phi).sqrt();
                 c.state = c.state * c.phi + normal3(&mut self.rng) * q;
                 changed = true;
