@@ -189,7 +189,7 @@ pub fn verify_recorded(
             let mut samples = capture.samples(&cfg).map_err(|e| e.to_string())?.map_while(|s| match s {
                 Ok(s) => {
                     n += 1;
-                    if n % 200_000 == 0 {
+                    if n.is_multiple_of(200_000) {
                         alive();
                     }
                     Some(s)

@@ -25,13 +25,15 @@ mod lock;
 mod migrate;
 mod postgres;
 mod queue;
+mod schema;
 mod sqlite;
 
 pub use lock::{lock_path, LockError, StoreLock};
-pub use migrate::{migrate_history, MigrateReport, SCHEMA_VERSION};
+pub use migrate::{migrate_history, MigrateReport};
 pub use postgres::PgStore;
 pub(crate) use queue::register;
 pub use queue::FleetStore;
+pub use schema::SCHEMA_VERSION;
 pub use sqlite::{Store, RUN_ID_BLOCK};
 
 use std::fmt;
@@ -41,6 +43,14 @@ use std::time::SystemTime;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Config, StoreKind};
+
+/// One outbox entry: a run's row as it now is, or a stage-1 record.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "op", rename_all = "snake_case")]
+pub(crate) enum Op {
+    Run(Box<RunRow>),
+    Stage1(Stage1Row),
+}
 
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {

@@ -11,10 +11,9 @@ use std::time::Duration;
 use deadpool_postgres::{Manager, ManagerConfig, Pool, RecyclingMethod, Runtime};
 use tokio_postgres::NoTls;
 
-use super::migrate::PG_MIGRATIONS;
-use super::queue::Op;
+use super::schema::PG_MIGRATIONS;
 use super::sqlite::SUMMARY_COLUMNS;
-use super::{RunHistory, RunRecord, RunRow, RunSummary, Stage1Row, StoreError, SCHEMA_VERSION};
+use super::{Op, RunHistory, RunRecord, RunRow, RunSummary, Stage1Row, StoreError, SCHEMA_VERSION};
 use crate::config::StoreConfig;
 
 /// No single call to the server waits longer than this (a server that went

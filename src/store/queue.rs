@@ -12,22 +12,10 @@ use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use serde::{Deserialize, Serialize};
-
 use super::postgres::PgStore;
 use super::sqlite::{Store, RUN_ID_BLOCK};
-use super::{
-    NewRun, RunHistory, RunRecord, RunRow, RunStatus, RunStore, RunSummary, Stage1Row, StoreError, StoreHealth,
-};
+use super::{NewRun, Op, RunHistory, RunRecord, RunStatus, RunStore, RunSummary, Stage1Row, StoreError, StoreHealth};
 use crate::config::Config;
-
-/// One outbox entry: a run's row as it now is, or a stage-1 record.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(tag = "op", rename_all = "snake_case")]
-pub(crate) enum Op {
-    Run(Box<RunRow>),
-    Stage1(Stage1Row),
-}
 
 /// Outbox entries per server transaction.
 const BATCH: usize = 200;

@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use rusqlite::{params, Connection, ErrorCode, OptionalExtension};
 
-use super::migrate::SQLITE_MIGRATIONS;
+use super::schema::SQLITE_MIGRATIONS;
 use super::{
     now_rfc3339, NewRun, RunHistory, RunRecord, RunRow, RunStatus, RunStore, RunSummary, Stage1Row, StoreError,
     StoreHealth, SCHEMA_VERSION,

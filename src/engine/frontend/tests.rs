@@ -469,8 +469,8 @@ fn output_does_not_depend_on_how_it_is_drained() {
 
 #[test]
 fn can_input_is_summed_without_stripping() {
-    let mut cfg = EngineConfig::default();
-    cfg.strip_dither = false; // a CAN unit strips its own dither
+    // A CAN unit strips its own dither.
+    let mut cfg = EngineConfig { strip_dither: false, ..Default::default() };
     cfg.imu.sample_rate_hz = 400.0;
     let mut fe = FrontEnd::new(&cfg, None).unwrap();
     assert!(fe.fir().is_none());
