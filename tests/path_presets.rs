@@ -83,3 +83,39 @@ fn old_preset_names_give_the_same_paths_and_the_field_preset_defaults_to_the_ext
     let e = Config::from_toml_str("[path]\npreset = \"fast\"\n", Path::new("t.toml")).unwrap_err().to_string();
     assert!(e.contains("table-5-step") && e.contains("paper"), "{e}");
 }
+
+/// Every gyro 1-sigma of `path` with the extended model over the same
+/// with `paper21` (perfect accelerometers), predicted (`station path check`).
+fn worst_gyro_sigma_ratio(preset: &str) -> (f64, Config) {
+    let ext = config(&format!("[table]\nkind = \"none\"\n[path]\npreset = \"{preset}\"\n"));
+    assert_eq!(ext.filter.model, FilterModel::Extended, "{preset}: the field presets default to extended");
+    let mut perfect = ext.clone();
+    perfect.filter.model = FilterModel::Paper21;
+    let sigmas = |cfg: &Config| {
+        let g = predict_sigmas(cfg).unwrap().result.gyro.unwrap();
+        let mut v = g.bias_sigma_deg_h.to_vec();
+        v.extend(g.scale_factor_sigma_ppm);
+        v.extend(g.misalignment_sigma_arcsec.to_array());
+        v
+    };
+    let (e, p) = (sigmas(&ext), sigmas(&perfect));
+    (e.iter().zip(&p).map(|(a, b)| a / b).fold(0.0, f64::max), ext)
+}
+
+#[test]
+fn the_18_face_field_path_predicts_gyro_figures_within_1_3x_of_perfect_accelerometers() {
+    // Issue 13 (a), the covariance prediction (the ideal operator: each face
+    // put down at the rule's heading). Vertical half turns see a gyro
+    // misalignment only relative to its accelerometer partner; the flips
+    // between opposite faces see the rest.
+    let (flips, cfg) = worst_gyro_sigma_ratio("operator-18-face");
+    assert!(flips <= 1.3, "operator-18-face: worst gyro 1-sigma {flips:.3}x that with perfect accelerometers");
+    assert!(cfg.path.steps.len() == 18 && station::path::nominal_duration_s(&compile(&cfg.path, &cfg.table)) <= 1800.0);
+    use station::path::BodyAxis::{MinusX, MinusY, MinusZ, PlusX, PlusY, PlusZ};
+    for up in [PlusX, MinusX, PlusY, MinusY, PlusZ, MinusZ] {
+        assert_eq!(cfg.path.steps.iter().filter(|s| s.up == Some(up)).count(), 3, "{} up three times", up.name());
+    }
+    // The six-face path, vertical turns on every face, is far from it.
+    let (six, _) = worst_gyro_sigma_ratio("operator-6-face");
+    assert!(six > 2.0, "operator-6-face: {six:.3}x");
+}

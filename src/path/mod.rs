@@ -137,10 +137,16 @@ pub enum PathPreset {
     /// `paper`: the paper's six-step path on the two-axis table, with the
     /// re-mounts a two-axis table needs for it.
     Paper,
+    /// `operator-18-face`: an operator on a leveled base, every face up
+    /// three times, most face changes a half turn about a horizontal axis,
+    /// about 22 minutes: the extended model's gyro figures within 1.3x of a
+    /// unit with perfect accelerometers (issue 13).
+    FieldFlips,
 }
 
 impl PathPreset {
-    pub const ALL: [PathPreset; 4] = [PathPreset::Lab, PathPreset::Long, PathPreset::Field, PathPreset::Paper];
+    pub const ALL: [PathPreset; 5] =
+        [PathPreset::Lab, PathPreset::Long, PathPreset::Field, PathPreset::Paper, PathPreset::FieldFlips];
 
     pub fn path(self) -> PathConfig {
         match self {
@@ -148,6 +154,7 @@ impl PathPreset {
             PathPreset::Long => long_table_path(),
             PathPreset::Field => default_operator_path(),
             PathPreset::Paper => paper_table_path(),
+            PathPreset::FieldFlips => operator_flip_path(),
         }
     }
 
@@ -158,6 +165,7 @@ impl PathPreset {
             PathPreset::Long => "table-5-step-long",
             PathPreset::Field => "operator-6-face",
             PathPreset::Paper => "paper",
+            PathPreset::FieldFlips => "operator-18-face",
         }
     }
 
@@ -167,7 +175,7 @@ impl PathPreset {
             PathPreset::Lab => Some("lab"),
             PathPreset::Long => Some("long"),
             PathPreset::Field => Some("field"),
-            PathPreset::Paper => None,
+            PathPreset::Paper | PathPreset::FieldFlips => None,
         }
     }
 
@@ -194,7 +202,7 @@ impl PathPreset {
     pub fn default_filter_model(self) -> crate::engine::FilterModel {
         use crate::engine::FilterModel;
         match self {
-            PathPreset::Field => FilterModel::Extended,
+            PathPreset::Field | PathPreset::FieldFlips => FilterModel::Extended,
             PathPreset::Lab | PathPreset::Long | PathPreset::Paper => FilterModel::Paper21,
         }
     }
@@ -641,6 +649,43 @@ pub fn default_operator_path() -> PathConfig {
             operator_step("6: Y down, turns about the vertical", MinusY, turns()),
         ],
     }
+}
+
+/// The field path for the extended model (issue 13): an operator on a
+/// leveled base puts every face up three times, 18 faces in about 22
+/// minutes. Why this shape (docs/method.md, "Why the field path's gyro
+/// `M_yx`, `M_zx`, `M_zy` are wider"): a half turn about the vertical only
+/// sees each gyro misalignment relative to the accelerometer misalignment
+/// of the same pair (`M_yx - Ma_yx`, ...), which is all a perfect-
+/// accelerometer unit needs but leaves the extended model their sum; the
+/// sum shows only in rotations about a horizontal axis, here the face
+/// changes. So: few vertical turns (one half turn on each face of the
+/// first six except -X and Y, enough for the misalignments without an
+/// accelerometer partner, `M_xy M_xz M_yz`), then each face followed by
+/// its opposite, twice round: a half turn about body x, y, z in turn.
+/// Predicted 1-sigma (`station path check`, realistic noise, extended
+/// model): gyro misalignment 0.23-0.35 arcsec, scale factor 1.1-1.2 ppm,
+/// delay 9 us; every gyro figure within 1.23x of the same path's
+/// `paper21` figure for a unit with perfect accelerometers.
+pub fn operator_flip_path() -> PathConfig {
+    use BodyAxis::{MinusX, MinusY, MinusZ, PlusX, PlusY, PlusZ};
+    let half = || vec![turn(TurnAxis::Vertical, 180.0, 30.0, 40.0)];
+    let face = |name: String, up, turns| Step { settle_s: 25.0, ..operator_step(&name, up, turns) };
+    let mut steps = vec![
+        face("1: Z up, a half turn about the vertical".into(), PlusZ, half()),
+        face("2: Z down, a half turn about the vertical".into(), MinusZ, half()),
+        face("3: X up, a half turn about the vertical".into(), PlusX, half()),
+        face("4: X down".into(), MinusX, vec![]),
+        face("5: Y up".into(), PlusY, vec![]),
+        face("6: Y down, a half turn about the vertical".into(), MinusY, half()),
+    ];
+    for round in 0..2 {
+        for up in [PlusZ, MinusZ, PlusX, MinusX, PlusY, MinusY] {
+            let n = steps.len() + 1;
+            steps.push(face(format!("{n}: {} up (flips, round {})", up.name(), round + 1), up, vec![]));
+        }
+    }
+    PathConfig { name: "18-face operator path (operator, leveled base, flips)".into(), align_s: 120.0, steps }
 }
 
 #[cfg(test)]
