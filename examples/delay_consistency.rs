@@ -6,7 +6,8 @@
 //! and the same for the gyro scale factor (observed by the same turns).
 //!
 //! `cargo run --release --example delay_consistency [SEEDS] [VARIANT...]`
-//! (default 10 seeds, every variant).
+//! (SEEDS: a count, seeds 1..=N, or a range FIRST-LAST; default 10 seeds,
+//! every variant).
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
@@ -63,7 +64,7 @@ fn base(seed: u64) -> Config {
 
 type Variant = (&'static str, fn(&mut Config));
 
-const VARIANTS: [Variant; 8] = [
+const VARIANTS: [Variant; 15] = [
     ("default", |_| {}),
     ("passes 3", |c| c.filter.passes = 3),
     ("zupt sigma 1.5e-4 m/s", |c| c.filter.zupt_sigma_m_s = 1.5e-4),
@@ -74,6 +75,23 @@ const VARIANTS: [Variant; 8] = [
     }),
     ("kf 50 Hz", |c| c.filter.kf_rate_hz = 50.0),
     ("true delay 0", |c| c.sim.accel.time_delay_s = 0.0),
+    ("no sway, no noise", |c| {
+        c.sim.absorber.vibration_rms_arcsec = 0.0;
+        c.sim.gyro.arw_deg_rth = 0.0;
+        c.sim.accel.vrw_ug_rthz = 0.0;
+    }),
+    ("arw only", |c| c.sim.accel.vrw_ug_rthz = 0.0),
+    ("vrw only", |c| c.sim.gyro.arw_deg_rth = 0.0),
+    ("no sway, arw only", |c| {
+        c.sim.absorber.vibration_rms_arcsec = 0.0;
+        c.sim.accel.vrw_ug_rthz = 0.0;
+    }),
+    ("no sway, vrw only", |c| {
+        c.sim.absorber.vibration_rms_arcsec = 0.0;
+        c.sim.gyro.arw_deg_rth = 0.0;
+    }),
+    ("sway 0.5 arcsec", |c| c.sim.absorber.vibration_rms_arcsec = 0.5),
+    ("sway 8 arcsec", |c| c.sim.absorber.vibration_rms_arcsec = 8.0),
     ("field path", |c| {
         c.table.kind = TableKind::None;
         c.path = station::path::PathPreset::Field.path();
@@ -81,6 +99,7 @@ const VARIANTS: [Variant; 8] = [
 ];
 
 struct Seed {
+    seed: u64,
     tau_err_s: f64,
     tau_sigma_s: f64,
     sf_z: Vec<f64>,
@@ -96,6 +115,7 @@ fn run(cfg: &Config) -> Seed {
     let g = est.gyro.as_ref().unwrap();
     let tg = sim.truth.gyro.as_ref().unwrap();
     Seed {
+        seed: cfg.sim.seed,
         tau_err_s: x.time_delay_s - cfg.sim.accel.time_delay_s,
         tau_sigma_s: x.time_delay_sigma_s,
         sf_z: (0..3).map(|k| (g.scale_factor_ppm[k] - tg.scale_factor_ppm[k]) / g.scale_factor_sigma_ppm[k]).collect(),
@@ -104,15 +124,20 @@ fn run(cfg: &Config) -> Seed {
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let seeds: u64 = args.first().and_then(|s| s.parse().ok()).unwrap_or(10);
+    // SEEDS: a count (1..=N) or a range FIRST-LAST.
+    let (first_seed, seeds): (u64, u64) = match args.first().map(|s| s.split_once('-')) {
+        Some(Some((a, b))) => (a.parse().unwrap_or(1), b.parse().unwrap_or(10)),
+        Some(None) => (1, args[0].parse().unwrap_or(10)),
+        None => (1, 10),
+    };
     let wanted: Vec<&str> = args.iter().skip(1).map(String::as_str).collect();
-    println!("lab path unless named, extended model, {seeds} seeds");
+    println!("lab path unless named, extended model, seeds {first_seed}-{seeds}");
     println!("{:24} {:>10} {:>12} {:>12} {:>10}", "variant", "tau rms z", "sigma us", "rms err us", "dk rms z");
     for (name, apply) in VARIANTS.iter() {
         if !wanted.is_empty() && !wanted.iter().any(|w| name.contains(w)) {
             continue;
         }
-        let next = AtomicU64::new(1);
+        let next = AtomicU64::new(first_seed);
         let out = Mutex::new(Vec::new());
         std::thread::scope(|sc| {
             for _ in 0..2 {
@@ -128,7 +153,8 @@ fn main() {
                 });
             }
         });
-        let v = out.into_inner().unwrap();
+        let mut v = out.into_inner().unwrap();
+        v.sort_by_key(|s| s.seed);
         let n = v.len() as f64;
         let rms = |f: &dyn Fn(&Seed) -> f64| (v.iter().map(|s| f(s).powi(2)).sum::<f64>() / n).sqrt();
         let tau_z = rms(&|s| s.tau_err_s / s.tau_sigma_s);
@@ -137,5 +163,7 @@ fn main() {
         let sf: Vec<f64> = v.iter().flat_map(|s| s.sf_z.iter().copied()).collect();
         let sf_z = (sf.iter().map(|z| z * z).sum::<f64>() / sf.len() as f64).sqrt();
         println!("{name:24} {tau_z:>10.3} {:>12.3} {:>12.3} {sf_z:>10.3}", sigma * 1e6, err * 1e6);
+        let zs: Vec<String> = v.iter().map(|s| format!("{}:{:+.2}", s.seed, s.tau_err_s / s.tau_sigma_s)).collect();
+        println!("    delay error/sigma by seed: {}", zs.join(" "));
     }
 }

@@ -247,11 +247,15 @@ fn b_lab_path_extended_model_calibrates_the_whole_unit() {
     let fams = report("(b) lab path, extended model, no stage 1", &runs);
     within_3_sigma(&runs, |_| true);
     for (f, rms, _) in &fams {
-        if *f == "delay" {
-            // Known gap (issue 13 note): on the lab path the delay's sigma
-            // (1.2 us) is conservative, rms(error/sigma) 0.54 over these ten
-            // seeds, below the 1/1.5 the other families meet. Only the
-            // dangerous side, an optimistic sigma, is held here.
+        if *f == "delay" && runs.len() < 30 {
+            // One value per seed: over ten seeds the rms of an honest
+            // sigma's error/sigma falls below 1/1.5 about one time in 13
+            // (chi-square, 10 degrees of freedom; over 30 seeds, under one
+            // in 300). Seeds 1-10 are such a draw (0.544, a 2% one); seeds
+            // 15-34 give 0.973 and seeds 1-34 0.833 (docs/method.md section
+            // 5, `examples/delay_consistency.rs`). Below 30 seeds only the
+            // dangerous side, an optimistic sigma, is held;
+            // ACCEL_EXTENDED_SEEDS=34 holds both sides.
             assert!(*rms <= 1.5, "{f}: rms(error/sigma) {rms:.3} above 1.5");
             continue;
         }
