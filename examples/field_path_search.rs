@@ -4,7 +4,12 @@
 //! `paper21` and perfect accelerometers, at realistic noise (ARW 0.002
 //! deg/sqrt(h), VRW 10 ug/sqrt(Hz)).
 //!
-//! `cargo run --release --example field_path_search [VARIANT...]`
+//! `cargo run --release --example field_path_search -- [--sim N] [VARIANT...]`
+//!
+//! A variant is a name (`preset`, `flips` = `operator-18-face`,
+//! `opposite`, ...) or a spec `FACES@SETTLE_S@DWELL_S[@ALIGN_S]`, faces
+//! in order with their vertical turns, e.g.
+//! `"Z:180 -Z:180 X:180 -X Y -Y:180 Z -Z X -X Y -Y@25@40"`.
 //!
 //! For each variant: duration, gyro `M_yx M_zx M_zy` 1-sigma (extended,
 //! perfect accelerometers, ratio), the other gyro misalignments, the gyro
@@ -102,7 +107,7 @@ fn variants(args: &[String]) -> Vec<(String, PathConfig)> {
 /// on a unit with `SimAccelConfig::realistic()` accelerometers and
 /// `paper21` on one without accelerometer errors, and prints per gyro
 /// parameter the median and worst over seeds of the 1-sigma ratio.
-fn simulated(name: &str, path: &PathConfig, seeds: u64) {
+fn simulated(path: &PathConfig, seeds: u64) {
     use station::engine::calibrate;
     use station::simrun::simulate;
     use station_drivers::sim::SimAccelConfig;
@@ -148,7 +153,6 @@ fn simulated(name: &str, path: &PathConfig, seeds: u64) {
         })
         .collect();
     println!("   simulated, {seeds} seeds, ratio median/worst: {}", cells.join(" "));
-    let _ = name;
 }
 
 fn main() {
@@ -190,15 +194,13 @@ fn main() {
             })
             .collect();
         println!(
-            "worst ratio {worst:.2} worst M {worst_mis:.2} arcsec, {:.0} s: {name}\n   {:5.0} s | M yx zx zy {} (ref {}) x{} | M xy xz yz x{} {} {} | dk {} (ref {}) | tau {:.1} us | Ma {} | sum/diff {}",
-            ext.duration_s,
+            "worst ratio {worst:.2} worst M {worst_mis:.2} arcsec, {:.0} s: {name}\n   M yx zx zy {} (ref {}) x{} | M xy xz yz x{} {} | dk {} (ref {}) | tau {:.1} us | Ma {} | sum/diff {}",
             ext.duration_s,
             f(&[me[2], me[4], me[5]], 2),
             f(&[mr[2], mr[4], mr[5]], 2),
             f(&[ratio[2], ratio[4], ratio[5]], 2),
             f(&[ratio[0], ratio[1], ratio[3]], 2),
             f(&[me[0], me[1], me[3]], 2),
-            "",
             f(&ge.scale_factor_sigma_ppm, 2),
             f(&gr.scale_factor_sigma_ppm, 2),
             sd(33) * 1e6,
@@ -213,7 +215,7 @@ fn main() {
             f(&eps_ratio, 2)
         );
         if let Some(n) = sim_seeds {
-            simulated(&name, &path, n);
+            simulated(&path, n);
         }
     }
 }

@@ -139,8 +139,9 @@ pub enum PathPreset {
     Paper,
     /// `operator-18-face`: an operator on a leveled base, every face up
     /// three times, most face changes a half turn about a horizontal axis,
-    /// about 22 minutes: the extended model's gyro figures within 1.3x of a
-    /// unit with perfect accelerometers (issue 13).
+    /// about 22 minutes: the extended model's gyro 1-sigma predicted within
+    /// 1.23x of a unit with perfect accelerometers (simulated: median up to
+    /// 1.39x, worst 1.55x; issue 13, docs/method.md section 5).
     FieldFlips,
 }
 
@@ -666,7 +667,10 @@ pub fn default_operator_path() -> PathConfig {
 /// Predicted 1-sigma (`station path check`, realistic noise, extended
 /// model): gyro misalignment 0.23-0.35 arcsec, scale factor 1.1-1.2 ppm,
 /// delay 9 us; every gyro figure within 1.23x of the same path's
-/// `paper21` figure for a unit with perfect accelerometers.
+/// `paper21` figure for a unit with perfect accelerometers. The simulated
+/// operator puts each face down at a random heading, which the prediction
+/// does not: there the ratio is 1.01-1.39 (median of 10 seeds per figure),
+/// worst `M_xy` 1.55.
 pub fn operator_flip_path() -> PathConfig {
     use BodyAxis::{MinusX, MinusY, MinusZ, PlusX, PlusY, PlusZ};
     let half = || vec![turn(TurnAxis::Vertical, 180.0, 30.0, 40.0)];
