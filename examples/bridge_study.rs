@@ -3,7 +3,8 @@
 //! front-end's angle and velocity totals compared with the clean stream's.
 //! Prints, per gap length, the rms error of the bridged angle (arcsec) and
 //! velocity (mm/s), the rms of the sigma the bridge reported, and the rms
-//! of error/sigma, for the default simulated dither and a harsher one.
+//! of error/sigma, for the default simulated dither, a harsher one, and a
+//! CAN unit that strips the dither itself (500 Hz).
 //!
 //! `cargo run --release --example bridge_study [GAPS_PER_CASE]`
 
@@ -21,8 +22,14 @@ fn main() {
     for (name, amp, hz) in [
         ("default dither", [150.0; 3], [380.0, 420.0, 460.0]),
         ("harsh dither", [380.0, 300.0, 340.0], [330.0, 445.0, 560.0]),
+        ("CAN at 500 Hz, dither stripped in the unit", [0.0; 3], [380.0, 420.0, 460.0]),
     ] {
         let mut cfg = Config::default();
+        if amp == [0.0; 3] {
+            cfg.imu.sample_rate_hz = 500.0;
+            cfg.filter.nav_rate_hz = 100.0;
+            cfg.interface.kind = station::config::InterfaceKind::Can;
+        }
         cfg.sim.dither.amplitude_arcsec = amp;
         cfg.sim.dither.frequency_hz = hz;
         if std::env::var("NO_VIB").is_ok() {
@@ -36,7 +43,7 @@ fn main() {
         println!("{name}: amplitude {amp:?} arcsec at {hz:?} Hz, {gaps} gaps per length");
         println!("  gap  | angle rms err (arcsec) | reported sigma | rms(err/sigma) | velocity rms err (mm/s) | sigma | rms(err/sigma)");
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        for m in [1usize, 2, 10, 100] {
+        for m in [1usize, 2, 10, 30, 100, 200] {
             let (mut e2, mut s2, mut z2, mut ve2, mut vs2, mut vz2, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0);
             for _ in 0..gaps {
                 let at = rng.gen_range(200_000..samples.len() - 2000);

@@ -9,12 +9,15 @@
 //!
 //! In every case every error is within 3 sigma and the Monte Carlo
 //! rms(error/sigma) of each parameter family is between 1/1.5 and 1.5.
-//! The sigma growth against the clean capture is printed, not asserted:
-//! the issue asks for 1.1x at 1e-5; with the stationary bridge the largest
-//! growth there is 1.01-1.09x per family (gyro scale factor 1.093; with the
-//! cubic bridge it was 1.13-1.22x): each lost frame costs about 0.3 arcsec
-//! of attitude on the simulated unit's absorber sway
-//! (`examples/bridge_study.rs`). The table the test prints
+//! At 1e-5 every sigma stays within 1.1x of the clean capture's (the
+//! issue's bound; with the stationary bridge the largest growth there is
+//! 1.01-1.09x per family, gyro scale factor 1.093; with the cubic bridge it
+//! was 1.13-1.22x): each lost frame costs about 0.3 arcsec of attitude on
+//! the simulated unit's absorber sway (`examples/bridge_study.rs`). The
+//! table also prints, per family, the shift of each estimate from the clean
+//! capture's over what the lost samples cost, (x - x_clean) /
+//! sqrt(sigma^2 - sigma_clean^2): about 1 when the sigmas grow as much as
+//! the estimates move. The table the test prints
 //! (`-- --nocapture`) is the one in the issue's note.
 
 mod seeds_support;
@@ -31,7 +34,10 @@ use station_drivers::sim::SimFaultConfig;
 
 use seeds_support::{over_seeds, realistic};
 
-const SEEDS: u64 = 10;
+/// Ten seeds; `LINK_FAULT_SEEDS=N` runs more (a study, not the test).
+fn seeds() -> u64 {
+    std::env::var("LINK_FAULT_SEEDS").ok().and_then(|s| s.parse().ok()).unwrap_or(10)
+}
 const FAMILIES: [&str; 4] = ["gyro bias", "gyro scale factor", "gyro misalignment", "accel bias"];
 
 /// Estimate, sigma and truth of the 15 parameters, with each one's family.
@@ -153,7 +159,7 @@ fn can_unit(seed: u64) -> Config {
 type Outcome = Vec<(u64, u64, Vec<(usize, f64, f64, f64)>)>;
 
 fn run(make: &(dyn Fn(u64) -> Config + Sync), cases: &[Fault]) -> Vec<Outcome> {
-    let per_seed = over_seeds(SEEDS, |seed| {
+    let per_seed = over_seeds(seeds(), |seed| {
         let cfg = make(seed);
         let mut samples = Vec::new();
         let sim = simulate(&cfg, &mut |s| samples.push(*s)).expect("simulate");
@@ -196,6 +202,7 @@ fn judge(cases: &[Fault], outcomes: &[Outcome]) -> Vec<String> {
     for (c, o) in cases.iter().zip(outcomes) {
         let lost = o.iter().map(|r| r.1).sum::<u64>() as f64 / o.len() as f64;
         let mut line = format!("{:22} {:>9.0} ", c.label(), lost);
+        let mut shift_line = format!("{:22} shift/sqrt(lost var):", "");
         for (fam, fam_name) in FAMILIES.iter().enumerate() {
             let (mut max_z, mut sum_z2, mut n, mut growth) = (0.0f64, 0.0, 0, 0.0f64);
             for (run, clean_run) in o.iter().zip(clean) {
@@ -214,12 +221,34 @@ fn judge(cases: &[Fault], outcomes: &[Outcome]) -> Vec<String> {
                 }
             }
             let rms = (sum_z2 / n as f64).sqrt();
+            // The shift from the clean estimate over what the lost samples
+            // cost: (x - x_clean) / sqrt(sigma^2 - sigma_clean^2). With an
+            // honest bridge it is about N(0, 1), apart from the clean error.
+            let (mut sum_h2, mut n_h) = (0.0, 0);
+            for (run, clean_run) in o.iter().zip(clean) {
+                for (row, clean_row) in run.2.iter().zip(&clean_run.2) {
+                    let lost_var = row.2 * row.2 - clean_row.2 * clean_row.2;
+                    if row.0 == fam && lost_var > 1e-6 * clean_row.2 * clean_row.2 {
+                        sum_h2 += (row.1 - clean_row.1).powi(2) / lost_var;
+                        n_h += 1;
+                    }
+                }
+            }
+            if n_h > 0 {
+                shift_line += &format!("  {fam_name}: rms {:.2} (n {n_h})", (sum_h2 / n_h as f64).sqrt());
+            }
             if !(1.0 / 1.5..=1.5).contains(&rms) {
                 bad.push(format!("{}: Monte Carlo rms(error/sigma) of {fam_name} is {rms:.3}", c.label()));
+            }
+            // The issue's bound on what a rare loss may cost: at 1e-5 of
+            // frames lost, every sigma within 1.1x of the clean capture's.
+            if matches!(c, Fault::Drop(p) if *p <= 1e-5) && growth > 1.1 {
+                bad.push(format!("{}: a {fam_name} sigma grew {growth:.3}x (at most 1.1x)", c.label()));
             }
             line += &format!("  {:>17}  {max_z:6.2} {rms:6.3} {growth:9.3}", "");
         }
         eprintln!("{line}");
+        eprintln!("{shift_line}");
     }
     bad
 }
