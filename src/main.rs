@@ -78,7 +78,23 @@ enum ConfigCommand {
     },
 }
 
+/// One malloc arena for the whole process, set before any thread starts.
+/// glibc gives threads their own arenas (up to 8 a core); the final passes
+/// of each run ran on whichever blocking-pool thread was free and left
+/// their freed memory scattered over several arenas, so the daemon's RSS
+/// crept up run after run (examples/soak.rs; the README, "Memory").
+/// The station allocates little at its live rate: one arena's lock costs nothing measurable.
+fn one_malloc_arena() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets an allocator parameter; called before any
+    // other thread exists.
+    unsafe {
+        libc::mallopt(libc::M_ARENA_MAX, 1);
+    }
+}
+
 fn main() -> ExitCode {
+    one_malloc_arena();
     let cli = Cli::parse();
     let verbosity = i8::try_from(cli.verbose).unwrap_or(i8::MAX) - i8::try_from(cli.quiet).unwrap_or(i8::MAX);
     cli::set_verbosity(verbosity);

@@ -650,12 +650,10 @@ impl Station {
     }
 }
 
-/// Hand the final passes' freed memory back to the system (they run on a
-/// blocking-pool thread, whose malloc arena keeps what it freed). Measured
-/// by examples/soak.rs: without it RSS grew after each run (12.9, 37.9,
-/// 58.5 MB); with it, it stays bounded (66.8 MB after run 1, 59.7 MB after
-/// run 2). It does not bring the station back to its 13 MB: something live
-/// still holds the rest (open, issue 12's note).
+/// Hand the final passes' freed memory back to the system. Measured by
+/// examples/soak.rs: without it RSS grew after each run (12.9, 37.9, 58.5
+/// MB). The rest of the growth was malloc arenas (main.rs: one arena) and
+/// SQLite's page cache (store::sqlite: 256 KiB).
 fn release_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: malloc_trim only returns free pages of the allocator's own

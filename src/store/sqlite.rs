@@ -13,6 +13,9 @@ use super::{
     StoreHealth, SCHEMA_VERSION,
 };
 
+/// SQLite's page cache of a connection: what the store's memory is bounded by.
+const PAGE_CACHE_KIB: i64 = 256;
+
 /// Runs of station number `k` on a shared store have ids `k * RUN_ID_BLOCK + n`.
 pub const RUN_ID_BLOCK: i64 = 1_000_000;
 
@@ -51,6 +54,11 @@ impl Store {
         let _mode: String =
             store.conn.query_row("PRAGMA journal_mode = WAL", [], |r| r.get(0)).map_err(|e| store.err(e))?;
         store.conn.pragma_update(None, "synchronous", "NORMAL").map_err(|e| store.err(e))?;
+        // A small page cache (SQLite's default is 2000 KiB): the daemon's
+        // connection lives for months, and its cache grew by each run's
+        // result row (0.1-0.3 MB) until full, the daemon's RSS with it.
+        // The file system's cache serves the rare reads. Negative: KiB.
+        store.conn.pragma_update(None, "cache_size", -PAGE_CACHE_KIB).map_err(|e| store.err(e))?;
         store.migrate()?;
         // Rows from before schema 2 have no station: this file is one station's.
         store.conn.execute("UPDATE runs SET station = ?1 WHERE station = ''", [station]).map_err(|e| store.err(e))?;
