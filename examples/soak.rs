@@ -86,6 +86,7 @@ struct Sample {
     t_s: f64,
     cpu_s: f64,
     rss_kib: u64,
+    rss_anon_kib: u64,
     load: String,
 }
 
@@ -118,9 +119,9 @@ fn main() {
     let mut daemon = start_daemon(&bin, &dir, &cfg);
     let pid = daemon.pid();
     let t0 = Instant::now();
-    let rss_idle = rss_kib(pid);
+    let (rss_idle, rss_anon_idle) = (rss_kib(pid), rss_anon_kib(pid));
     let load_start = loadavg();
-    println!("daemon pid {pid}, idle RSS {rss_idle} KiB, load average {load_start}");
+    println!("daemon pid {pid}, idle RSS {rss_idle} KiB (anon {rss_anon_idle}), load average {load_start}");
 
     // The sampler.
     let samples: Arc<Mutex<Vec<Sample>>> = Arc::default();
@@ -138,14 +139,21 @@ fn main() {
                 }
                 next += every;
                 let (t, c) = (t0.elapsed().as_secs_f64(), cpu_s(pid));
-                let s = Sample { t_s: t, cpu_s: c - cpu0, rss_kib: rss_kib(pid), load: loadavg() };
+                let s = Sample {
+                    t_s: t,
+                    cpu_s: c - cpu0,
+                    rss_kib: rss_kib(pid),
+                    rss_anon_kib: rss_anon_kib(pid),
+                    load: loadavg(),
+                };
                 println!(
-                    "t {:6.0} s  cpu {:6.3} % (last {:.0} s)  {:6.3} % (since start)  rss {} KiB  load {}",
+                    "t {:6.0} s  cpu {:6.3} % (last {:.0} s)  {:6.3} % (since start)  rss {} KiB (anon {})  load {}",
                     t,
                     100.0 * (c - last.1) / (t - last.0),
                     t - last.0,
                     100.0 * s.cpu_s / t,
                     s.rss_kib,
+                    s.rss_anon_kib,
                     s.load
                 );
                 last = (t, c);
@@ -167,6 +175,7 @@ fn main() {
     // The runs, back to back; each one's end from its own watcher.
     let mut outcomes = Vec::new();
     let mut run_windows = Vec::new();
+    let mut rss_after = Vec::new();
     for k in 0..runs {
         let mut w = Ctl::wait_connect(&socket, Duration::from_secs(10));
         w.send(r#"{"class":"watch"}"#).unwrap();
@@ -181,6 +190,10 @@ fn main() {
             }
         };
         let ended = t0.elapsed().as_secs_f64();
+        // After the final passes (the result is sent once they are done).
+        let after = (rss_kib(pid), rss_anon_kib(pid));
+        println!("run {}: RSS {} KiB (anon {}) after its final passes", k + 1, after.0, after.1);
+        rss_after.push(after);
         run_windows.push((started, ended));
         match result {
             Some(v) => {
@@ -226,9 +239,14 @@ fn main() {
         wall / 60.0,
         ncpu()
     ));
-    for ((id, status, reason), (a, b)) in outcomes.iter().zip(&run_windows) {
+    for (((id, status, reason), (a, b)), (rss, anon)) in outcomes.iter().zip(&run_windows).zip(&rss_after) {
         let why = reason.as_str().map(|r| format!(" ({r})")).unwrap_or_default();
-        line(format!("run {id}: {status}{why}, t {a:.0}-{b:.0} s ({:.1} min)", (b - a) / 60.0));
+        let during = samples.iter().filter(|s| s.t_s >= *a && s.t_s <= *b);
+        let (lo, hi) = during.fold((u64::MAX, 0), |(lo, hi), s| (lo.min(s.rss_kib), hi.max(s.rss_kib)));
+        line(format!(
+            "run {id}: {status}{why}, t {a:.0}-{b:.0} s ({:.1} min); RSS {lo}-{hi} KiB during it, {rss} KiB (anon {anon}) after its final passes",
+            (b - a) / 60.0
+        ));
     }
     let mut total = CaptureCheck::default();
     for p in captures(&dir) {

@@ -240,10 +240,22 @@ pub fn threads(pid: u32) -> Vec<(u32, String, f64, u64)> {
     v
 }
 
+/// A `/proc/PID/status` field in KiB (0 if absent).
+fn status_kib(pid: u32, field: &str) -> u64 {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    s.lines().find(|l| l.starts_with(field)).and_then(|l| l.split_whitespace().nth(1)?.parse().ok()).unwrap_or(0)
+}
+
 /// Resident set size, KiB.
 pub fn rss_kib(pid: u32) -> u64 {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
-    s.lines().find(|l| l.starts_with("VmRSS:")).and_then(|l| l.split_whitespace().nth(1)?.parse().ok()).unwrap_or(0)
+    status_kib(pid, "VmRSS:")
+}
+
+/// The anonymous part of the RSS (the heap, stacks), KiB: the rest is the
+/// binary's and libraries' pages, which grow as code runs for the first
+/// time and are shared and reclaimable.
+pub fn rss_anon_kib(pid: u32) -> u64 {
+    status_kib(pid, "RssAnon:")
 }
 
 /// The 1, 5 and 15 minute load averages.
