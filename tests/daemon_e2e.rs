@@ -262,7 +262,7 @@ fn an_operator_run_driven_over_the_control_socket_completes() {
     };
     assert_eq!(result.status, "completed", "{:?}", result.reason);
     let mut waiter = waiter;
-    let code = waiter.wait().unwrap().code();
+    let code = station_support::wait_child(&mut waiter, Duration::from_secs(60), "ctl watch --until-done").code();
     assert_eq!(code, Some(station::cli::exit::of_run(&result) as i32), "{:?}", result.spec_failures);
     assert_eq!(prompts.len(), 2, "{prompts:?}");
     // The operator and the station are stored with the run, in its result.
@@ -273,7 +273,8 @@ fn an_operator_run_driven_over_the_control_socket_completes() {
     assert!(prompts[0].contains("+X face up"));
     assert!(prompts[1].contains("180 deg counter-clockwise"));
     shutdown.cancel();
-    rt.block_on(daemon).unwrap().unwrap();
+    let stopped = rt.block_on(tokio::time::timeout(Duration::from_secs(60), daemon));
+    stopped.expect("the daemon stops within 60 s of its shutdown").unwrap().unwrap();
     assert!(!socket.exists(), "the socket is removed at shutdown");
 }
 
@@ -305,9 +306,14 @@ fn sigterm_mid_run_leaves_an_interrupted_run_whose_capture_replays() {
     }
     // SAFETY: signalling our own child.
     unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-    let mut rest = String::new();
-    let _ = std::io::Read::read_to_string(&mut out, &mut rest);
-    let status = child.wait().unwrap();
+    // Read the rest beside a bounded wait: a child that does not stop is killed, and its stdout ends.
+    let reader = std::thread::spawn(move || {
+        let mut rest = String::new();
+        let _ = std::io::Read::read_to_string(&mut out, &mut rest);
+        rest
+    });
+    let status = station_support::wait_child(&mut child, Duration::from_secs(60), "station run after SIGTERM");
+    let rest = reader.join().unwrap();
     assert_eq!(status.code(), Some(130), "{rest}");
     assert!(rest.contains("interrupted"), "{rest}");
 

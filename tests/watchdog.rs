@@ -4,6 +4,7 @@
 //! and a computation that stops moving stops the pings.
 
 use std::os::unix::net::UnixDatagram;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -15,6 +16,16 @@ use station::daemon::{JobSpec, Station};
 use station::result::UnitIdent;
 use tokio_util::sync::CancellationToken;
 
+/// The longest the run may take here (at 200x it needs about a minute on a loaded machine).
+const RUN_LIMIT: Duration = Duration::from_secs(180);
+
+/// What the fake systemd heard: the WATCHDOG=1 times and the STATUS= lines.
+#[derive(Default)]
+struct Heard {
+    pings: Vec<Instant>,
+    statuses: Vec<String>,
+}
+
 #[test]
 fn the_final_passes_over_the_capture_feed_the_watchdog() {
     let dir = tempfile::tempdir().unwrap();
@@ -25,19 +36,28 @@ fn the_final_passes_over_the_capture_feed_the_watchdog() {
     std::env::set_var("WATCHDOG_USEC", "40000");
     std::env::remove_var("WATCHDOG_PID");
 
-    let pings: Arc<Mutex<Vec<Instant>>> = Arc::default();
+    // The collector ends at "STATUS=idle", when told to stop, or past the
+    // run's limit: every wait in this test is bounded.
+    let heard: Arc<Mutex<Heard>> = Arc::default();
+    let stop = Arc::new(AtomicBool::new(false));
     let collector = {
-        let pings = pings.clone();
+        let (heard, stop) = (heard.clone(), stop.clone());
         std::thread::spawn(move || {
             let mut buf = [0u8; 512];
-            rx.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
-            while let Ok(n) = rx.recv(&mut buf) {
+            rx.set_read_timeout(Some(Duration::from_millis(500))).unwrap();
+            let t0 = Instant::now();
+            while !stop.load(Ordering::Relaxed) && t0.elapsed() < RUN_LIMIT + Duration::from_secs(30) {
+                let Ok(n) = rx.recv(&mut buf) else { continue };
                 let msg = String::from_utf8_lossy(&buf[..n]).into_owned();
+                let mut h = heard.lock().unwrap();
                 if msg.lines().any(|l| l == "WATCHDOG=1") {
-                    pings.lock().unwrap().push(Instant::now());
+                    h.pings.push(Instant::now());
                 }
-                if msg.contains("STATUS=idle") {
-                    break;
+                if let Some(st) = msg.lines().find_map(|l| l.strip_prefix("STATUS=")) {
+                    h.statuses.push(st.to_string());
+                    if st.starts_with("idle") {
+                        break;
+                    }
                 }
             }
         })
@@ -47,8 +67,8 @@ fn the_final_passes_over_the_capture_feed_the_watchdog() {
     // The run itself only has to get to its final passes: at 200x, not the default 50x.
     cfg.sim.speedup = 200.0;
     let rt = station_support::rt();
-    let (rr, finishing) = rt.block_on(async move {
-        let (hub, _cmds) = Hub::new();
+    let (hub, _cmds) = Hub::new();
+    let outcome = rt.block_on(async {
         let mut status = hub.watch_status();
         // When the station was in its final pass.
         let window = tokio::spawn(async move {
@@ -66,20 +86,48 @@ fn the_final_passes_over_the_capture_feed_the_watchdog() {
             }
             from.zip(to)
         });
-        let station = Station::open(cfg, hub).unwrap();
+        let station = Station::open(cfg, hub.clone()).unwrap();
         let unit = UnitIdent { model: "RLG-IMU".into(), serial_number: "SN-WD".into() };
+        let (abort, shutdown) = (CancellationToken::new(), CancellationToken::new());
         let run = station.run_job(
             JobSpec { stage: Stage::Gyro, mode: None, unit, operator: None },
-            CancellationToken::new(),
-            CancellationToken::new(),
+            abort.clone(),
+            shutdown.clone(),
         );
-        let rr = tokio::time::timeout(Duration::from_secs(180), run).await.expect("the run hangs");
-        (rr, window.await.unwrap())
+        match tokio::time::timeout(RUN_LIMIT, run).await {
+            Ok(rr) => {
+                // Idle is set right after the result: seconds at most.
+                let finishing = tokio::time::timeout(Duration::from_secs(10), window).await;
+                Some((rr, finishing.ok().and_then(Result::ok).flatten()))
+            }
+            Err(_) => {
+                abort.cancel();
+                shutdown.cancel();
+                window.abort();
+                None
+            }
+        }
     });
+    let Some((rr, finishing)) = outcome else {
+        // The failure path: stop listening, leave the runtime (a final pass
+        // still computing is left behind after a bounded wait), say what was seen.
+        stop.store(true, Ordering::Relaxed);
+        let status = hub.status();
+        drop(rt);
+        let _ = collector.join();
+        let h = heard.lock().unwrap();
+        panic!(
+            "the run did not end within {RUN_LIMIT:?}: state {:?}, progress {:?}; {} WATCHDOG=1 heard, the last STATUS= lines {:?}",
+            status.state,
+            status.progress,
+            h.pings.len(),
+            &h.statuses[h.statuses.len().saturating_sub(5)..]
+        );
+    };
     collector.join().unwrap();
     assert_eq!(rr.status, "completed", "{:?}", rr.reason);
-    let (from, to) = finishing.expect("the run went through its final pass");
-    let during: Vec<Instant> = pings.lock().unwrap().iter().copied().filter(|t| *t >= from && *t <= to).collect();
+    let (from, to) = finishing.expect("the run went through its final pass, then idle");
+    let during: Vec<Instant> = heard.lock().unwrap().pings.iter().copied().filter(|t| *t >= from && *t <= to).collect();
     let took = to - from;
     eprintln!("final passes: {took:?}, {} WATCHDOG=1 during them", during.len());
     // WATCHDOG_USEC 40 ms: pings due every 20 ms, sent at most every 10 ms;

@@ -17,9 +17,51 @@ use station::result::UnitIdent;
 use station_drivers::sim::server::ServeConfig;
 use tokio_util::sync::CancellationToken;
 
-/// The tests' runtime: two worker threads, as the daemon has.
-pub fn rt() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap()
+/// How long a dropped test runtime waits for its blocking tasks (a final
+/// pass still computing when a test fails) before leaving them behind.
+pub const RUNTIME_SHUTDOWN_LIMIT: Duration = Duration::from_secs(5);
+
+/// The tests' runtime: two worker threads, as the daemon has. Dropped, it
+/// waits at most [`RUNTIME_SHUTDOWN_LIMIT`] for its blocking tasks: a plain
+/// `Runtime` waits for them without end, so a test that failed (a panic
+/// inside `block_on`) while a final pass or a blocking read was still going
+/// hung instead of reporting its failure.
+pub struct TestRuntime(Option<tokio::runtime::Runtime>);
+
+impl std::ops::Deref for TestRuntime {
+    type Target = tokio::runtime::Runtime;
+    fn deref(&self) -> &Self::Target {
+        self.0.as_ref().expect("the runtime lives until dropped")
+    }
+}
+
+impl Drop for TestRuntime {
+    fn drop(&mut self) {
+        if let Some(rt) = self.0.take() {
+            rt.shutdown_timeout(RUNTIME_SHUTDOWN_LIMIT);
+        }
+    }
+}
+
+pub fn rt() -> TestRuntime {
+    TestRuntime(Some(tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap()))
+}
+
+/// Wait up to `limit` for `child` to exit; past it, kill it (by its own
+/// PID) and panic naming `what`: a test never waits on a process without end.
+pub fn wait_child(child: &mut std::process::Child, limit: Duration, what: &str) -> std::process::ExitStatus {
+    let t0 = std::time::Instant::now();
+    loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            return st;
+        }
+        if t0.elapsed() > limit {
+            let _ = child.kill();
+            let st = child.wait();
+            panic!("{what} did not exit within {limit:?}: killed ({st:?})");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }
 
 /// Everything the run writes goes under `dir`.
@@ -86,6 +128,18 @@ pub fn start_daemon(rt: &tokio::runtime::Runtime, cfg: &Config) -> Daemon {
     Daemon { shutdown, task, ctl }
 }
 
+impl Daemon {
+    /// Shut the daemon down and wait up to `limit` for `serve` to return;
+    /// its outcome, or a panic saying it did not stop.
+    pub fn stop(self, rt: &tokio::runtime::Runtime, limit: Duration) -> Result<(), station::daemon::DaemonError> {
+        self.shutdown.cancel();
+        match rt.block_on(tokio::time::timeout(limit, self.task)) {
+            Ok(joined) => joined.expect("the daemon task panicked"),
+            Err(_) => panic!("the daemon did not stop within {limit:?} of its shutdown"),
+        }
+    }
+}
+
 /// The simulated devices for `cfg` as a test starts them outside the
 /// station: the IMU on a pty, the table on loopback TCP (any port), no
 /// table pty, no operator.
@@ -93,18 +147,34 @@ pub fn external_serve_config(cfg: &Config) -> ServeConfig {
     ServeConfig { operator: false, table_pty: false, ..station::simrun::serve_config(cfg, Some("127.0.0.1:0".into())) }
 }
 
-/// A stage-2 run of unit `serial` on `cfg`; panics if it outlasts `limit`.
+/// A stage-2 run of unit `serial` on `cfg`; panics if it outlasts `limit`
+/// (the run cancelled first, the status it had reached in the message, and
+/// the runtime left within [`RUNTIME_SHUTDOWN_LIMIT`]).
 pub fn run_job(cfg: Config, serial: &str, limit: Duration) -> RunResult {
     let rt = rt();
     let unit = UnitIdent { model: "RLG-IMU".into(), serial_number: serial.into() };
-    rt.block_on(async move {
-        let (hub, _cmds) = Hub::new();
-        let station = Station::open(cfg, hub).unwrap();
+    let (hub, _cmds) = Hub::new();
+    let outcome = rt.block_on(async {
+        let station = Station::open(cfg, hub.clone()).unwrap();
+        let (abort, stop) = (CancellationToken::new(), CancellationToken::new());
         let run = station.run_job(
             JobSpec { stage: Stage::Gyro, mode: None, unit, operator: None },
-            CancellationToken::new(),
-            CancellationToken::new(),
+            abort.clone(),
+            stop.clone(),
         );
-        tokio::time::timeout(limit, run).await.expect("the run hangs")
-    })
+        let r = tokio::time::timeout(limit, run).await;
+        if r.is_err() {
+            abort.cancel();
+            stop.cancel();
+        }
+        r
+    });
+    match outcome {
+        Ok(rr) => rr,
+        Err(_) => {
+            let status = hub.status();
+            drop(rt);
+            panic!("the run did not end within {limit:?}; its status then: {status:?}")
+        }
+    }
 }
