@@ -273,7 +273,7 @@ fn an_operator_run_driven_over_the_control_socket_completes() {
     assert!(prompts[0].contains("+X face up"));
     assert!(prompts[1].contains("180 deg counter-clockwise"));
     shutdown.cancel();
-    let stopped = rt.block_on(tokio::time::timeout(Duration::from_secs(60), daemon));
+    let stopped = rt.block_on(async { tokio::time::timeout(Duration::from_secs(60), daemon).await });
     stopped.expect("the daemon stops within 60 s of its shutdown").unwrap().unwrap();
     assert!(!socket.exists(), "the socket is removed at shutdown");
 }

@@ -211,6 +211,6 @@ fn ctl_start_stage_accel_runs_stage1_in_the_daemon_with_the_re_mount_confirmed_o
     let rec = store::newest(&cfg.store.results_dir, SERIAL).unwrap().expect("stored for the unit");
     assert_eq!(Some(rec.params()), r.accel_stage1.as_ref());
     shutdown.cancel();
-    let stopped = rt.block_on(tokio::time::timeout(Duration::from_secs(60), daemon));
+    let stopped = rt.block_on(async { tokio::time::timeout(Duration::from_secs(60), daemon).await });
     stopped.expect("the daemon stops within 60 s of its shutdown").unwrap().unwrap();
 }

@@ -128,18 +128,6 @@ pub fn start_daemon(rt: &tokio::runtime::Runtime, cfg: &Config) -> Daemon {
     Daemon { shutdown, task, ctl }
 }
 
-impl Daemon {
-    /// Shut the daemon down and wait up to `limit` for `serve` to return;
-    /// its outcome, or a panic saying it did not stop.
-    pub fn stop(self, rt: &tokio::runtime::Runtime, limit: Duration) -> Result<(), station::daemon::DaemonError> {
-        self.shutdown.cancel();
-        match rt.block_on(tokio::time::timeout(limit, self.task)) {
-            Ok(joined) => joined.expect("the daemon task panicked"),
-            Err(_) => panic!("the daemon did not stop within {limit:?} of its shutdown"),
-        }
-    }
-}
-
 /// The simulated devices for `cfg` as a test starts them outside the
 /// station: the IMU on a pty, the table on loopback TCP (any port), no
 /// table pty, no operator.
