@@ -15,12 +15,14 @@
 //! with `--clients` (50) watchers, each staying 2-20 s per connection.
 //! Every `--every` (10) s it prints the daemon's CPU (utime + stime of all
 //! its threads, % of one core, over the last interval and since the start),
-//! RSS and the load average. At the end: the runs' outcomes, the samples in
-//! the captures and the `seq` gaps (lost samples), CRC errors and skipped
-//! bytes, against the samples the simulator wrote while the station had the
-//! port open; RSS at the start, middle and end; CPU overall, median and
-//! highest 10-s window; the clients' connections and messages; the load
-//! average. The work directory (captures, store, logs, `soak-report.txt`)
+//! RSS (and its anonymous part) and the load average. After each run: its
+//! RSS once its final passes are done. At the end: the runs' outcomes, each
+//! with its RSS range during it; the samples in the captures and the `seq`
+//! gaps (lost samples), CRC errors and skipped bytes, against the samples
+//! the simulator wrote while the station had the port open; RSS at the
+//! start, middle and end; CPU overall, median, 95th percentile and highest
+//! 10-s window; the clients' connections and messages; the load average.
+//! The work directory (captures, store, logs, `soak-report.txt`)
 //! is `--out DIR` (default: a temporary one, kept).
 
 #[path = "live_support/mod.rs"]
