@@ -45,6 +45,7 @@ fn new_run(serial: &str, cfg_toml: &str) -> NewRun {
         config_toml: cfg_toml.into(),
         config_digest: "ab".repeat(32),
         capture_path: None,
+        operator: None,
     }
 }
 

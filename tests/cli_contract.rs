@@ -94,6 +94,7 @@ fn what_a_store_holds_reaches_the_terminal_escaped() {
             config_toml: String::new(),
             config_digest: "d".into(),
             capture_path: None,
+            operator: Some("Op\u{1b}[31m".into()),
         })
         .unwrap();
     store.finish(id, &station::store::RunStatus::Failed("bad\rline\u{1b}]0;title\u{7}".into()), None, None).unwrap();
@@ -103,7 +104,7 @@ fn what_a_store_holds_reaches_the_terminal_escaped() {
         assert_eq!(out.status.code(), Some(0), "{args:?}: {}", text(&out.stderr));
         let shown = text(&out.stdout);
         assert!(!out.stdout.iter().any(|&b| b == 0x1b || b == 0x07 || b == b'\r'), "{args:?}: {shown:?}");
-        assert!(shown.contains("SN\\u{1b}[2J"), "{args:?}: {shown}");
+        assert!(shown.contains("SN\\u{1b}[2J") && shown.contains("Op\\u{1b}[31m"), "{args:?}: {shown}");
     }
 }
 
@@ -180,4 +181,84 @@ fn verbosity_flags_completions_and_man_pages() {
     assert!(out.status.success(), "{}", text(&out.stderr));
     let replay = std::fs::read_to_string(pages.join("station-replay.1")).unwrap();
     assert!(replay.contains(".TH station-replay 1") && replay.contains("stage1"), "{replay}");
+}
+
+/// The commands `station --help` lists (or `station CMD --help`, for CMD's).
+fn subcommands(dir: &Path, path: &[&str]) -> Vec<String> {
+    let mut args = path.to_vec();
+    args.push("--help");
+    let out = text(&station(dir, &[], &args).stdout);
+    out.lines()
+        .skip_while(|l| !l.starts_with("Commands:"))
+        .skip(1)
+        .take_while(|l| l.starts_with("  "))
+        .filter_map(|l| l.split_whitespace().next())
+        .filter(|c| *c != "help")
+        .map(str::to_string)
+        .collect()
+}
+
+/// `--config` has one meaning, the station's config found by the one
+/// search, on every command and subcommand that takes it.
+#[test]
+fn config_means_the_station_config_on_every_command() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let mut with_config = Vec::new();
+    let mut paths: Vec<Vec<String>> = subcommands(d, &[]).into_iter().map(|c| vec![c]).collect();
+    assert!(paths.len() >= 15, "{paths:?}");
+    while let Some(path) = paths.pop() {
+        let args: Vec<&str> = path.iter().map(String::as_str).collect();
+        let mut help = args.clone();
+        help.push("--help");
+        let out = station(d, &[], &help);
+        assert_eq!(out.status.code(), Some(0), "{help:?}: {}", text(&out.stderr));
+        let h = text(&out.stdout);
+        if let Some(at) = h.find("--config <CONFIG>") {
+            // Beside the flag (short help) or on the lines below it (long help).
+            let mut lines = h[at + "--config <CONFIG>".len()..].lines();
+            let beside = lines.next().unwrap_or("").trim();
+            let said = match beside {
+                "" => lines.map(str::trim).take_while(|l| !l.is_empty()).collect::<Vec<_>>().join(" "),
+                b => b.to_string(),
+            };
+            assert_eq!(said, station::cli::locate::CONFIG_HELP, "{}: {h}", path.join(" "));
+            with_config.push(path.join(" "));
+        }
+        for sub in subcommands(d, &args) {
+            let mut p = path.clone();
+            p.push(sub);
+            paths.push(p);
+        }
+    }
+    with_config.sort();
+    for cmd in ["ctl status", "daemon", "noise", "path check", "replay", "report", "results list", "run", "sim"] {
+        assert!(with_config.iter().any(|c| c == cmd), "{cmd} has the one --config: {with_config:?}");
+    }
+}
+
+/// `station replay` finds the station's config like every command: the
+/// capture's config as ./station.toml gives the same result as --config.
+#[test]
+fn replay_finds_the_config_like_every_command() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+    for f in ["serial_short.bin", "serial_short.bin.json"] {
+        std::fs::copy(data.join(f), d.join(f)).unwrap();
+    }
+    std::fs::copy(data.join("serial_short.toml"), d.join("station.toml")).unwrap();
+    let replay = |env: &[(&str, &str)], extra: &[&str], out: &str| {
+        let mut args = vec!["replay", "serial_short.bin", "--stage1", "none", "-q", "--out", out];
+        args.extend_from_slice(extra);
+        let o = station(d, env, &args);
+        assert!(matches!(o.status.code(), Some(0) | Some(3)), "{args:?}: {}", text(&o.stderr));
+        std::fs::read(d.join(out)).unwrap()
+    };
+    let flag = replay(&[], &["--config", "station.toml"], "flag.json");
+    let found = replay(&[], &[], "found.json");
+    assert!(flag == found, "./station.toml found gives what --config station.toml gives");
+    std::fs::rename(d.join("station.toml"), d.join("capture.toml")).unwrap();
+    let by_env = replay(&[("STATION_CONFIG", "capture.toml")], &[], "env.json");
+    assert!(flag == by_env, "$STATION_CONFIG found gives the same");
 }

@@ -275,6 +275,11 @@ fn an_operator_run_driven_over_the_control_socket_completes() {
     shutdown.cancel();
     rt.block_on(daemon).unwrap().unwrap();
     assert!(!socket.exists(), "the socket is removed at shutdown");
+    // And in the store's row: `results list` and the certificate show it.
+    let store = station::store::Store::open_existing(&cfg.store.database).unwrap();
+    let row = store.get(result.run).unwrap();
+    assert_eq!(row.summary.operator.as_deref(), Some("A. Smith"));
+    assert_eq!(row.summary.station, cfg.station.resolved_name());
 }
 
 #[test]

@@ -329,6 +329,7 @@ fn under_the_journal_entries_go_to_journald_with_priorities_and_fields() {
             config_toml: String::new(),
             config_digest: String::new(),
             capture_path: None,
+            operator: None,
         })
         .unwrap();
 

@@ -39,6 +39,7 @@ fn setup(dir: &Path) {
                 config_toml: "[spec.gyro_bias_deg_h]\nmax_abs = 0.5\nmax_sigma = 0.001\n".into(),
                 config_digest: "feedbeef".into(),
                 capture_path: None,
+                operator: None,
             })
             .unwrap();
         store.finish(id, &RunStatus::Completed, Some(&r.to_json_pretty()), None).unwrap();
@@ -132,12 +133,41 @@ fn report_of_a_stored_run_uses_its_config_snapshot() {
     // The snapshot's spec asks for 0.001 deg/h: the 0.003 deg/h biases fail.
     assert_eq!(html.matches("<td>FAIL (sigma)</td>").count(), 3);
     assert!(html.contains("feedbeef") && html.contains("<td>Run id</td><td>2</td>"));
-    assert!(html.contains("<td>Operator</td><td>A. Tester</td>") && html.contains("<td>Station</td><td>Lab 3</td>"));
+    // The run recorded no operator: the flag's stands in. It recorded its
+    // station (the host's name): that stands, and the flag is refused aloud.
+    assert!(html.contains("<td>Operator</td><td>A. Tester</td>"));
     assert_eq!(html.matches("<td>Operator</td>").count(), 1, "no second, empty operator row");
+    let host = station::config::host_name();
+    assert!(html.contains(&format!("<td>Station</td><td>{host}</td>")), "the recorded station");
+    assert_eq!(html.matches("<td>Station</td>").count(), 1, "one station row");
+    assert!(err.contains("the run recorded station") && err.contains("Lab 3"), "{err}");
     assert!(out.contains("FAIL"));
     let md = std::fs::read_to_string(dir.path().join("rep/report.md")).unwrap();
     assert!(md.contains("![Figure 1"));
     assert!(dir.path().join("rep/gyro_bias.svg").exists());
+
+    // --config is the station's config (it finds the store); it does not
+    // judge the run. --spec FILE does: by that file's [spec], here the
+    // defaults, which the run passes.
+    let (code, _, err) = station_code(dir.path(), &["report", "2", "--out", "rep2", "--config", "station.toml"]);
+    assert_eq!(code, Some(3), "still judged by the snapshot: {err}");
+    std::fs::write(dir.path().join("defaults.toml"), "").unwrap();
+    let (code, out, err) = station_code(dir.path(), &["report", "2", "--out", "rep3", "--spec", "defaults.toml"]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(out.contains("PASS"), "{out}");
+    let html3 = std::fs::read_to_string(dir.path().join("rep3/report.html")).unwrap();
+    assert_eq!(html3.matches("<td>FAIL (sigma)</td>").count(), 0);
+    std::fs::write(dir.path().join("broken.toml"), "[spec\n").unwrap();
+    let (code, _, err) = station_code(dir.path(), &["report", "2", "--out", "rep4", "--spec", "broken.toml"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("--spec broken.toml"), "{err}");
+    // The compensation file alike: refused by the snapshot's spec, written by --spec's.
+    let (ok, _, err) = station(dir.path(), &["results", "export", "2", "--format", "comp"]);
+    assert!(!ok && err.contains("no compensation file from this result"), "{err}");
+    let (ok, comp, err) =
+        station(dir.path(), &["results", "export", "2", "--format", "comp", "--spec", "defaults.toml"]);
+    assert!(ok, "{err}");
+    assert!(!comp.contains("WRITTEN WITH --force"), "{comp}");
 
     // A result file with the current config's (default) spec passes.
     let (ok, json, _) = station(dir.path(), &["results", "export", "2", "--format", "json"]);
@@ -182,6 +212,7 @@ fn setup_extended(dir: &Path) -> (i64, i64) {
                 config_toml: "[filter]\nmodel = \"extended\"\n".into(),
                 config_digest: "feedbeef".into(),
                 capture_path: None,
+                operator: None,
             })
             .unwrap();
         store.finish(id, &RunStatus::Completed, Some(&r.to_json_pretty()), None).unwrap();
@@ -256,4 +287,63 @@ fn csv_history_and_comp_carry_the_extended_families() {
     assert_eq!(c.accel_extended.as_ref().map(|x| x.time_delay_s), Some(2.0e-4));
     let (ok, _, err) = station(dir.path(), &["results", "export", &second.to_string(), "--format", "comp", "--force"]);
     assert!(!ok && err.contains("rz_z") && err.contains("unobservable"), "{err}");
+}
+
+/// `station run --operator NAME` stores the name with the run: the store's
+/// row has it, `results list` and `results show` print it, and the
+/// certificate from the store carries it (a --operator given to `station
+/// report` does not replace it).
+#[test]
+fn the_operator_stored_with_a_run_is_listed_shown_and_certified() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("station.toml"), "[store]\ndatabase = \"runs.db\"\n").unwrap();
+    let store = Store::open_for_station(&dir.path().join("runs.db"), "lab-7").unwrap();
+    let r = report_support::synthetic_run(1);
+    let mut ids = Vec::new();
+    for operator in [Some("A. Smith"), None] {
+        let id = store
+            .begin(&NewRun {
+                model: "RLG-IMU".into(),
+                serial_number: r.imu.serial_number.clone(),
+                stage: "gyro".into(),
+                mode: "table".into(),
+                config_toml: String::new(),
+                config_digest: "feedbeef".into(),
+                capture_path: None,
+                operator: operator.map(str::to_string),
+            })
+            .unwrap();
+        store.finish(id, &RunStatus::Completed, Some(&r.to_json_pretty()), None).unwrap();
+        ids.push(id);
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    drop(store);
+
+    let (ok, out, err) = station(dir.path(), &["results", "list"]);
+    assert!(ok, "{err}");
+    let lines: Vec<&str> = out.lines().collect();
+    assert!(lines[0].contains("station") && lines[0].contains("operator"), "{out}");
+    let row = |id: i64| lines.iter().find(|l| l.trim_start().starts_with(&format!("{id} "))).copied().unwrap();
+    assert!(row(ids[0]).contains("lab-7") && row(ids[0]).contains("A. Smith"), "{out}");
+    assert!(!row(ids[1]).contains("A. Smith"), "{out}");
+    let (ok, out, _) = station(dir.path(), &["results", "list", "--json"]);
+    assert!(ok);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v[1]["operator"], "A. Smith", "{v}");
+    assert!(v[0]["operator"].is_null(), "{v}");
+    let (ok, out, _) = station(dir.path(), &["results", "show", &ids[0].to_string()]);
+    assert!(ok && out.contains("operator A. Smith"), "{out}");
+    let (ok, out, _) = station(dir.path(), &["results", "show", &ids[1].to_string()]);
+    assert!(ok && out.contains("operator not recorded"), "{out}");
+
+    let (code, _, err) =
+        station_code(dir.path(), &["report", &ids[0].to_string(), "--out", "rep", "--operator", "Someone Else"]);
+    assert_eq!(code, Some(0), "{err}");
+    let html = std::fs::read_to_string(dir.path().join("rep/report.html")).unwrap();
+    assert!(html.contains("<td>Operator</td><td>A. Smith</td>"), "from the store");
+    assert!(html.contains("<td>Station</td><td>lab-7</td>"));
+    assert_eq!(html.matches("<td>Operator</td>").count(), 1);
+    assert!(!html.contains("Someone Else") && err.contains("the run recorded operator"), "{err}");
+    let md = std::fs::read_to_string(dir.path().join("rep/report.md")).unwrap();
+    assert!(md.contains("| Operator | A. Smith |"), "{md}");
 }

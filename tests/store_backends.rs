@@ -53,6 +53,7 @@ fn new_run(serial: &str) -> NewRun {
         config_toml: "[imu]\nserial_number = \"x\"\n".into(),
         config_digest: "ab".repeat(32),
         capture_path: None,
+        operator: None,
     }
 }
 

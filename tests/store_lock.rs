@@ -75,6 +75,7 @@ fn results_list_tells_a_cut_off_run_from_a_live_one() {
             config_toml: "[imu]\n".into(),
             config_digest: "abc".into(),
             capture_path: None,
+            operator: None,
         })
         .unwrap();
     let list = || {

@@ -6,6 +6,7 @@
 
 mod pg_support;
 mod report_support;
+mod schema_v2;
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -36,6 +37,7 @@ fn new_run(serial: &str) -> NewRun {
         config_toml: "[imu]\n".into(),
         config_digest: "ab".repeat(32),
         capture_path: None,
+        operator: None,
     }
 }
 
@@ -285,6 +287,7 @@ fn store_migrate_copies_a_sqlite_history_of_hundreds_of_runs_with_every_field() 
             run.mode = ["table", "operator", "mixed"][i as usize % 3].into();
             run.config_toml = format!("[imu]\nserial_number = \"SN{i}\"\n# run {i}\n");
             run.config_digest = format!("{i:064x}");
+            run.operator = (i % 2 == 0).then(|| format!("Operator {i}"));
             let id = s.begin(&run).unwrap();
             if i % 7 != 0 {
                 s.set_capture(id, Path::new(&format!("captures/run{i}.bin"))).unwrap();
@@ -315,6 +318,7 @@ fn store_migrate_copies_a_sqlite_history_of_hundreds_of_runs_with_every_field() 
     }
     let before = station::store::Store::open_for_station(&cfg.store.database, "lab-old").unwrap().rows().unwrap();
     assert_eq!(before.len(), RUNS as usize);
+    assert_eq!(before.iter().filter(|r| r.operator.is_some()).count(), RUNS as usize / 2);
 
     cfg.store.kind = StoreKind::Postgres;
     let file = write_config(dir.path(), &cfg);
@@ -365,4 +369,130 @@ fn store_check_reports_an_unreachable_server_and_the_queue() {
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("1 record(s) waiting"), "{text}");
     assert!(text.contains("unreachable"), "{text}");
+}
+
+fn pg_batch(url: &str, sql: &str) {
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    rt.block_on(async {
+        let (client, conn) = tokio_postgres::connect(url, tokio_postgres::NoTls).await.unwrap();
+        tokio::spawn(conn);
+        client.batch_execute(sql).await.unwrap();
+    })
+}
+
+/// The first column of every row, as text (NULL as None).
+fn pg_texts(url: &str, sql: &str) -> Vec<Option<String>> {
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    rt.block_on(async {
+        let (client, conn) = tokio_postgres::connect(url, tokio_postgres::NoTls).await.unwrap();
+        tokio::spawn(conn);
+        client.query(sql, &[]).await.unwrap().iter().map(|r| r.get::<_, Option<String>>(0)).collect()
+    })
+}
+
+/// A station upgraded to schema 3 while its shared store was away: the
+/// server a schema-2 build left (its own statements, two runs of station
+/// number 1) and the station's queue of a schema-2 entry plus new ones. When the
+/// server is back, the first delivery migrates it in place, losing nothing:
+/// the old rows as they were, the operator column filled from what their
+/// results recorded, the old queue entry's run too.
+#[test]
+fn an_upgraded_station_brings_a_schema_2_server_and_its_queue_along() {
+    schema_v2::assert_verbatim();
+    let mut server = PgCluster::start();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), "lab-a", &server.url());
+    let url = cfg.store.url.clone();
+    let result = |op: &str| {
+        format!(r#"{{"schema": "station.result/1", "run": {{"station": "lab-a", "mode": "operator"{op}}}}}"#)
+    };
+    pg_batch(&url, "CREATE TABLE station_schema (version INTEGER NOT NULL); INSERT INTO station_schema VALUES (2)");
+    for sql in schema_v2::PG {
+        pg_batch(&url, sql);
+    }
+    let insert = |id: i64, serial: &str, status: &str, result_json: &str| {
+        format!(
+            "INSERT INTO runs (id, station, model, serial_number, stage, mode, started, ended, status, reason,
+                config_toml, config_digest, capture_path, capture_size, capture_sha256, result_path, result_json)
+             VALUES ({id}, 'lab-a', 'RLG-IMU', '{serial}', 'gyro', 'operator', '2026-01-0{}T08:00:00.000Z',
+                '2026-01-0{}T09:00:00.000Z', '{status}', NULL, '[imu]\n', 'abc', 'captures/{serial}.bin', 77,
+                '{}', NULL, '{result_json}');",
+            id % 10,
+            id % 10,
+            "ef".repeat(32)
+        )
+    };
+    pg_batch(
+        &url,
+        &[
+            "INSERT INTO stations (name, uid, registered) VALUES ('lab-a', 'uid-lab-a', '2026-01-01T00:00:00.000Z');",
+            &insert(1_000_001, "SN1", "completed", &result(r#", "operator": "A. Smith""#)),
+            &insert(1_000_002, "SN2", "completed", &result("")),
+            "INSERT INTO stage1_records VALUES ('SN1', '20260101-aaa', '2026-01-01T07:00:00Z', 'lab-a', '{}');
+             INSERT INTO applied_ops VALUES (1, 1), (1, 2);",
+        ]
+        .concat(),
+    );
+    let snapshot = || {
+        [
+            "SELECT (to_jsonb(r) - 'operator')::text FROM runs r WHERE id < 1000003 ORDER BY id",
+            "SELECT to_jsonb(s)::text FROM stage1_records s ORDER BY serial_number, id",
+            "SELECT to_jsonb(s)::text FROM stations s ORDER BY no",
+            "SELECT to_jsonb(a)::text FROM applied_ops a WHERE seq <= 2 ORDER BY station_no, seq",
+        ]
+        .map(|q| pg_texts(&url, q))
+    };
+    let before = snapshot();
+    assert_eq!(before[0].len(), 2);
+
+    // The station as the schema-2 build left it: registered as number 1,
+    // with one entry queued while the server was away (no operator field).
+    let local = rusqlite::Connection::open(&cfg.store.database).unwrap();
+    for sql in schema_v2::SQLITE {
+        local.execute_batch(sql).unwrap();
+    }
+    local.pragma_update(None, "user_version", 2).unwrap();
+    let queued = serde_json::json!({
+        "op": "run", "id": 1_000_003, "station": "lab-a", "model": "RLG-IMU", "serial_number": "SN3",
+        "stage": "gyro", "mode": "operator", "started": "2026-01-03T08:00:00.000Z",
+        "ended": "2026-01-03T09:00:00.000Z", "status": "completed", "reason": null, "config_toml": "[imu]\n",
+        "config_digest": "abc", "capture_path": null, "capture_size": null, "capture_sha256": null,
+        "result_path": null, "result_json": result(r#", "operator": "C. Queued""#),
+    });
+    local
+        .execute(
+            "INSERT INTO runs (id, station, model, serial_number, stage, mode, started, ended, status, config_toml,
+                config_digest, result_json) VALUES (1000003, 'lab-a', 'RLG-IMU', 'SN3', 'gyro', 'operator',
+                '2026-01-03T08:00:00.000Z', '2026-01-03T09:00:00.000Z', 'completed', '[imu]\n', 'abc', ?1)",
+            [queued["result_json"].as_str().unwrap()],
+        )
+        .unwrap();
+    // Entries 1 and 2 went to the server before (applied_ops says so).
+    local.execute("INSERT INTO outbox (seq, op) VALUES (3, ?1)", [queued.to_string()]).unwrap();
+    local
+        .execute_batch(
+            "INSERT INTO meta VALUES ('station_uid', 'uid-lab-a'), ('station_no', '1'), ('station_name', 'lab-a')",
+        )
+        .unwrap();
+    drop(local);
+
+    server.stop();
+    let s = store::open_station(&cfg).expect("the upgraded station opens with the server away");
+    let id = s.begin(&NewRun { operator: Some("B. Jones".into()), ..new_run("SN4") }).unwrap();
+    s.finish(id, &RunStatus::Completed, Some(&result(r#", "operator": "B. Jones""#)), None).unwrap();
+    assert_eq!(s.health().queued, 3);
+    server.start_again();
+    wait_delivered(&*s);
+
+    let pg = store::PgStore::from_config(&cfg.store).unwrap();
+    assert_eq!(pg.schema_version().unwrap(), store::SCHEMA_VERSION, "the delivery migrated the server");
+    assert_eq!(snapshot(), before, "every old row as it was");
+    let operators = pg_texts(&url, "SELECT operator FROM runs ORDER BY id");
+    let name = |n: &str| Some(n.to_string());
+    assert_eq!(operators, [name("A. Smith"), None, name("C. Queued"), name("B. Jones")]);
+    let list = s.list().unwrap();
+    assert_eq!(list.len(), 4);
+    assert_eq!(list[0].operator.as_deref(), Some("B. Jones"), "newest first");
+    assert_eq!(s.get(1_000_001).unwrap().summary.operator.as_deref(), Some("A. Smith"));
+    assert_eq!(applied_ops(&url), 5, "the two old keys and the three queued entries");
 }

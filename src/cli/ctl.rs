@@ -13,8 +13,7 @@ pub struct Args {
     /// The control socket (default: control.socket from the config).
     #[arg(long, global = true)]
     pub socket: Option<PathBuf>,
-    /// The config file whose control.socket is used (default: $STATION_CONFIG, ./station.toml, /etc/station/station.toml).
-    #[arg(long, global = true)]
+    #[arg(long, global = true, help = crate::cli::locate::CONFIG_HELP)]
     pub config: Option<PathBuf>,
     /// Print the raw protocol objects (JSON lines).
     #[arg(long, global = true)]

@@ -7,8 +7,7 @@ use tokio_util::sync::CancellationToken;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The config file (default: $STATION_CONFIG, ./station.toml, /etc/station/station.toml, else the built-in defaults).
-    #[arg(long)]
+    #[arg(long, help = crate::cli::locate::CONFIG_HELP)]
     pub config: Option<PathBuf>,
 }
 

@@ -15,6 +15,11 @@ use anyhow::Context;
 use crate::config::Config;
 
 pub const ENV_CONFIG: &str = "STATION_CONFIG";
+
+/// `--config` of every command: one meaning, the station's config, found
+/// by [`locate`]. A file with another role has a flag of its own.
+pub const CONFIG_HELP: &str = "The station's config: this file, else $STATION_CONFIG, else ./station.toml, \
+     else /etc/station/station.toml, else the built-in defaults (the simulated station)";
 pub const SYSTEM_CONFIG: &str = "/etc/station/station.toml";
 
 /// Where the config came from.

@@ -13,8 +13,7 @@ use crate::noise::{Estimate, NoiseAnalysis};
 pub struct Args {
     /// The capture: raw serial bytes (docs/icd.md section 1), or a candump log with --can.
     pub capture: PathBuf,
-    /// The station config (imu, filter front-end, [noise]); default as for `station run`.
-    #[arg(long)]
+    #[arg(long, help = crate::cli::locate::CONFIG_HELP)]
     pub config: Option<PathBuf>,
     /// Print one JSON object instead of the table.
     #[arg(long)]

@@ -19,8 +19,7 @@ pub enum Command {
     /// imu.vrw_ug_rthz), no data. Prints the predicted 1-sigma and the
     /// observability per step; exits 3 (README, "Exit codes") if a state is left unobservable.
     Check {
-        /// The station config whose [path], [table], [imu] and [filter] are analysed.
-        #[arg(long)]
+        #[arg(long, help = crate::cli::locate::CONFIG_HELP)]
         config: Option<PathBuf>,
         /// Write the prediction (ICD result schema, zero estimates) here.
         #[arg(long)]

@@ -13,9 +13,8 @@ use crate::result::CalibrationResult;
 pub struct Args {
     /// The capture: raw serial bytes (docs/icd.md section 1), or a candump log with --can.
     pub capture: PathBuf,
-    /// The station config the capture was made with (imu, site, filter).
-    #[arg(long)]
-    pub config: PathBuf,
+    #[arg(long, help = crate::cli::locate::CONFIG_HELP)]
+    pub config: Option<PathBuf>,
     /// Where to write the result (docs/icd.md section 5 JSON).
     #[arg(long)]
     pub out: PathBuf,
@@ -38,7 +37,9 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let cfg = Config::load(&args.config)?;
+    // The station's config, found as for every command, its relative paths
+    // resolved as `station run` has them (store.results_dir for --stage1).
+    let cfg = super::locate::load_config(args.config.as_deref())?;
     if args.stage == crate::cli::stage1::StageArg::Accel {
         return crate::cli::stage1::replay_cmd(&cfg, &args.capture, &args.out, crate::cli::quiet());
     }

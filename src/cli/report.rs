@@ -18,13 +18,20 @@ pub struct Args {
     /// (default: var/reports/<run id or file name>).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// The station config, for the [spec] limits (default: ./station.toml when present, else the built-in limits).
-    #[arg(long)]
+    #[arg(long, help = crate::cli::locate::CONFIG_HELP)]
     pub config: Option<PathBuf>,
-    /// The station's name on the certificate (when the run did not record it).
+    /// Judge the run by the [spec] limits of this config file instead of
+    /// those of the run's own config snapshot (a result file: instead of the
+    /// station config's).
+    #[arg(long, value_name = "FILE")]
+    pub spec: Option<PathBuf>,
+    /// The station's name on the certificate, for a run that did not record
+    /// one (a recorded name is never replaced).
     #[arg(long)]
     pub station: Option<String>,
-    /// The operator on the certificate (when the run did not record it).
+    /// The operator on the certificate, for a run that did not record one
+    /// (runs record it with `station run --operator`; a recorded name is
+    /// never replaced).
     #[arg(long)]
     pub operator: Option<String>,
 }
@@ -32,6 +39,28 @@ pub struct Args {
 /// The config named on the command line, or ./station.toml, or the defaults.
 pub fn load_config(path: Option<&Path>) -> anyhow::Result<Config> {
     super::run::load_config(path)
+}
+
+/// `given` on the certificate as `label` when the run recorded none (in the
+/// store's row or the result's `run.<key>`); what a run recorded stands.
+fn fill_unrecorded(src: &mut Source, label: &str, key: &str, given: Option<&str>) {
+    let Some(given) = given else { return };
+    let recorded = src
+        .meta
+        .entries
+        .iter()
+        .find(|(k, _)| k == label)
+        .map(|(_, v)| v.clone())
+        .or_else(|| src.result.run.get(key).and_then(|v| v.as_str()).map(str::to_string));
+    match recorded {
+        None => src.meta.push(label, given),
+        Some(r) if r != given => eprintln!(
+            "warning: the run recorded {key} {:?}; the certificate shows that, not --{key} {:?}",
+            super::printable(&r),
+            super::printable(given)
+        ),
+        Some(_) => {}
+    }
 }
 
 /// Write the report of `src` under `dir`; returns the HTML path and whether it passed.
@@ -51,13 +80,10 @@ pub fn write_report(src: &Source, dir: &Path) -> anyhow::Result<(PathBuf, bool)>
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let cfg = load_config(args.config.as_deref())?;
-    let mut src = resolve(&args.run, &cfg, args.config.is_some())?;
-    if let Some(s) = &args.station {
-        src.meta.push("Station", s.clone());
-    }
-    if let Some(o) = &args.operator {
-        src.meta.push("Operator", o.clone());
-    }
+    let spec = super::source::load_spec(args.spec.as_deref())?;
+    let mut src = resolve(&args.run, &cfg, spec.as_ref())?;
+    fill_unrecorded(&mut src, "Station", "station", args.station.as_deref());
+    fill_unrecorded(&mut src, "Operator", "operator", args.operator.as_deref());
     let dir = args.out.clone().unwrap_or_else(|| PathBuf::from("var/reports").join(&src.name));
     let (html, passed) = write_report(&src, &dir)?;
     println!("{}", html.display());

@@ -11,8 +11,7 @@ use crate::store::{RunHistory, RunRecord};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The config file whose `store.database` is read (default: $STATION_CONFIG, ./station.toml, /etc/station/station.toml).
-    #[arg(long, global = true)]
+    #[arg(long, global = true, help = crate::cli::locate::CONFIG_HELP)]
     pub config: Option<PathBuf>,
     #[command(subcommand)]
     pub command: Command,
@@ -22,7 +21,7 @@ pub struct Args {
 pub enum Command {
     /// All runs, newest first (on a shared store: every station's).
     List {
-        /// A JSON array: id, station, serial_number, stage, status, started, ...
+        /// A JSON array: id, station, operator, serial_number, stage, status, started, ...
         #[arg(long)]
         json: bool,
     },
@@ -53,6 +52,10 @@ pub enum Command {
         /// spec or is degraded (the file's header then says so).
         #[arg(long)]
         force: bool,
+        /// Judge the run by the [spec] limits of this config file instead of
+        /// those of the run's own config snapshot (as `station report --spec`).
+        #[arg(long, value_name = "FILE")]
+        spec: Option<PathBuf>,
     },
     /// Every calibration of a unit: a table, a trend plot per parameter
     /// (SVG), and the parameters that moved by more than their combined
@@ -71,14 +74,15 @@ pub enum Command {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let cfg = super::run::load_config(args.config.as_deref())?;
-    if let Command::Export { run, serial, format, out, force } = &args.command {
+    if let Command::Export { run, serial, format, out, force, spec } = &args.command {
+        let spec = super::source::load_spec(spec.as_deref())?;
         let run = match (run, serial) {
-            (_, Some(serial)) => newest_valid(&cfg, serial)?.to_string(),
+            (_, Some(serial)) => newest_valid(&cfg, serial, spec.as_ref())?.to_string(),
             (Some(run), None) => run.clone(),
             (None, None) => unreachable!("clap requires a run or --serial"),
         };
         // A result file needs no store.
-        return export(&cfg, args.config.is_some(), &run, format, out.as_deref(), *force);
+        return export(&cfg, spec.as_ref(), &run, format, out.as_deref(), *force);
     }
     let store = open_history(&cfg, "run `station run` first")?;
     let store = &*store;
@@ -91,8 +95,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
 }
 
 /// The id of `serial`'s newest run whose compensation may leave the
-/// station: completed, stage 2, within its own config's spec, not degraded.
-fn newest_valid(cfg: &crate::config::Config, serial: &str) -> anyhow::Result<i64> {
+/// station: completed, stage 2, within its own config's spec (or `spec`,
+/// from `--spec`), not degraded.
+fn newest_valid(
+    cfg: &crate::config::Config,
+    serial: &str,
+    spec: Option<&crate::report::SpecConfig>,
+) -> anyhow::Result<i64> {
     crate::result::check_serial_number(serial)?;
     let store = open_history(cfg, "run `station run` first")?;
     let mut refused = Vec::new();
@@ -106,9 +115,12 @@ fn newest_valid(cfg: &crate::config::Config, serial: &str) -> anyhow::Result<i64
         else {
             continue;
         };
-        let spec = crate::config::Config::from_toml_str(&rec.config_toml, std::path::Path::new("(snapshot)"))
-            .map(|c| c.spec)
-            .unwrap_or_else(|_| cfg.spec.clone());
+        let spec = match spec {
+            Some(s) => s.clone(),
+            None => crate::config::Config::from_toml_str(&rec.config_toml, std::path::Path::new("(snapshot)"))
+                .map(|c| c.spec)
+                .unwrap_or_else(|_| cfg.spec.clone()),
+        };
         let problems = crate::report::compensation_objections(&result, &spec);
         if problems.is_empty() {
             tracing::info!(run = s.id, station = %s.station, "newest valid calibration of {serial}");
@@ -137,8 +149,8 @@ fn list(store: &dyn RunHistory, json: bool) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
     println!(
-        "{:>5}  {:<12}  {:<24}  {:<12}  {:<5}  {:<8}  status",
-        "id", "station", "started", "serial", "stage", "mode"
+        "{:>5}  {:<12}  {:<12}  {:<24}  {:<12}  {:<5}  {:<8}  status",
+        "id", "station", "operator", "started", "serial", "stage", "mode"
     );
     // A run still `running` with no live station on the store was cut off
     // (on a shared store the other stations' locks are not here to ask).
@@ -154,8 +166,14 @@ fn list(store: &dyn RunHistory, json: bool) -> anyhow::Result<ExitCode> {
         };
         // What a store holds may have come from anywhere: shown, never obeyed.
         let line = format!(
-            "{:>5}  {:<12}  {:<24}  {:<12}  {:<5}  {:<8}  {status}",
-            r.id, r.station, r.started, r.serial_number, r.stage, r.mode
+            "{:>5}  {:<12}  {:<12}  {:<24}  {:<12}  {:<5}  {:<8}  {status}",
+            r.id,
+            r.station,
+            r.operator.as_deref().unwrap_or("-"),
+            r.started,
+            r.serial_number,
+            r.stage,
+            r.mode
         );
         println!("{}", super::printable(&line));
     }
@@ -176,6 +194,7 @@ fn print_record(rec: &RunRecord) {
     let s = &rec.summary;
     let mut text = format!("run {}: {} {} (stage {}, {} mode)\n", s.id, s.model, s.serial_number, s.stage, s.mode);
     text += &format!("  station  {}\n", s.station);
+    text += &format!("  operator {}\n", s.operator.as_deref().unwrap_or("not recorded"));
     let one_line = |x: String| super::printable(&x).into_owned();
     text += &format!("  status   {}\n", one_line(rec.status().to_string()));
     text += &format!("  started  {}\n", s.started);
@@ -199,13 +218,13 @@ fn print_record(rec: &RunRecord) {
 
 fn export(
     cfg: &crate::config::Config,
-    explicit_config: bool,
+    spec: Option<&crate::report::SpecConfig>,
     run: &str,
     format: &str,
     out: Option<&std::path::Path>,
     force: bool,
 ) -> anyhow::Result<ExitCode> {
-    let src = super::source::resolve(run, cfg, explicit_config)?;
+    let src = super::source::resolve(run, cfg, spec)?;
     let format: crate::export::Format = format.parse()?;
     let mut text = crate::export::export(&src.result, format)?;
     if format == crate::export::Format::Comp {

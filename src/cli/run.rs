@@ -46,8 +46,7 @@ pub enum ModeArg {
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The config file (default: $STATION_CONFIG, ./station.toml, /etc/station/station.toml, else the built-in defaults).
-    #[arg(long)]
+    #[arg(long, help = crate::cli::locate::CONFIG_HELP)]
     pub config: Option<PathBuf>,
     #[arg(long, value_enum, default_value = "gyro")]
     pub stage: StageArg,

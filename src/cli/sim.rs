@@ -23,8 +23,7 @@ use station_drivers::sim::SimServer;
 pub struct Args {
     #[command(subcommand)]
     pub command: Option<SimCommand>,
-    /// The config file (default: $STATION_CONFIG, ./station.toml, /etc/station/station.toml, else the built-in defaults).
-    #[arg(long)]
+    #[arg(long, help = crate::cli::locate::CONFIG_HELP)]
     pub config: Option<PathBuf>,
     /// Write the serial capture here (and its sidecar CAPTURE.bin.json).
     #[arg(long)]
@@ -42,8 +41,7 @@ pub enum SimCommand {
 
 #[derive(Debug, clap::Args)]
 pub struct ServeArgs {
-    /// The config file (default: $STATION_CONFIG, ./station.toml, /etc/station/station.toml, else the built-in defaults).
-    #[arg(long)]
+    #[arg(long, help = crate::cli::locate::CONFIG_HELP)]
     pub config: Option<PathBuf>,
     /// Serve the table on this address instead of `table.address`.
     #[arg(long)]

@@ -22,8 +22,8 @@ pub fn read_result(path: &Path) -> anyhow::Result<CalibrationResult> {
 pub struct Source {
     pub result: CalibrationResult,
     pub meta: RunMeta,
-    /// The spec limits: from `--config` when given, else the run's config
-    /// snapshot in the store, else ./station.toml or the defaults.
+    /// The spec limits: from `--spec FILE` when given, else the run's config
+    /// snapshot in the store, else the station's config.
     pub spec: SpecConfig,
     /// For the default output directory.
     pub name: String,
@@ -32,8 +32,17 @@ pub struct Source {
     pub verification: Option<crate::verify::station::StoredVerification>,
 }
 
-/// `run` is a result file path or a run id from the store (`cfg.store.database`).
-pub fn resolve(run: &str, cfg: &Config, explicit_config: bool) -> anyhow::Result<Source> {
+/// `--spec FILE`: the `[spec]` of that config file, to judge a run by in
+/// place of its own snapshot's (None without the flag).
+pub fn load_spec(file: Option<&Path>) -> anyhow::Result<Option<SpecConfig>> {
+    let Some(file) = file else { return Ok(None) };
+    let cfg = Config::load(file).with_context(|| format!("--spec {}", file.display()))?;
+    Ok(Some(cfg.spec))
+}
+
+/// `run` is a result file path or a run id from the store (`cfg.store.database`);
+/// `spec` (from `--spec`) replaces the limits the run would be judged by.
+pub fn resolve(run: &str, cfg: &Config, spec: Option<&SpecConfig>) -> anyhow::Result<Source> {
     let p = Path::new(run);
     if p.is_file() {
         let result = read_result(p)?;
@@ -41,13 +50,14 @@ pub fn resolve(run: &str, cfg: &Config, explicit_config: bool) -> anyhow::Result
         meta.push("Result file", p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
         let name = p.file_stem().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "result".into());
         store_queued_note(&result, &mut meta);
-        return Ok(Source { result, meta, spec: cfg.spec.clone(), name, verification: None });
+        let spec = spec.unwrap_or(&cfg.spec).clone();
+        return Ok(Source { result, meta, spec, name, verification: None });
     }
     let Ok(id) = run.parse::<i64>() else {
         anyhow::bail!("'{run}' is neither a result file nor a run id (see `station results list`)");
     };
     let store = open_history(cfg, "pass a result file instead")?;
-    source_in(&*store, id, explicit_config.then_some(&cfg.spec), &cfg.spec)
+    source_in(&*store, id, spec, &cfg.spec)
 }
 
 /// Run `id` of `store` as a report's source, with its verification: a
@@ -119,6 +129,9 @@ pub fn source_of_record(
     meta.push("Run id", s.id.to_string());
     if !s.station.is_empty() {
         meta.push("Station", s.station.clone());
+    }
+    if let Some(o) = &s.operator {
+        meta.push("Operator", o.clone());
     }
     meta.push("Status", rec.status().to_string());
     meta.push("Started", s.started.clone());

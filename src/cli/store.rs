@@ -11,8 +11,7 @@ use crate::store::{PgStore, Stage1Row, Store, SCHEMA_VERSION};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The config file whose `[store]` is used (default: $STATION_CONFIG, ./station.toml, /etc/station/station.toml).
-    #[arg(long, global = true)]
+    #[arg(long, global = true, help = crate::cli::locate::CONFIG_HELP)]
     pub config: Option<PathBuf>,
     #[command(subcommand)]
     pub command: Command,

@@ -22,8 +22,7 @@ pub struct Args {
     /// Navigate with the raw outputs, no compensation (for comparison).
     #[arg(long)]
     pub no_comp: bool,
-    /// The station config (site, imu, filter front-end, [verify]); default as for `station run`.
-    #[arg(long)]
+    #[arg(long, help = crate::cli::locate::CONFIG_HELP)]
     pub config: Option<PathBuf>,
     /// Print one JSON object (station.verify/1) instead of the table.
     #[arg(long)]

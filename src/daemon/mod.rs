@@ -185,6 +185,7 @@ impl Station {
             config_toml: cfg.to_toml(),
             config_digest: cfg.digest(),
             capture_path: None,
+            operator: spec.operator.clone(),
         };
         let run_id = match self.store(|s| s.begin(&new)) {
             Ok(id) => id,

@@ -12,7 +12,7 @@
 //!   and is delivered when the server is back. Reads come from the server:
 //!   every station's runs and stage-1 records.
 //!
-//! One row per run: station, unit, stage, mode, start and end (RFC 3339,
+//! One row per run: station, operator (when named), unit, stage, mode, start and end (RFC 3339,
 //! UTC), status (running, completed, failed with a reason, aborted,
 //! interrupted), the config snapshot and digest, the raw capture's path,
 //! size and SHA-256 (the capture stays on the station's disk), the result
@@ -143,6 +143,8 @@ pub struct NewRun {
     pub config_toml: String,
     pub config_digest: String,
     pub capture_path: Option<PathBuf>,
+    /// Who runs it (`station run --operator`, `ctl start --operator`).
+    pub operator: Option<String>,
 }
 
 /// One row of `station results list`.
@@ -151,6 +153,8 @@ pub struct RunSummary {
     pub id: i64,
     /// The station that made the run (`[station] name`).
     pub station: String,
+    /// Who ran it, when named (`--operator`); null for a run without one.
+    pub operator: Option<String>,
     pub model: String,
     pub serial_number: String,
     pub stage: String,
@@ -191,6 +195,9 @@ impl RunRecord {
 pub struct RunRow {
     pub id: i64,
     pub station: String,
+    /// Absent from an outbox entry queued by a build before schema 3.
+    #[serde(default)]
+    pub operator: Option<String>,
     pub model: String,
     pub serial_number: String,
     pub stage: String,
@@ -213,6 +220,7 @@ impl RunRow {
         RunSummary {
             id: self.id,
             station: self.station.clone(),
+            operator: self.operator.clone(),
             model: self.model.clone(),
             serial_number: self.serial_number.clone(),
             stage: self.stage.clone(),

@@ -11,7 +11,7 @@ use std::time::Duration;
 use deadpool_postgres::{Manager, ManagerConfig, Pool, RecyclingMethod, Runtime};
 use tokio_postgres::NoTls;
 
-use super::schema::PG_MIGRATIONS;
+use super::schema::{recorded_operator, OPERATOR_VERSION, PG_MIGRATIONS};
 use super::sqlite::SUMMARY_COLUMNS;
 use super::{Op, RunHistory, RunRecord, RunRow, RunSummary, Stage1Row, StoreError, SCHEMA_VERSION};
 use crate::config::StoreConfig;
@@ -20,7 +20,7 @@ use crate::config::StoreConfig;
 /// silent mid-query must not hold a run).
 const CALL_TIMEOUT: Duration = Duration::from_secs(20);
 
-const ROW_COLUMNS: &str = "id, station, model, serial_number, stage, mode, started, ended, status, reason,
+const ROW_COLUMNS: &str = "id, station, model, serial_number, stage, mode, started, ended, status, reason, operator,
     config_toml, config_digest, capture_path, capture_size, capture_sha256, result_path, result_json";
 
 pub struct PgStore {
@@ -122,34 +122,9 @@ impl PgStore {
             Box::pin(async move {
                 let mut client = get(&pool, &target).await?;
                 let tx = client.transaction().await.map_err(|e| pg_err(&target, e))?;
-                tx.batch_execute(
-                    "SELECT pg_advisory_xact_lock(7216016);
-                     CREATE TABLE IF NOT EXISTS station_schema (version INTEGER NOT NULL)",
-                )
-                .await
-                .map_err(|e| pg_err(&target, e))?;
-                let rows = tx.query("SELECT version FROM station_schema", &[]).await.map_err(|e| pg_err(&target, e))?;
-                let version = match rows.first() {
-                    Some(r) => r.get::<_, i32>(0) as i64,
-                    None => {
-                        tx.execute("INSERT INTO station_schema (version) VALUES (0)", &[])
-                            .await
-                            .map_err(|e| pg_err(&target, e))?;
-                        0
-                    }
-                };
-                if version > SCHEMA_VERSION {
-                    return Err(StoreError::ServerTooNew { target, found: version });
-                }
-                for (v, sql) in PG_MIGRATIONS.iter().enumerate().skip(version.max(0) as usize) {
-                    tx.batch_execute(sql).await.map_err(|e| pg_err(&target, e))?;
-                    tx.execute("UPDATE station_schema SET version = $1", &[&(v as i32 + 1)])
-                        .await
-                        .map_err(|e| pg_err(&target, e))?;
-                    tracing::info!(server = %target, version = v + 1, "shared store migrated");
-                }
+                let version = migrate_in(&tx, &target).await?;
                 tx.commit().await.map_err(|e| pg_err(&target, e))?;
-                Ok(SCHEMA_VERSION.max(version))
+                Ok(version)
             })
         })
     }
@@ -222,6 +197,11 @@ impl PgStore {
                     .get(0);
                 if version as i64 > SCHEMA_VERSION {
                     return Err(StoreError::ServerTooNew { target, found: version as i64 });
+                }
+                // An older server (this station was upgraded while it was
+                // away): brought up to date first, or the rows would not fit.
+                if (version as i64) < SCHEMA_VERSION {
+                    migrate_in(&tx, &target).await?;
                 }
                 let mark = tx
                     .prepare("INSERT INTO applied_ops (station_no, seq) VALUES ($1, $2) ON CONFLICT DO NOTHING")
@@ -341,6 +321,7 @@ impl RunHistory for PgStore {
                         ended: r.get(7),
                         status: r.get(8),
                         reason: r.get(9),
+                        operator: r.get(10),
                     })
                     .collect())
             })
@@ -377,26 +358,84 @@ impl RunHistory for PgStore {
     }
 }
 
+/// The schema brought to this build's version inside `tx` (under an
+/// advisory lock held until it ends); returns the version it is now at.
+async fn migrate_in(tx: &tokio_postgres::Transaction<'_>, target: &str) -> Result<i64, StoreError> {
+    tx.batch_execute(
+        "SELECT pg_advisory_xact_lock(7216016);
+         CREATE TABLE IF NOT EXISTS station_schema (version INTEGER NOT NULL)",
+    )
+    .await
+    .map_err(|e| pg_err(target, e))?;
+    let rows = tx.query("SELECT version FROM station_schema", &[]).await.map_err(|e| pg_err(target, e))?;
+    let version = match rows.first() {
+        Some(r) => r.get::<_, i32>(0) as i64,
+        None => {
+            tx.execute("INSERT INTO station_schema (version) VALUES (0)", &[]).await.map_err(|e| pg_err(target, e))?;
+            0
+        }
+    };
+    if version > SCHEMA_VERSION {
+        return Err(StoreError::ServerTooNew { target: target.to_string(), found: version });
+    }
+    for (v, sql) in PG_MIGRATIONS.iter().enumerate().skip(version.max(0) as usize) {
+        tx.batch_execute(sql).await.map_err(|e| pg_err(target, e))?;
+        if v as i64 + 1 == OPERATOR_VERSION {
+            fill_recorded_operators(tx, target).await?;
+        }
+        tx.execute("UPDATE station_schema SET version = $1", &[&(v as i32 + 1)])
+            .await
+            .map_err(|e| pg_err(target, e))?;
+        tracing::info!(server = %target, version = v + 1, "shared store migrated");
+    }
+    Ok(SCHEMA_VERSION.max(version))
+}
+
+/// The runs from before the operator column that recorded one in their
+/// result get it in the column too (a hundred results at a time in memory).
+async fn fill_recorded_operators(tx: &tokio_postgres::Transaction<'_>, target: &str) -> Result<(), StoreError> {
+    let mut after = i64::MIN;
+    loop {
+        let rows = tx
+            .query(
+                "SELECT id, result_json FROM runs WHERE id > $1 AND operator IS NULL
+                 AND result_json LIKE '%\"operator\"%' ORDER BY id LIMIT 100",
+                &[&after],
+            )
+            .await
+            .map_err(|e| pg_err(target, e))?;
+        let Some(last) = rows.last() else { return Ok(()) };
+        after = last.get(0);
+        for r in &rows {
+            if let Some(name) = recorded_operator(r.get(1)) {
+                tx.execute("UPDATE runs SET operator = $2 WHERE id = $1", &[&r.get::<_, i64>(0), &name])
+                    .await
+                    .map_err(|e| pg_err(target, e))?;
+            }
+        }
+    }
+}
+
 const INSERT_RUN: &str = "INSERT INTO runs (id, station, model, serial_number, stage, mode, started, ended, status,
-    reason, config_toml, config_digest, capture_path, capture_size, capture_sha256, result_path, result_json)
-    VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16, $17)";
+    reason, config_toml, config_digest, capture_path, capture_size, capture_sha256, result_path, result_json, operator)
+    VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16, $17, $18)";
 
 /// A run's row as it is now on the station (each station writes only its own runs).
 const UPSERT_RUN: &str = "INSERT INTO runs (id, station, model, serial_number, stage, mode, started, ended, status,
-    reason, config_toml, config_digest, capture_path, capture_size, capture_sha256, result_path, result_json)
-    VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16, $17)
+    reason, config_toml, config_digest, capture_path, capture_size, capture_sha256, result_path, result_json, operator)
+    VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16, $17, $18)
     ON CONFLICT (id) DO UPDATE SET station = EXCLUDED.station, model = EXCLUDED.model,
     serial_number = EXCLUDED.serial_number, stage = EXCLUDED.stage, mode = EXCLUDED.mode,
     started = EXCLUDED.started, ended = EXCLUDED.ended, status = EXCLUDED.status, reason = EXCLUDED.reason,
     config_toml = EXCLUDED.config_toml, config_digest = EXCLUDED.config_digest,
     capture_path = EXCLUDED.capture_path, capture_size = EXCLUDED.capture_size,
     capture_sha256 = EXCLUDED.capture_sha256, result_path = EXCLUDED.result_path,
-    result_json = EXCLUDED.result_json";
+    result_json = EXCLUDED.result_json, operator = COALESCE(EXCLUDED.operator, runs.operator)";
 
 const INSERT_STAGE1: &str = "INSERT INTO stage1_records (serial_number, id, date, station, result_json)
     VALUES ($1, $2, $3, $4, $5) ON CONFLICT (serial_number, id) DO NOTHING";
 
-fn run_params(r: &RunRow) -> [&(dyn tokio_postgres::types::ToSql + Sync); 17] {
+fn run_params(r: &RunRow) -> [&(dyn tokio_postgres::types::ToSql + Sync); 18] {
     [
         &r.id,
         &r.station,
@@ -415,6 +454,7 @@ fn run_params(r: &RunRow) -> [&(dyn tokio_postgres::types::ToSql + Sync); 17] {
         &r.capture_sha256,
         &r.result_path,
         &r.result_json,
+        &r.operator,
     ]
 }
 
@@ -430,13 +470,14 @@ fn row_from_pg(r: &tokio_postgres::Row) -> RunRow {
         ended: r.get(7),
         status: r.get(8),
         reason: r.get(9),
-        config_toml: r.get(10),
-        config_digest: r.get(11),
-        capture_path: r.get(12),
-        capture_size: r.get(13),
-        capture_sha256: r.get(14),
-        result_path: r.get(15),
-        result_json: r.get(16),
+        operator: r.get(10),
+        config_toml: r.get(11),
+        config_digest: r.get(12),
+        capture_path: r.get(13),
+        capture_size: r.get(14),
+        capture_sha256: r.get(15),
+        result_path: r.get(16),
+        result_json: r.get(17),
     }
 }
 

@@ -172,7 +172,7 @@ fn deliver(local: &Store, pg: &PgStore, station_no: i64, shared: &Shared) -> Res
         let mut unreadable = None;
         for (seq, json) in head {
             match serde_json::from_str::<Op>(&json) {
-                Ok(op) => ops.push((seq, op)),
+                Ok(op) => ops.push((seq, with_recorded_operator(op))),
                 Err(e) => {
                     unreadable = Some((seq, e));
                     break;
@@ -198,6 +198,18 @@ fn deliver(local: &Store, pg: &PgStore, station_no: i64, shared: &Shared) -> Res
     };
     *shared.last_error.lock().unwrap_or_else(|e| e.into_inner()) = outcome.as_ref().err().map(|e| e.to_string());
     outcome
+}
+
+/// A run queued by a build before schema 3 carries no operator column: it
+/// gets the one its result recorded, as the migrated rows did.
+fn with_recorded_operator(op: Op) -> Op {
+    match op {
+        Op::Run(mut r) if r.operator.is_none() => {
+            r.operator = r.result_json.as_deref().and_then(super::schema::recorded_operator);
+            Op::Run(r)
+        }
+        op => op,
+    }
 }
 
 /// The schema brought up to date and `local`'s station registered under

@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use rusqlite::{params, Connection, ErrorCode, OptionalExtension};
 
-use super::schema::SQLITE_MIGRATIONS;
+use super::schema::{recorded_operator, OPERATOR_VERSION, SQLITE_MIGRATIONS};
 use super::{
     now_rfc3339, NewRun, RunHistory, RunRecord, RunRow, RunStatus, RunStore, RunSummary, Stage1Row, StoreError,
     StoreHealth, SCHEMA_VERSION,
@@ -18,9 +18,9 @@ pub const RUN_ID_BLOCK: i64 = 1_000_000;
 
 /// The columns of a [`RunSummary`], in its order; [`ROW_COLUMNS`] begins with them.
 pub(crate) const SUMMARY_COLUMNS: &str =
-    "id, station, model, serial_number, stage, mode, started, ended, status, reason";
+    "id, station, model, serial_number, stage, mode, started, ended, status, reason, operator";
 
-const ROW_COLUMNS: &str = "id, station, model, serial_number, stage, mode, started, ended, status, reason,
+const ROW_COLUMNS: &str = "id, station, model, serial_number, stage, mode, started, ended, status, reason, operator,
     config_toml, config_digest, capture_path, capture_size, capture_sha256, result_path, result_json";
 
 pub struct Store {
@@ -91,12 +91,42 @@ impl Store {
         }
         for (v, sql) in SQLITE_MIGRATIONS.iter().enumerate().skip(version.max(0) as usize) {
             let next = v as i64 + 1;
-            let batch = format!("BEGIN IMMEDIATE; {sql}; PRAGMA user_version = {next}; COMMIT;");
-            if let Err(e) = self.conn.execute_batch(&batch) {
-                let _ = self.conn.execute_batch("ROLLBACK");
-                return Err(self.err(e));
-            }
+            // Each version whole or not at all.
+            self.transaction(|s| {
+                s.conn.execute_batch(sql).map_err(|e| s.err(e))?;
+                if next == OPERATOR_VERSION {
+                    s.fill_recorded_operators()?;
+                }
+                s.conn.execute_batch(&format!("PRAGMA user_version = {next}")).map_err(|e| s.err(e))
+            })?;
             tracing::info!(db = %self.path.display(), version = next, "run database migrated");
+        }
+        Ok(())
+    }
+
+    /// The runs from before the operator column that recorded one in their
+    /// result get it in the column too (read a row at a time).
+    fn fill_recorded_operators(&self) -> Result<(), StoreError> {
+        let mut found = Vec::new();
+        {
+            let mut stmt = self
+                .conn
+                .prepare(
+                    "SELECT id, result_json FROM runs WHERE operator IS NULL AND result_json LIKE '%\"operator\"%'",
+                )
+                .map_err(|e| self.err(e))?;
+            let mut rows = stmt.query([]).map_err(|e| self.err(e))?;
+            while let Some(r) = rows.next().map_err(|e| self.err(e))? {
+                let json: String = r.get(1).map_err(|e| self.err(e))?;
+                if let Some(name) = recorded_operator(&json) {
+                    found.push((r.get::<_, i64>(0).map_err(|e| self.err(e))?, name));
+                }
+            }
+        }
+        for (id, name) in &found {
+            self.conn
+                .execute("UPDATE runs SET operator = ?2 WHERE id = ?1", params![id, name])
+                .map_err(|e| self.err(e))?;
         }
         Ok(())
     }
@@ -158,8 +188,8 @@ impl Store {
         };
         self.conn
             .execute(
-                "INSERT INTO runs (id, station, model, serial_number, stage, mode, started, status, config_toml, config_digest, capture_path)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, 'running', ?8, ?9, ?10)",
+                "INSERT INTO runs (id, station, model, serial_number, stage, mode, started, status, config_toml, config_digest, capture_path, operator)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, 'running', ?8, ?9, ?10, ?11)",
                 params![
                     id,
                     self.station,
@@ -171,6 +201,7 @@ impl Store {
                     run.config_toml,
                     run.config_digest,
                     run.capture_path.as_ref().map(|p| p.to_string_lossy().into_owned()),
+                    run.operator,
                 ],
             )
             .map_err(|e| self.err(e))?;
@@ -252,6 +283,7 @@ impl Store {
                     ended: r.get(7)?,
                     status: r.get(8)?,
                     reason: r.get(9)?,
+                    operator: r.get(10)?,
                 })
             })
             .map_err(|e| self.err(e))?;
@@ -419,13 +451,14 @@ fn row_from_sql(r: &rusqlite::Row<'_>) -> rusqlite::Result<RunRow> {
         ended: r.get(7)?,
         status: r.get(8)?,
         reason: r.get(9)?,
-        config_toml: r.get(10)?,
-        config_digest: r.get(11)?,
-        capture_path: r.get(12)?,
-        capture_size: r.get(13)?,
-        capture_sha256: r.get(14)?,
-        result_path: r.get(15)?,
-        result_json: r.get(16)?,
+        operator: r.get(10)?,
+        config_toml: r.get(11)?,
+        config_digest: r.get(12)?,
+        capture_path: r.get(13)?,
+        capture_size: r.get(14)?,
+        capture_sha256: r.get(15)?,
+        result_path: r.get(16)?,
+        result_json: r.get(17)?,
     })
 }
 
