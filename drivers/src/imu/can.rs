@@ -88,56 +88,74 @@ impl CanTransport for CandumpTransport {
     }
 }
 
-/// A live SocketCAN interface (`can0`, `vcan0`). Receive times are the
-/// host's wall clock at read, in microseconds.
+/// A live SocketCAN interface (`can0`, `vcan0`), through socketcan's tokio
+/// socket. Receive times are the kernel's (`SO_TIMESTAMPNS`: when the frame
+/// reached the socket, wall clock, in microseconds), not the time this task
+/// got round to reading it: a reader held up for a while reads a burst of
+/// frames whose times still show the bus's spacing, which is what the
+/// assembler's gap-versus-wrap decision needs (`can_frame.rs`).
 pub struct SocketCanTransport {
     interface: String,
-    fd: tokio::io::unix::AsyncFd<socketcan::CanSocket>,
+    sock: socketcan::tokio::CanSocket,
+    /// Frames that came without a kernel time (read time used instead).
+    untimed: u64,
 }
 
 impl SocketCanTransport {
-    /// Open `interface`; needs a tokio runtime.
+    /// Open `interface` with kernel receive timestamps on; needs a tokio runtime.
     pub fn open(interface: &str) -> Result<Self, CanError> {
-        use socketcan::Socket;
+        use socketcan::SocketOptions;
         let err = |e: std::io::Error| CanError::Open { interface: interface.to_string(), message: e.to_string() };
-        let sock = socketcan::CanSocket::open(interface).map_err(err)?;
-        sock.set_nonblocking(true).map_err(err)?;
-        // SAFETY: the CanSocket owns its descriptor and keeps it open, and
-        // returns the same one from as_raw_fd, for as long as the AsyncFd owns it.
-        let fd = unsafe { tokio::io::unix::AsyncFd::register(sock) }.map_err(|e| err(e.into_parts().1))?;
-        Ok(Self { interface: interface.to_string(), fd })
+        let sock = socketcan::tokio::CanSocket::open(interface).map_err(err)?;
+        sock.set_recv_timestamp(true).map_err(err)?;
+        Ok(Self { interface: interface.to_string(), sock, untimed: 0 })
     }
+
+    /// Frames so far that carried no kernel receive time.
+    pub fn untimed_frames(&self) -> u64 {
+        self.untimed
+    }
+}
+
+/// A receive time in microseconds since the epoch: the kernel's when it
+/// gave one, else `read_time` (the clock now).
+pub fn rx_time_us(kernel: Option<std::time::SystemTime>, read_time: impl FnOnce() -> std::time::SystemTime) -> i64 {
+    let t = kernel.unwrap_or_else(read_time);
+    t.duration_since(std::time::UNIX_EPOCH).map_or(0, |d| i64::try_from(d.as_micros()).unwrap_or(i64::MAX))
 }
 
 impl CanTransport for SocketCanTransport {
     async fn recv(&mut self) -> Result<Option<RxFrame>, CanError> {
-        use socketcan::{EmbeddedFrame, Frame, Socket};
+        use socketcan::{EmbeddedFrame, Frame};
         loop {
-            let read_err =
-                |e: std::io::Error| CanError::Read { interface: self.interface.clone(), message: e.to_string() };
-            let mut guard = self.fd.readable().await.map_err(read_err)?;
-            match guard.try_io(|s| s.get_ref().read_frame()) {
-                Ok(Ok(socketcan::CanFrame::Data(d))) => {
-                    let rx_time_us = std::time::SystemTime::now()
-                        .duration_since(std::time::UNIX_EPOCH)
-                        .map_or(0, |d| d.as_micros() as i64);
-                    let payload = d.data();
-                    let mut data = [0u8; 8];
-                    let len = payload.len().min(8);
-                    data[..len].copy_from_slice(&payload[..len]);
-                    return Ok(Some(RxFrame {
-                        rx_time_us,
-                        id: d.raw_id(),
-                        extended: d.is_extended(),
-                        len: len as u8,
-                        data,
-                    }));
-                }
+            let read = self.sock.read_frame_with_timestamps().await;
+            let (frame, stamps) =
+                read.map_err(|e| CanError::Read { interface: self.interface.clone(), message: e.to_string() })?;
+            let socketcan::CanFrame::Data(d) = frame else {
                 // Remote and error frames carry no IMU data.
-                Ok(Ok(_)) => continue,
-                Ok(Err(e)) => return Err(read_err(e)),
-                Err(_would_block) => continue,
+                continue;
+            };
+            if stamps.socket.is_none() {
+                self.untimed += 1;
+                if self.untimed == 1 {
+                    tracing::warn!(
+                        interface = %self.interface,
+                        "CAN frames arrive without a kernel receive time (SO_TIMESTAMPNS): using the read time, \
+                         so a long pause of this reader can be taken for a gap"
+                    );
+                }
             }
+            let payload = d.data();
+            let mut data = [0u8; 8];
+            let len = payload.len().min(8);
+            data[..len].copy_from_slice(&payload[..len]);
+            return Ok(Some(RxFrame {
+                rx_time_us: rx_time_us(stamps.socket, std::time::SystemTime::now),
+                id: d.raw_id(),
+                extended: d.is_extended(),
+                len: len as u8,
+                data,
+            }));
         }
     }
 }
@@ -331,5 +349,22 @@ impl CanSource {
         line.clear();
         format_candump(frame, &self.interface, line);
         self.opts.tee(line.as_bytes(), emit);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::rx_time_us;
+    use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+    #[test]
+    fn the_kernel_receive_time_wins_over_the_read_time() {
+        let kernel = UNIX_EPOCH + Duration::new(1_785_099_856, 242_430_123);
+        let read = || UNIX_EPOCH + Duration::new(1_785_099_857, 0);
+        assert_eq!(rx_time_us(Some(kernel), read), 1_785_099_856_242_430);
+        assert_eq!(rx_time_us(None, read), 1_785_099_857_000_000, "no kernel time: the read time");
+        // A clock before the epoch gives 0, never a panic.
+        assert_eq!(rx_time_us(None, || UNIX_EPOCH - Duration::from_secs(5)), 0);
+        assert!(rx_time_us(None, SystemTime::now) > 1_700_000_000_000_000);
     }
 }
