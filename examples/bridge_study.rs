@@ -19,11 +19,15 @@ const ARCSEC: f64 = std::f64::consts::PI / 648_000.0;
 
 fn main() {
     let gaps: usize = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(200);
+    let only = std::env::var("ONLY_CASE").ok();
     for (name, amp, hz) in [
         ("default dither", [150.0; 3], [380.0, 420.0, 460.0]),
         ("harsh dither", [380.0, 300.0, 340.0], [330.0, 445.0, 560.0]),
         ("CAN at 500 Hz, dither stripped in the unit", [0.0; 3], [380.0, 420.0, 460.0]),
     ] {
+        if only.as_deref().is_some_and(|o| !name.starts_with(o)) {
+            continue;
+        }
         let mut cfg = Config::default();
         if amp == [0.0; 3] {
             cfg.imu.sample_rate_hz = 500.0;
@@ -41,10 +45,11 @@ fn main() {
         let mut samples = Vec::new();
         simulate(&cfg, &mut |s| samples.push(*s)).expect("simulate");
         println!("{name}: amplitude {amp:?} arcsec at {hz:?} Hz, {gaps} gaps per length");
-        println!("  gap  | angle rms err (arcsec) | reported sigma | rms(err/sigma) | velocity rms err (mm/s) | sigma | rms(err/sigma)");
+        println!("  gap  | angle rms err (arcsec) | reported sigma | rms(err/sigma) | velocity rms err (mm/s) | sigma | rms(err/sigma) | angle |err| > 3 sigma");
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         for m in [1usize, 2, 10, 30, 100, 200] {
             let (mut e2, mut s2, mut z2, mut ve2, mut vs2, mut vz2, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0);
+            let mut over_3 = 0;
             for _ in 0..gaps {
                 let at = rng.gen_range(200_000..samples.len() - 2000);
                 // 2 s before the gap: the history the stationary bridge measures.
@@ -75,6 +80,7 @@ fn main() {
                     e2 += e * e;
                     s2 += lossy.2[k];
                     z2 += e * e / lossy.2[k];
+                    over_3 += usize::from(e * e > 9.0 * lossy.2[k]);
                     let v = lossy.1[k] - clean.1[k];
                     ve2 += v * v;
                     vs2 += lossy.3[k];
@@ -84,7 +90,7 @@ fn main() {
             }
             let nf = n as f64;
             println!(
-                "  {m:4} | {:22.3} | {:14.3} | {:14.2} | {:23.4} | {:5.4} | {:14.2}",
+                "  {m:4} | {:22.3} | {:14.3} | {:14.2} | {:23.4} | {:5.4} | {:14.2} | {over_3} of {n}",
                 (e2 / nf).sqrt() / ARCSEC,
                 (s2 / nf).sqrt() / ARCSEC,
                 (z2 / nf).sqrt(),
