@@ -22,7 +22,8 @@ use crate::result::CalibrationResult;
 use crate::store::RunStore;
 use crate::verify::station::{RunVerification, VerifiedCalibration, RUN_VERIFY_SCHEMA};
 
-use super::{note_batch, note_source, ImuClock, ToEngine};
+use super::engine_thread::{note_batch, note_source};
+use super::source::{ImuClock, ToEngine};
 
 /// What a verify run verifies: the unit's newest stored stage-2 result and
 /// the compensation built from it.

@@ -1,0 +1,734 @@
+//! One run's life, from the request to the stored outcome: the preflight
+//! (the unit, stage 1's table, the verification's target, storage), the
+//! recording (the simulated devices, the capture, the table), driving the
+//! path (the source, the sample loop, the engine thread, the executor), the
+//! final pass over the capture (the same computation as `station replay`)
+//! and the store (the run's row, the result file, what the hub is told).
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicU64;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use tokio::sync::{mpsc, watch};
+use tokio_util::sync::CancellationToken;
+
+use station_drivers::imu::can::CanSource;
+use station_drivers::imu::capture::{CaptureInterface, CaptureMeta, CaptureWriter, UnitInfo};
+use station_drivers::imu::serial::{FirstOpen, SerialSource, SourceBuilder, SourceEvent, SourceStats};
+use station_drivers::imu::Sample;
+use station_drivers::table::{Acutrol, ClientOptions, LineTransport, StreamLink, TableClient};
+
+use crate::config::{Config, InterfaceKind, TableKind};
+use crate::control::{Hub, Message, RunMode, RunResult, Stage, State};
+use crate::path::executor::{ExecError, Executor, ImuState, OperatorHands, Stage1Live, Stage1Shared};
+use crate::result::CalibrationResult;
+use crate::store::{NewRun, RunStatus};
+
+use super::engine_thread::{engine_thread, stage1_thread};
+use super::source::{sample_loop, ToEngine, BATCH, ENGINE_QUEUE};
+use super::{default_mode, preflight, sim, verify, JobSpec, Station};
+
+/// Who made the run: the station (`[station] name`, else the host name)
+/// and, when given, the operator, in the result's `run` map.
+fn record_who(cfg: &Config, spec: &JobSpec, result: &mut CalibrationResult) {
+    result.run.insert("station".into(), cfg.station.resolved_name().into());
+    if let Some(op) = &spec.operator {
+        result.run.insert("operator".into(), op.clone().into());
+    }
+}
+
+impl Station {
+    /// One whole run. Never panics on device or data trouble: the outcome
+    /// (completed, failed with the reason, aborted, interrupted) is stored
+    /// and returned.
+    pub async fn run_job(&self, spec: JobSpec, abort: CancellationToken, shutdown: CancellationToken) -> RunResult {
+        let cfg = &self.cfg;
+        // Before anything is created: the unit's names name files.
+        if let Err(e) = spec.unit.check() {
+            return RunResult {
+                run: 0,
+                status: "failed".into(),
+                reason: Some(format!("unit: {e}; fix imu.serial_number / imu.model or --serial")),
+                result_path: None,
+                capture_path: None,
+                spec_failures: Vec::new(),
+                result: None,
+            };
+        }
+        let mode = spec.mode.unwrap_or_else(|| match spec.stage {
+            Stage::Accel => default_mode(&crate::stage1::run_config(cfg)),
+            Stage::Gyro => default_mode(cfg),
+            Stage::Verify => default_mode(&verify::exec_config(cfg)),
+        });
+        let new = NewRun {
+            model: spec.unit.model.clone(),
+            serial_number: spec.unit.serial_number.clone(),
+            stage: spec.stage.name().into(),
+            mode: mode.name().into(),
+            config_toml: cfg.to_toml(),
+            config_digest: cfg.digest(),
+            capture_path: None,
+        };
+        let run_id = match self.store(|s| s.begin(&new)) {
+            Ok(id) => id,
+            Err(e) => {
+                return RunResult {
+                    run: 0,
+                    status: "failed".into(),
+                    reason: Some(e),
+                    result_path: None,
+                    capture_path: None,
+                    spec_failures: Vec::new(),
+                    result: None,
+                }
+            }
+        };
+        self.hub.update_status(|s| {
+            s.state = State::Starting;
+            s.run = Some(run_id);
+            s.serial_number = Some(spec.unit.serial_number.clone());
+            s.stage = Some(spec.stage);
+            s.mode = Some(mode);
+            s.progress = None;
+            s.prompt = None;
+        });
+        self.notifier.status(&format!("run {run_id}: starting"));
+        // The run stops on an abort or a shutdown, whichever comes first.
+        let cancel = CancellationToken::new();
+        let link = {
+            let (c, a, s) = (cancel.clone(), abort.clone(), shutdown.clone());
+            tokio::spawn(async move {
+                tokio::select! { _ = a.cancelled() => {}, _ = s.cancelled() => {}, _ = c.cancelled() => {} }
+                c.cancel();
+            })
+        };
+        let mut capture_path = None;
+        let outcome = self.run_inner(&spec, mode, run_id, &cancel, &mut capture_path).await;
+        cancel.cancel();
+        let _ = link.await;
+        let (status, result, result_file) = match outcome {
+            Ok((result, file)) => (RunStatus::Completed, Some(result), Some(file)),
+            Err(_) if shutdown.is_cancelled() => (RunStatus::Interrupted, None, None),
+            Err(RunError::Exec(ExecError::Aborted)) | Err(RunError::Aborted) => (RunStatus::Aborted, None, None),
+            Err(e) => (RunStatus::Failed(e.to_string()), None, None),
+        };
+        match &status {
+            RunStatus::Completed => tracing::info!(run = run_id, "run completed"),
+            RunStatus::Failed(r) => tracing::error!(run = run_id, "run failed: {r}"),
+            s => tracing::warn!(run = run_id, "run {s}"),
+        }
+        let (result_path, unwritten) = match result_file {
+            Some(Ok(p)) => (Some(p), None),
+            Some(Err(why)) => (None, Some(why)),
+            None => (None, None),
+        };
+        if let Some(p) = &capture_path {
+            self.record_capture_digest(run_id, p).await;
+        }
+        let mut result = result;
+        if let Some(r) = &mut result {
+            // The certificate says when the shared store was away at the end
+            // of the run: asked now (bounded by store.connect_timeout_s).
+            let store = self.store.clone();
+            let _ = tokio::task::spawn_blocking(move || store.lock().unwrap_or_else(|e| e.into_inner()).flush()).await;
+            let health = self.store_health();
+            if let Some(why) = &health.server_error {
+                r.run.insert(
+                    "store_queued".into(),
+                    serde_json::json!({
+                        "queued": health.queued,
+                        "reason": why,
+                        "note": "stored in the station's local queue; delivered to the shared store when it is back",
+                    }),
+                );
+            }
+        }
+        let json = result.as_ref().map(|r| r.to_json_pretty());
+        // The row always ends: a store that failed once is tried again.
+        let mut stored = self.store(|s| s.finish(run_id, &status, json.as_deref(), result_path.as_deref()));
+        if let Err(e) = &stored {
+            tracing::warn!("cannot record the end of run {run_id}: {e}; trying again");
+            tokio::time::sleep(Duration::from_secs(1)).await;
+            stored = self.store(|s| s.finish(run_id, &status, json.as_deref(), result_path.as_deref()));
+        }
+        let mut reason = status.reason().map(str::to_string);
+        match (&stored, &unwritten) {
+            (Ok(()), Some(why)) => {
+                let msg = format!(
+                    "the result file could not be written ({why}); the result is kept in the store: \
+                     `station results show {run_id}` or `station results export {run_id}`"
+                );
+                self.hub.publish(Message::warning(msg.clone()));
+                reason = Some(msg);
+            }
+            (Err(e), _) => {
+                tracing::error!("cannot record the end of run {run_id}: {e}");
+                let kept = match (&result_path, &json) {
+                    (Some(p), _) => format!("the result is in {}", p.display()),
+                    (None, Some(j)) => {
+                        // Neither file nor store: the journal keeps it.
+                        tracing::error!(run = run_id, "result of run {run_id}, stored nowhere else:\n{j}");
+                        "the result is printed in the log".to_string()
+                    }
+                    (None, None) => "there is no result".to_string(),
+                };
+                let msg = format!("the store could not record the end of run {run_id} ({e}); {kept}");
+                self.hub.publish(Message::warning(msg.clone()));
+                reason = Some(reason.map_or(msg.clone(), |r| format!("{r}; {msg}")));
+            }
+            _ => {}
+        }
+        let mut spec_failures = result.as_ref().map(|r| crate::report::spec_failures(r, &cfg.spec)).unwrap_or_default();
+        // A verification that fails its rule is out of spec too (exit code, status line).
+        if let Some(v) = result.as_ref().and_then(crate::verify::station::RunVerification::of_result) {
+            if !v.passed() {
+                spec_failures.push(format!("verification: {}", v.rule_text()));
+            }
+        }
+        let rr = RunResult {
+            run: run_id,
+            status: status.name().into(),
+            reason,
+            result_path: result_path.map(|p| p.display().to_string()),
+            capture_path: capture_path.map(|p: PathBuf| p.display().to_string()),
+            spec_failures,
+            result: result.map(Arc::new),
+        };
+        self.hub.publish(Message::Result(rr.clone()));
+        self.hub.update_status(|s| {
+            s.state = State::Idle;
+            s.prompt = None;
+        });
+        self.refresh_store_status();
+        self.notifier.status(&format!("idle; run {run_id} {}", status));
+        rr
+    }
+
+    async fn run_inner(
+        &self,
+        spec: &JobSpec,
+        mode: RunMode,
+        run_id: i64,
+        cancel: &CancellationToken,
+        capture_out: &mut Option<PathBuf>,
+    ) -> Result<(CalibrationResult, Result<PathBuf, String>), RunError> {
+        let cfg = &self.cfg;
+        let accel = spec.stage == Stage::Accel;
+        if accel {
+            stage1_preflight(cfg, &spec.unit.serial_number)?;
+        }
+        // A verification needs the stage-2 result it verifies: refused before anything starts.
+        let target = if spec.stage == Stage::Verify {
+            let store = self.store.lock().unwrap_or_else(|e| e.into_inner());
+            let t = verify::newest_stage2(cfg, &**store, &spec.unit.serial_number).map_err(RunError::Setup)?;
+            tracing::info!(run = t.verified.run, "verifying the stage-2 compensation of run {}", t.verified.run);
+            Some(t)
+        } else {
+            None
+        };
+        // Stage 2 applies the unit's newest stored stage-1 parameters. Stage 1
+        // runs the `[stage1]` positions; the simulated unit is bolted rigidly
+        // to the table with its gyros off (the offline stage-1 simulation's
+        // unit). Its `[sim.accel]` errors are the same in both stages.
+        let stage1 = if accel || target.is_some() {
+            // A verification applies the stage-1 record under its stage-2 result (`verify::Target`).
+            None
+        } else {
+            let store = self.store.lock().unwrap_or_else(|e| e.into_inner());
+            crate::stage1::store::for_stage2_from(cfg, &**store, &spec.unit.serial_number)
+                .map_err(|e| RunError::Setup(e.to_string()))?
+        };
+        let sim_cfg = if accel {
+            let mut c = cfg.clone();
+            c.imu.serial_number = spec.unit.serial_number.clone();
+            crate::stage1::sim_stage1_config(&c)
+        } else {
+            cfg.clone()
+        };
+        let exec_cfg = if accel {
+            crate::stage1::run_config(cfg)
+        } else if target.is_some() {
+            verify::exec_config(cfg)
+        } else {
+            cfg.clone()
+        };
+        // Nothing starts, nothing moves, unless the run can keep its data.
+        preflight::check_storage(&exec_cfg).map_err(RunError::Setup)?;
+        // The simulated devices, when the config asks for them.
+        let sim = if cfg.interface.kind == InterfaceKind::Sim || cfg.table.kind == TableKind::Sim {
+            Some(sim::SimDevices::start(&sim_cfg, cancel).await.map_err(RunError::Setup)?)
+        } else {
+            None
+        };
+        let device = match (&sim, cfg.interface.kind) {
+            (Some(s), InterfaceKind::Sim) => s.imu_device(),
+            (_, InterfaceKind::Serial) => cfg.interface.serial.device.clone(),
+            (_, InterfaceKind::Can) => PathBuf::from(&cfg.interface.can.interface),
+            (None, InterfaceKind::Sim) => unreachable!("the simulator starts for interface.kind = sim"),
+        };
+
+        // The raw capture, created before the first byte arrives.
+        std::fs::create_dir_all(&cfg.capture.dir)
+            .map_err(|e| RunError::Setup(format!("capture.dir {}: {e}", cfg.capture.dir.display())))?;
+        let stamp = crate::store::now_rfc3339().replace([':', '-'], "").replace('.', "_");
+        // A CAN capture is a candump log (docs/icd.md section 3).
+        let can = cfg.interface.kind == InterfaceKind::Can;
+        let capture_path = cfg.capture.dir.join(format!(
+            "{}-run{run_id}-{}.{}",
+            spec.unit.serial_number,
+            &stamp[..15],
+            if can { "log" } else { "bin" }
+        ));
+        let interface = match cfg.interface.kind {
+            InterfaceKind::Sim => {
+                CaptureInterface::Sim { description: format!("simulated IMU on {}", device.display()) }
+            }
+            InterfaceKind::Can => CaptureInterface::Can {
+                interface: cfg.interface.can.interface.clone(),
+                id_base: cfg.interface.can.id_base,
+            },
+            InterfaceKind::Serial => {
+                CaptureInterface::Serial { device: device.display().to_string(), baud: cfg.interface.serial.baud }
+            }
+        };
+        let unit = UnitInfo { model: spec.unit.model.clone(), serial_number: spec.unit.serial_number.clone() };
+        let mut meta = CaptureMeta::new(unit, cfg.digest(), interface);
+        meta.extra.insert("run".into(), run_id.into());
+        meta.extra.insert("path".into(), exec_cfg.path.name.clone().into());
+        meta.extra.insert("stage".into(), spec.stage.name().into());
+        if let Some(t) = &target {
+            meta.extra.insert("verifies_run".into(), t.verified.run.into());
+        }
+        if cfg.interface.kind == InterfaceKind::Sim {
+            meta.extra.insert("simulated".into(), true.into());
+            meta.extra.insert("sim_seed".into(), sim_cfg.sim.seed.into());
+        }
+        let writer = CaptureWriter::create(&capture_path, meta).map_err(|e| RunError::Setup(e.to_string()))?;
+        let capture = Arc::new(Mutex::new(writer));
+        *capture_out = Some(capture_path.clone());
+        self.store(|s| s.set_capture(run_id, &capture_path)).map_err(RunError::Setup)?;
+
+        // The table.
+        let mut table = match cfg.table.kind {
+            TableKind::None => None,
+            kind => {
+                let reply = Duration::from_secs(2);
+                let link: Box<dyn LineTransport> = match (kind, &sim) {
+                    (TableKind::Sim, Some(s)) => Box::new(StreamLink::tcp(&s.table_address(), reply).await?),
+                    (TableKind::Serial, _) => {
+                        Box::new(StreamLink::serial(&cfg.table.device.to_string_lossy(), 9600, reply)?)
+                    }
+                    _ => Box::new(StreamLink::tcp(&cfg.table.address, reply).await?),
+                };
+                let opts = ClientOptions {
+                    rate_limit_deg_s: cfg.table.rate_limit_deg_s,
+                    accel_limit_deg_s2: cfg.table.accel_limit_deg_s2,
+                    move_timeout_margin_s: cfg.table.move_timeout_margin_s,
+                    poll_interval: Duration::from_millis(5),
+                };
+                Some(TableClient::connect(link, Box::new(Acutrol), opts).await?)
+            }
+        };
+        if let Some(t) = &table {
+            capture.lock().unwrap_or_else(|e| e.into_inner()).set_extra("table", t.ident().into());
+        }
+
+        // The IMU source and the sample loop.
+        let source_cancel = CancellationToken::new();
+        let (sample_tx, sample_rx) = mpsc::channel::<Sample>(16 * BATCH);
+        let source_queue = sample_tx.downgrade();
+        let (event_tx, event_rx) = mpsc::channel::<SourceEvent>(64);
+        let (fail_tx, mut fail_rx) = tokio::sync::oneshot::channel::<String>();
+        let source_task = {
+            let c = source_cancel.clone();
+            let sink = Box::new(capture.clone());
+            let run = if can {
+                let source =
+                    CanSource::new(&cfg.interface.can.interface, cfg.interface.can.id_base, cfg.imu.sample_rate_hz)
+                        .with_raw_sink(sink)
+                        .with_first_open(FirstOpen::FailFast);
+                Box::pin(async move { source.run(sample_tx, event_tx, c).await.map_err(|e| e.to_string()) })
+                    as std::pin::Pin<Box<dyn std::future::Future<Output = Result<SourceStats, String>> + Send>>
+            } else {
+                let source = SerialSource::new(&device, cfg.interface.serial.baud)
+                    .with_raw_sink(sink)
+                    .with_first_open(FirstOpen::FailFast);
+                Box::pin(async move { source.run(sample_tx, event_tx, c).await.map_err(|e| e.to_string()) })
+            };
+            tokio::spawn(async move {
+                let r = run.await;
+                if let Err(e) = &r {
+                    let _ = fail_tx.send(e.clone());
+                }
+                r
+            })
+        };
+        let (state_tx, state_rx) = watch::channel(ImuState { connected: true, ..Default::default() });
+        let (engine_tx, engine_rx) = mpsc::channel::<ToEngine>(ENGINE_QUEUE);
+        let processed = Arc::new(AtomicU64::new(0));
+        // Samples the source has handed over (read by the sample loop, or
+        // queued for it): how far the data has got, for the executor.
+        let received = Arc::new(AtomicU64::new(0));
+        let in_flight = crate::path::executor::InFlight::new(received.clone(), source_queue);
+        let s1_live: Option<Stage1Shared> = accel.then(|| Arc::new(Mutex::new(Stage1Live::default())));
+        let engine = {
+            let cfg = cfg.clone();
+            let hub = self.hub.clone();
+            let processed = processed.clone();
+            let s1 = stage1.as_ref().map(|r| r.params().clone());
+            let live = s1_live.clone();
+            let verifying = target.is_some();
+            std::thread::Builder::new()
+                .name("engine".into())
+                .spawn(move || match live {
+                    Some(shared) => stage1_thread(&cfg, engine_rx, state_tx, processed, shared),
+                    None if verifying => verify::verify_thread(&cfg, engine_rx, state_tx, processed),
+                    None => engine_thread(&cfg, s1.as_ref(), engine_rx, state_tx, hub, run_id, processed)
+                        .map(|_| ())
+                        .map_err(|e| e.to_string()),
+                })
+                .map_err(|e| RunError::Setup(format!("cannot start the engine thread: {e}")))?
+        };
+        let sample_loop = tokio::spawn(sample_loop(
+            sample_rx,
+            event_rx,
+            engine_tx,
+            capture.clone(),
+            Duration::from_secs_f64(cfg.capture.flush_interval_s),
+            self.notifier.clone(),
+            self.hub.clone(),
+            processed,
+            received.clone(),
+        ));
+
+        self.hub.update_status(|s| s.state = State::Running);
+        self.notifier.status(&format!("run {run_id}: running"));
+        let hands: Option<&dyn OperatorHands> = sim.as_ref().and_then(|s| s.hands());
+        let auto_confirm = self.auto_confirm || cfg.control.auto_confirm.unwrap_or(hands.is_some());
+        let auto = auto_confirm.then(|| spawn_auto_confirm(self.hub.clone(), cancel.clone()));
+        let mut exec = Executor::new(
+            &exec_cfg,
+            mode,
+            run_id,
+            table.as_mut(),
+            state_rx.clone(),
+            self.hub.clone(),
+            cancel.clone(),
+            hands,
+        )
+        .with_in_flight(in_flight);
+        if let Some(shared) = &s1_live {
+            exec = exec.with_stage1(shared.clone());
+        }
+        if target.is_some() {
+            // The only instruction a verification has (table or not: nothing moves).
+            let text = format!(
+                "verification: leave the unit still on its mount for {:.0} min ({:.0} s of alignment, then free-inertial navigation)",
+                cfg.verify.duration_s / 60.0,
+                cfg.verify.align_s
+            );
+            tracing::info!("{text}");
+            self.hub.publish(Message::Prompt(crate::control::Prompt {
+                run: run_id,
+                id: self.hub.next_prompt_id(),
+                step: 0,
+                text,
+                confirm: false,
+                up: None,
+                turn_deg: None,
+                rate_deg_s: None,
+            }));
+        }
+        // A source that fails to open ends the run at once, not after a timeout.
+        let exec_result = tokio::select! {
+            r = exec.run() => r,
+            Ok(why) = &mut fail_rx => Err(ExecError::Imu(format!("the IMU source stopped: {why}"))),
+        };
+        if let Some(a) = auto {
+            a.abort();
+        }
+        if let (Err(_), Some(t)) = (&exec_result, table.as_mut()) {
+            t.safe_stop().await;
+        }
+
+        // Stop the source; the sample loop drains and the engine finishes.
+        source_cancel.cancel();
+        let source_result = source_task.await;
+        let _ = sample_loop.await;
+        let live = tokio::task::spawn_blocking(move || engine.join()).await;
+        // Stage 1: the table-reported positions measured so far go with the
+        // recording (also when the run failed: nothing measured is lost).
+        if let Some(shared) = &s1_live {
+            let recorded = shared.lock().unwrap_or_else(|e| e.into_inner()).recorded.clone();
+            capture
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .set_extra(crate::stage1::SIDECAR_KEY, crate::stage1::positions_to_sidecar(&recorded));
+        }
+        let meta = {
+            let w = Arc::try_unwrap(capture).map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()));
+            match w {
+                Ok(w) => w.finish().map_err(|e| RunError::Setup(e.to_string())),
+                Err(shared) => {
+                    let mut g = shared.lock().unwrap_or_else(|e| e.into_inner());
+                    g.flush().map_err(|e| RunError::Setup(e.to_string())).map(|()| g.meta().clone())
+                }
+            }
+        };
+        if let Err(e) = &meta {
+            tracing::error!("capture {}: {e}", capture_path.display());
+        }
+        drop(sim);
+        let report = exec_result?;
+        if let Ok(Err(e)) = source_result {
+            tracing::warn!("IMU source ended with: {e}");
+        }
+        match live {
+            Ok(Ok(Ok(()))) => {}
+            Ok(Ok(Err(e))) => return Err(RunError::Engine(e)),
+            _ => return Err(RunError::Engine("the engine thread stopped unexpectedly".into())),
+        }
+        meta?;
+
+        // The second pass(es): the engine over the recorded capture, the same
+        // computation `station replay` does, so both give the same numbers.
+        self.hub.update_status(|s| s.state = State::Finishing);
+        self.notifier.status(&format!("run {run_id}: final pass over the capture"));
+        if accel {
+            return self.finish_stage1(run_id, mode, &capture_path, table.as_ref().map(|t| t.ident()), &report).await;
+        }
+        if let Some(t) = target {
+            let table = table.as_ref().map(|t| t.ident().to_string());
+            return self.finish_verify(spec, run_id, mode, &capture_path, table, &report, t).await;
+        }
+        let mut result = {
+            let cfg = cfg.clone();
+            let path = capture_path.clone();
+            let s1 = stage1.as_ref().map(|r| r.params().clone());
+            let notifier = self.notifier.clone();
+            // The same computation as `station replay`, the watchdog fed as it moves.
+            tokio::task::spawn_blocking(move || {
+                let alive = || notifier.watchdog();
+                let capture = crate::replay::Capture::open(&path, false)?;
+                crate::replay::stage2(&cfg, &capture, s1.as_ref(), cfg.filter.passes, &mut |_, _| alive(), &alive)
+            })
+            .await
+            .map_err(|e| RunError::Engine(e.to_string()))??
+        };
+        release_freed_memory();
+        result.imu = spec.unit.clone();
+        if let Some(r) = &stage1 {
+            r.mark_applied(&mut result);
+        }
+        result.run.insert("run_id".into(), run_id.into());
+        record_who(cfg, spec, &mut result);
+        result.run.insert("mode".into(), mode.name().into());
+        result.run.insert("capture".into(), capture_path.display().to_string().into());
+        if let Some(t) = &table {
+            result.run.insert("table".into(), t.ident().into());
+        }
+        result.run.insert("executor".into(), serde_json::to_value(&report).unwrap_or_default());
+        let path = write_result(cfg, run_id, &result);
+        Ok((result, path))
+    }
+}
+
+/// Hand the final passes' freed memory back to the system (they run on a
+/// blocking-pool thread, whose malloc arena keeps what it freed). Measured
+/// by examples/soak.rs: without it RSS grew after each run (12.9, 37.9,
+/// 58.5 MB); with it, it stays bounded (66.8 MB after run 1, 59.7 MB after
+/// run 2). It does not bring the station back to its 13 MB: something live
+/// still holds the rest (open, issue 12's note).
+fn release_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only returns free pages of the allocator's own
+    // heaps to the kernel; mallinfo2 only reads its counters. Neither takes
+    // pointers; both are thread-safe.
+    unsafe {
+        let before = libc::mallinfo2();
+        libc::malloc_trim(0);
+        let after = libc::mallinfo2();
+        // In use (small + mmapped chunks) against what the heaps hold: says
+        // whether RSS after a run is live data or the allocator's free lists.
+        tracing::debug!(
+            in_use_mb = (after.uordblks + after.hblkhd) as f64 / 1e6,
+            heap_mb = (after.arena + after.hblkhd) as f64 / 1e6,
+            free_before_trim_mb = before.fordblks as f64 / 1e6,
+            free_after_trim_mb = after.fordblks as f64 / 1e6,
+            "memory after the final passes"
+        );
+    }
+}
+
+impl Station {
+    /// The capture's size and SHA-256 into the run's row (the capture stays here).
+    async fn record_capture_digest(&self, run_id: i64, capture: &Path) {
+        let p = capture.to_path_buf();
+        match tokio::task::spawn_blocking(move || crate::store::file_digest(&p)).await {
+            Ok(Ok((size, sha))) => {
+                if let Err(e) = self.store(|s| s.set_capture_digest(run_id, size, &sha)) {
+                    tracing::warn!(run = run_id, "cannot record the capture's digest: {e}");
+                }
+            }
+            Ok(Err(e)) => {
+                tracing::warn!(run = run_id, capture = %capture.display(), "cannot read the capture for its digest: {e}")
+            }
+            Err(e) => tracing::warn!(run = run_id, "capture digest: {e}"),
+        }
+    }
+
+    /// Stage 1's final pass: stage 1 over the recorded capture (what
+    /// `station replay --stage accel` computes, so both give the same
+    /// numbers), stored for the unit.
+    async fn finish_stage1(
+        &self,
+        run_id: i64,
+        mode: RunMode,
+        capture: &Path,
+        table: Option<&str>,
+        report: &crate::path::executor::ExecReport,
+    ) -> Result<(CalibrationResult, Result<PathBuf, String>), RunError> {
+        let cfg = &self.cfg;
+        let (c, p, notifier) = (cfg.clone(), capture.to_path_buf(), self.notifier.clone());
+        let (_, mut result) = tokio::task::spawn_blocking(move || {
+            crate::replay::stage1(&c, &crate::replay::Capture::open(&p, false)?, &|| notifier.watchdog())
+        })
+        .await
+        .map_err(|e| RunError::Engine(e.to_string()))??;
+        release_freed_memory();
+        result.run.insert("mode".into(), mode.name().into());
+        if let Some(t) = table {
+            result.run.insert("table".into(), t.into());
+        }
+        result.run.insert("executor".into(), serde_json::to_value(report).unwrap_or_default());
+        // The stage-1 record is what stage 2 applies; when it cannot be
+        // written the result is still kept (in the store) and the run says so.
+        match crate::stage1::store::save(&cfg.store.results_dir, &result, &crate::store::now_rfc3339()) {
+            Ok(record) => {
+                let row = crate::stage1::store::to_row(&record, &cfg.station.resolved_name());
+                if let Err(e) = self.store(|s| s.save_stage1(&row)) {
+                    tracing::warn!("the stage-1 record is in {} but not in the store: {e}", record.path.display());
+                }
+                let result = record.result;
+                let path = write_result(cfg, run_id, &result);
+                Ok((result, path))
+            }
+            Err(e) => Ok((result, Err(format!("the stage-1 record for stage 2 was not saved: {e}")))),
+        }
+    }
+}
+
+impl Station {
+    /// A verification's final pass: the navigation over the recorded
+    /// capture with and without the compensation, stored in the run's
+    /// result (`run.verification`).
+    #[allow(clippy::too_many_arguments)]
+    async fn finish_verify(
+        &self,
+        spec: &JobSpec,
+        run_id: i64,
+        mode: RunMode,
+        capture: &Path,
+        table: Option<String>,
+        report: &crate::path::executor::ExecReport,
+        target: verify::Target,
+    ) -> Result<(CalibrationResult, Result<PathBuf, String>), RunError> {
+        let cfg = &self.cfg;
+        let (c, p, notifier) = (cfg.clone(), capture.to_path_buf(), self.notifier.clone());
+        let v = tokio::task::spawn_blocking(move || verify::verify_recorded(&c, &p, &target, &|| notifier.watchdog()))
+            .await
+            .map_err(|e| RunError::Engine(e.to_string()))?
+            .map_err(RunError::Engine)?;
+        release_freed_memory();
+        tracing::info!(
+            run = run_id,
+            verified_run = v.verified.run,
+            drift_nmi_h = v.with_comp.metrics.drift_nmi_h,
+            drift_without_comp_nmi_h = v.without_comp.metrics.drift_nmi_h,
+            passed = v.passed(),
+            "verification"
+        );
+        let mut result = CalibrationResult::new(spec.unit.clone());
+        result.run.insert("stage".into(), crate::verify::station::STAGE.into());
+        result.run.insert("run_id".into(), run_id.into());
+        record_who(cfg, spec, &mut result);
+        result.run.insert("mode".into(), mode.name().into());
+        result.run.insert("capture".into(), capture.display().to_string().into());
+        if let Some(t) = table {
+            result.run.insert("table".into(), t.into());
+        }
+        result.run.insert("executor".into(), serde_json::to_value(report).unwrap_or_default());
+        result.run.insert(
+            crate::verify::station::RESULT_KEY.into(),
+            serde_json::to_value(&v).map_err(|e| RunError::Engine(e.to_string()))?,
+        );
+        let path = write_result(cfg, run_id, &result);
+        Ok((result, path))
+    }
+}
+
+/// What stage 1 needs before anything is started: the precise table, a
+/// valid `[stage1]` path on it, a usable serial number.
+fn stage1_preflight(cfg: &Config, serial: &str) -> Result<(), RunError> {
+    if cfg.table.kind == TableKind::None {
+        return Err(RunError::Setup(
+            "stage 1 needs the precise rate table as the attitude reference (table-reported angles), but \
+             table.kind = \"none\": an operator fixture is not supported for stage 1 in this build (its attitude \
+             is not known to the arcseconds stage 1 needs); set table.kind to the table (\"tcp\", \"serial\" or \"sim\")"
+                .into(),
+        ));
+    }
+    let issues = cfg.stage1.check_path(&cfg.table);
+    if !issues.is_empty() {
+        return Err(RunError::Setup(format!(
+            "the [stage1] positions cannot run on this table:\n{}",
+            issues.iter().map(|i| format!("  - {i}")).collect::<Vec<_>>().join("\n")
+        )));
+    }
+    crate::stage1::store::unit_dir(&cfg.store.results_dir, serial).map_err(|e| RunError::Setup(e.to_string()))?;
+    Ok(())
+}
+
+fn write_result(cfg: &Config, run_id: i64, result: &CalibrationResult) -> Result<PathBuf, String> {
+    let dir = &cfg.store.results_dir;
+    std::fs::create_dir_all(dir).map_err(|e| format!("store.results_dir {}: {e}", dir.display()))?;
+    let path = dir.join(format!("{}-run{run_id}.json", result.imu.serial_number));
+    // Written whole or not at all, and no temporary file left either way.
+    station_drivers::atomic::write_atomically(&path, result.to_json_pretty().as_bytes())
+        .map_err(|e| format!("{}: {e}", path.display()))
+        .map(|()| path)
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("{0}")]
+    Setup(String),
+    #[error(transparent)]
+    Table(#[from] station_drivers::table::TableError),
+    #[error(transparent)]
+    Exec(#[from] ExecError),
+    #[error("engine: {0}")]
+    Engine(String),
+    #[error(transparent)]
+    Replay(#[from] crate::replay::ReplayError),
+    #[error("aborted")]
+    Aborted,
+}
+
+/// Dry runs: confirm each prompt as it comes (the executor still waits for
+/// the simulated operator's motion and the engine's "still").
+fn spawn_auto_confirm(hub: Arc<Hub>, cancel: CancellationToken) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        let mut status = hub.watch_status();
+        loop {
+            if status.borrow_and_update().prompt.as_ref().is_some_and(|p| p.confirm) {
+                let _ = hub.confirm();
+            }
+            tokio::select! {
+                _ = cancel.cancelled() => return,
+                r = status.changed() => if r.is_err() { return },
+            }
+        }
+    })
+}
