@@ -1,9 +1,12 @@
-//! One run's life, from the request to the stored outcome: the preflight
-//! (the unit, stage 1's table, the verification's target, storage), the
-//! recording (the simulated devices, the capture, the table), driving the
-//! path (the source, the sample loop, the engine thread, the executor), the
-//! final pass over the capture (the same computation as `station replay`)
-//! and the store (the run's row, the result file, what the hub is told).
+//! One run's life, from its row in the store to its stored outcome, as a
+//! [`Run`] with its phases in order: [`Run::begin`] (the unit, the row),
+//! [`Run::preflight`] (stage 1's table, the verification's target, the
+//! stage-1 record, storage: refused before anything starts),
+//! [`Run::record`] (the simulated devices, the raw capture, the table),
+//! [`Run::drive`] (the source, the sample loop, the engine thread, the
+//! executor over the path), [`Run::final_pass`] (the same computation as
+//! `station replay` over the capture) and [`Run::store`] (the run's row,
+//! what the hub is told).
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicU64;
@@ -21,8 +24,9 @@ use station_drivers::table::{Acutrol, ClientOptions, LineTransport, StreamLink, 
 
 use crate::config::{Config, InterfaceKind, TableKind};
 use crate::control::{Hub, Message, RunMode, RunResult, Stage, State};
-use crate::path::executor::{ExecError, Executor, ImuState, OperatorHands, Stage1Live, Stage1Shared};
+use crate::path::executor::{ExecError, ExecReport, Executor, ImuState, OperatorHands, Stage1Live, Stage1Shared};
 use crate::result::CalibrationResult;
+use crate::stage1::store::Stage1Record;
 use crate::store::{NewRun, RunStatus};
 
 use super::engine_thread::{engine_thread, stage1_thread};
@@ -43,18 +47,85 @@ impl Station {
     /// (completed, failed with the reason, aborted, interrupted) is stored
     /// and returned.
     pub async fn run_job(&self, spec: JobSpec, abort: CancellationToken, shutdown: CancellationToken) -> RunResult {
-        let cfg = &self.cfg;
+        let mut run = match Run::begin(self, &spec) {
+            Ok(run) => run,
+            Err(refused) => return refused,
+        };
+        // The run stops on an abort or a shutdown, whichever comes first.
+        let link = {
+            let (c, a, s) = (run.cancel.clone(), abort.clone(), shutdown.clone());
+            tokio::spawn(async move {
+                tokio::select! { _ = a.cancelled() => {}, _ = s.cancelled() => {}, _ = c.cancelled() => {} }
+                c.cancel();
+            })
+        };
+        let outcome = run.phases().await;
+        run.cancel.cancel();
+        let _ = link.await;
+        run.store(outcome, &shutdown).await
+    }
+}
+
+/// What a run that completed gives: its result, and its result file (or
+/// why that could not be written: the result is then kept in the store).
+type Completed = (CalibrationResult, Result<PathBuf, String>);
+
+/// One run, from its row in the store to its stored outcome.
+struct Run<'a> {
+    station: &'a Station,
+    spec: &'a JobSpec,
+    mode: RunMode,
+    id: i64,
+    /// An abort or a shutdown, whichever comes first.
+    cancel: CancellationToken,
+    /// The raw capture, from the moment it exists: kept (its digest
+    /// stored) whatever the run's outcome.
+    capture_path: Option<PathBuf>,
+}
+
+/// What the preflight found: which stage the run is, what it needs from
+/// the store, and the configs its devices and its executor run.
+struct Plan {
+    accel: bool,
+    /// A verification: the stage-2 result it verifies.
+    target: Option<verify::Target>,
+    /// Stage 2: the unit's newest stored stage-1 record, applied.
+    stage1: Option<Stage1Record>,
+    sim_cfg: Config,
+    exec_cfg: Config,
+}
+
+/// What the run records with: the simulated devices (when configured), the
+/// IMU device, the table.
+struct Rig {
+    sim: Option<sim::SimDevices>,
+    device: PathBuf,
+    table: Option<TableClient>,
+}
+
+/// The raw capture being written, and where.
+struct Recording {
+    writer: Arc<Mutex<CaptureWriter>>,
+    path: PathBuf,
+}
+
+impl<'a> Run<'a> {
+    /// The run's row in the store (and the hub told it is starting); a
+    /// refusal is the run's result at once.
+    fn begin(station: &'a Station, spec: &'a JobSpec) -> Result<Self, RunResult> {
+        let cfg = &station.cfg;
+        let refused = |reason: String| RunResult {
+            run: 0,
+            status: "failed".into(),
+            reason: Some(reason),
+            result_path: None,
+            capture_path: None,
+            spec_failures: Vec::new(),
+            result: None,
+        };
         // Before anything is created: the unit's names name files.
         if let Err(e) = spec.unit.check() {
-            return RunResult {
-                run: 0,
-                status: "failed".into(),
-                reason: Some(format!("unit: {e}; fix imu.serial_number / imu.model or --serial")),
-                result_path: None,
-                capture_path: None,
-                spec_failures: Vec::new(),
-                result: None,
-            };
+            return Err(refused(format!("unit: {e}; fix imu.serial_number / imu.model or --serial")));
         }
         let mode = spec.mode.unwrap_or_else(|| match spec.stage {
             Stage::Accel => default_mode(&crate::stage1::run_config(cfg)),
@@ -70,21 +141,8 @@ impl Station {
             config_digest: cfg.digest(),
             capture_path: None,
         };
-        let run_id = match self.store(|s| s.begin(&new)) {
-            Ok(id) => id,
-            Err(e) => {
-                return RunResult {
-                    run: 0,
-                    status: "failed".into(),
-                    reason: Some(e),
-                    result_path: None,
-                    capture_path: None,
-                    spec_failures: Vec::new(),
-                    result: None,
-                }
-            }
-        };
-        self.hub.update_status(|s| {
+        let run_id = station.store(|s| s.begin(&new)).map_err(refused)?;
+        station.hub.update_status(|s| {
             s.state = State::Starting;
             s.run = Some(run_id);
             s.serial_number = Some(spec.unit.serial_number.clone());
@@ -93,134 +151,31 @@ impl Station {
             s.progress = None;
             s.prompt = None;
         });
-        self.notifier.status(&format!("run {run_id}: starting"));
-        // The run stops on an abort or a shutdown, whichever comes first.
-        let cancel = CancellationToken::new();
-        let link = {
-            let (c, a, s) = (cancel.clone(), abort.clone(), shutdown.clone());
-            tokio::spawn(async move {
-                tokio::select! { _ = a.cancelled() => {}, _ = s.cancelled() => {}, _ = c.cancelled() => {} }
-                c.cancel();
-            })
-        };
-        let mut capture_path = None;
-        let outcome = self.run_inner(&spec, mode, run_id, &cancel, &mut capture_path).await;
-        cancel.cancel();
-        let _ = link.await;
-        let (status, result, result_file) = match outcome {
-            Ok((result, file)) => (RunStatus::Completed, Some(result), Some(file)),
-            Err(_) if shutdown.is_cancelled() => (RunStatus::Interrupted, None, None),
-            Err(RunError::Exec(ExecError::Aborted)) | Err(RunError::Aborted) => (RunStatus::Aborted, None, None),
-            Err(e) => (RunStatus::Failed(e.to_string()), None, None),
-        };
-        match &status {
-            RunStatus::Completed => tracing::info!(run = run_id, "run completed"),
-            RunStatus::Failed(r) => tracing::error!(run = run_id, "run failed: {r}"),
-            s => tracing::warn!(run = run_id, "run {s}"),
-        }
-        let (result_path, unwritten) = match result_file {
-            Some(Ok(p)) => (Some(p), None),
-            Some(Err(why)) => (None, Some(why)),
-            None => (None, None),
-        };
-        if let Some(p) = &capture_path {
-            self.record_capture_digest(run_id, p).await;
-        }
-        let mut result = result;
-        if let Some(r) = &mut result {
-            // The certificate says when the shared store was away at the end
-            // of the run: asked now (bounded by store.connect_timeout_s).
-            let store = self.store.clone();
-            let _ = tokio::task::spawn_blocking(move || store.lock().unwrap_or_else(|e| e.into_inner()).flush()).await;
-            let health = self.store_health();
-            if let Some(why) = &health.server_error {
-                r.run.insert(
-                    "store_queued".into(),
-                    serde_json::json!({
-                        "queued": health.queued,
-                        "reason": why,
-                        "note": "stored in the station's local queue; delivered to the shared store when it is back",
-                    }),
-                );
-            }
-        }
-        let json = result.as_ref().map(|r| r.to_json_pretty());
-        // The row always ends: a store that failed once is tried again.
-        let mut stored = self.store(|s| s.finish(run_id, &status, json.as_deref(), result_path.as_deref()));
-        if let Err(e) = &stored {
-            tracing::warn!("cannot record the end of run {run_id}: {e}; trying again");
-            tokio::time::sleep(Duration::from_secs(1)).await;
-            stored = self.store(|s| s.finish(run_id, &status, json.as_deref(), result_path.as_deref()));
-        }
-        let mut reason = status.reason().map(str::to_string);
-        match (&stored, &unwritten) {
-            (Ok(()), Some(why)) => {
-                let msg = format!(
-                    "the result file could not be written ({why}); the result is kept in the store: \
-                     `station results show {run_id}` or `station results export {run_id}`"
-                );
-                self.hub.publish(Message::warning(msg.clone()));
-                reason = Some(msg);
-            }
-            (Err(e), _) => {
-                tracing::error!("cannot record the end of run {run_id}: {e}");
-                let kept = match (&result_path, &json) {
-                    (Some(p), _) => format!("the result is in {}", p.display()),
-                    (None, Some(j)) => {
-                        // Neither file nor store: the journal keeps it.
-                        tracing::error!(run = run_id, "result of run {run_id}, stored nowhere else:\n{j}");
-                        "the result is printed in the log".to_string()
-                    }
-                    (None, None) => "there is no result".to_string(),
-                };
-                let msg = format!("the store could not record the end of run {run_id} ({e}); {kept}");
-                self.hub.publish(Message::warning(msg.clone()));
-                reason = Some(reason.map_or(msg.clone(), |r| format!("{r}; {msg}")));
-            }
-            _ => {}
-        }
-        let mut spec_failures = result.as_ref().map(|r| crate::report::spec_failures(r, &cfg.spec)).unwrap_or_default();
-        // A verification that fails its rule is out of spec too (exit code, status line).
-        if let Some(v) = result.as_ref().and_then(crate::verify::station::RunVerification::of_result) {
-            if !v.passed() {
-                spec_failures.push(format!("verification: {}", v.rule_text()));
-            }
-        }
-        let rr = RunResult {
-            run: run_id,
-            status: status.name().into(),
-            reason,
-            result_path: result_path.map(|p| p.display().to_string()),
-            capture_path: capture_path.map(|p: PathBuf| p.display().to_string()),
-            spec_failures,
-            result: result.map(Arc::new),
-        };
-        self.hub.publish(Message::Result(rr.clone()));
-        self.hub.update_status(|s| {
-            s.state = State::Idle;
-            s.prompt = None;
-        });
-        self.refresh_store_status();
-        self.notifier.status(&format!("idle; run {run_id} {}", status));
-        rr
+        station.notifier.status(&format!("run {run_id}: starting"));
+        Ok(Self { station, spec, mode, id: run_id, cancel: CancellationToken::new(), capture_path: None })
     }
 
-    async fn run_inner(
-        &self,
-        spec: &JobSpec,
-        mode: RunMode,
-        run_id: i64,
-        cancel: &CancellationToken,
-        capture_out: &mut Option<PathBuf>,
-    ) -> Result<(CalibrationResult, Result<PathBuf, String>), RunError> {
-        let cfg = &self.cfg;
+    /// The phases between the row's start and its end.
+    async fn phases(&mut self) -> Result<Completed, RunError> {
+        let plan = self.preflight()?;
+        let (mut rig, recording) = self.record(&plan).await?;
+        let capture_path = recording.path.clone();
+        let report = self.drive(&plan, &mut rig, recording).await?;
+        // The table stays connected until the run ends (`rig` lives to here).
+        let table = rig.table.as_ref().map(|t| t.ident().to_string());
+        self.final_pass(plan, table, &capture_path, report).await
+    }
+
+    /// Everything that can be known to fail before anything starts.
+    fn preflight(&self) -> Result<Plan, RunError> {
+        let (cfg, spec) = (&self.station.cfg, self.spec);
         let accel = spec.stage == Stage::Accel;
         if accel {
             stage1_preflight(cfg, &spec.unit.serial_number)?;
         }
         // A verification needs the stage-2 result it verifies: refused before anything starts.
         let target = if spec.stage == Stage::Verify {
-            let store = self.store.lock().unwrap_or_else(|e| e.into_inner());
+            let store = self.station.store.lock().unwrap_or_else(|e| e.into_inner());
             let t = verify::newest_stage2(cfg, &**store, &spec.unit.serial_number).map_err(RunError::Setup)?;
             tracing::info!(run = t.verified.run, "verifying the stage-2 compensation of run {}", t.verified.run);
             Some(t)
@@ -235,7 +190,7 @@ impl Station {
             // A verification applies the stage-1 record under its stage-2 result (`verify::Target`).
             None
         } else {
-            let store = self.store.lock().unwrap_or_else(|e| e.into_inner());
+            let store = self.station.store.lock().unwrap_or_else(|e| e.into_inner());
             crate::stage1::store::for_stage2_from(cfg, &**store, &spec.unit.serial_number)
                 .map_err(|e| RunError::Setup(e.to_string()))?
         };
@@ -255,9 +210,15 @@ impl Station {
         };
         // Nothing starts, nothing moves, unless the run can keep its data.
         preflight::check_storage(&exec_cfg).map_err(RunError::Setup)?;
-        // The simulated devices, when the config asks for them.
+        Ok(Plan { accel, target, stage1, sim_cfg, exec_cfg })
+    }
+
+    /// The simulated devices (when the config asks for them), the raw
+    /// capture (created before the first byte arrives), the table.
+    async fn record(&mut self, plan: &Plan) -> Result<(Rig, Recording), RunError> {
+        let (cfg, spec, run_id) = (&self.station.cfg, self.spec, self.id);
         let sim = if cfg.interface.kind == InterfaceKind::Sim || cfg.table.kind == TableKind::Sim {
-            Some(sim::SimDevices::start(&sim_cfg, cancel).await.map_err(RunError::Setup)?)
+            Some(sim::SimDevices::start(&plan.sim_cfg, &self.cancel).await.map_err(RunError::Setup)?)
         } else {
             None
         };
@@ -295,22 +256,22 @@ impl Station {
         let unit = UnitInfo { model: spec.unit.model.clone(), serial_number: spec.unit.serial_number.clone() };
         let mut meta = CaptureMeta::new(unit, cfg.digest(), interface);
         meta.extra.insert("run".into(), run_id.into());
-        meta.extra.insert("path".into(), exec_cfg.path.name.clone().into());
+        meta.extra.insert("path".into(), plan.exec_cfg.path.name.clone().into());
         meta.extra.insert("stage".into(), spec.stage.name().into());
-        if let Some(t) = &target {
+        if let Some(t) = &plan.target {
             meta.extra.insert("verifies_run".into(), t.verified.run.into());
         }
         if cfg.interface.kind == InterfaceKind::Sim {
             meta.extra.insert("simulated".into(), true.into());
-            meta.extra.insert("sim_seed".into(), sim_cfg.sim.seed.into());
+            meta.extra.insert("sim_seed".into(), plan.sim_cfg.sim.seed.into());
         }
         let writer = CaptureWriter::create(&capture_path, meta).map_err(|e| RunError::Setup(e.to_string()))?;
         let capture = Arc::new(Mutex::new(writer));
-        *capture_out = Some(capture_path.clone());
-        self.store(|s| s.set_capture(run_id, &capture_path)).map_err(RunError::Setup)?;
+        self.capture_path = Some(capture_path.clone());
+        self.station.store(|s| s.set_capture(run_id, &capture_path)).map_err(RunError::Setup)?;
 
         // The table.
-        let mut table = match cfg.table.kind {
+        let table = match cfg.table.kind {
             TableKind::None => None,
             kind => {
                 let reply = Duration::from_secs(2);
@@ -333,7 +294,17 @@ impl Station {
         if let Some(t) = &table {
             capture.lock().unwrap_or_else(|e| e.into_inner()).set_extra("table", t.ident().into());
         }
+        Ok((Rig { sim, device, table }, Recording { writer: capture, path: capture_path }))
+    }
 
+    /// The path, driven: the IMU source teeing to the capture, the sample
+    /// loop, the engine on its thread, the executor over the table or the
+    /// operator; then everything stopped and the capture closed (also when
+    /// the path failed). The simulated devices stop here.
+    async fn drive(&self, plan: &Plan, rig: &mut Rig, recording: Recording) -> Result<ExecReport, RunError> {
+        let (station, cfg, run_id, cancel) = (self.station, &self.station.cfg, self.id, &self.cancel);
+        let Recording { writer: capture, path: capture_path } = recording;
+        let can = cfg.interface.kind == InterfaceKind::Can;
         // The IMU source and the sample loop.
         let source_cancel = CancellationToken::new();
         let (sample_tx, sample_rx) = mpsc::channel::<Sample>(16 * BATCH);
@@ -351,7 +322,7 @@ impl Station {
                 Box::pin(async move { source.run(sample_tx, event_tx, c).await.map_err(|e| e.to_string()) })
                     as std::pin::Pin<Box<dyn std::future::Future<Output = Result<SourceStats, String>> + Send>>
             } else {
-                let source = SerialSource::new(&device, cfg.interface.serial.baud)
+                let source = SerialSource::new(&rig.device, cfg.interface.serial.baud)
                     .with_raw_sink(sink)
                     .with_first_open(FirstOpen::FailFast);
                 Box::pin(async move { source.run(sample_tx, event_tx, c).await.map_err(|e| e.to_string()) })
@@ -371,14 +342,14 @@ impl Station {
         // queued for it): how far the data has got, for the executor.
         let received = Arc::new(AtomicU64::new(0));
         let in_flight = crate::path::executor::InFlight::new(received.clone(), source_queue);
-        let s1_live: Option<Stage1Shared> = accel.then(|| Arc::new(Mutex::new(Stage1Live::default())));
+        let s1_live: Option<Stage1Shared> = plan.accel.then(|| Arc::new(Mutex::new(Stage1Live::default())));
         let engine = {
             let cfg = cfg.clone();
-            let hub = self.hub.clone();
+            let hub = station.hub.clone();
             let processed = processed.clone();
-            let s1 = stage1.as_ref().map(|r| r.params().clone());
+            let s1 = plan.stage1.as_ref().map(|r| r.params().clone());
             let live = s1_live.clone();
-            let verifying = target.is_some();
+            let verifying = plan.target.is_some();
             std::thread::Builder::new()
                 .name("engine".into())
                 .spawn(move || match live {
@@ -396,24 +367,24 @@ impl Station {
             engine_tx,
             capture.clone(),
             Duration::from_secs_f64(cfg.capture.flush_interval_s),
-            self.notifier.clone(),
-            self.hub.clone(),
+            station.notifier.clone(),
+            station.hub.clone(),
             processed,
             received.clone(),
         ));
 
-        self.hub.update_status(|s| s.state = State::Running);
-        self.notifier.status(&format!("run {run_id}: running"));
-        let hands: Option<&dyn OperatorHands> = sim.as_ref().and_then(|s| s.hands());
-        let auto_confirm = self.auto_confirm || cfg.control.auto_confirm.unwrap_or(hands.is_some());
-        let auto = auto_confirm.then(|| spawn_auto_confirm(self.hub.clone(), cancel.clone()));
+        station.hub.update_status(|s| s.state = State::Running);
+        station.notifier.status(&format!("run {run_id}: running"));
+        let hands: Option<&dyn OperatorHands> = rig.sim.as_ref().and_then(|s| s.hands());
+        let auto_confirm = station.auto_confirm || cfg.control.auto_confirm.unwrap_or(hands.is_some());
+        let auto = auto_confirm.then(|| spawn_auto_confirm(station.hub.clone(), cancel.clone()));
         let mut exec = Executor::new(
-            &exec_cfg,
-            mode,
+            &plan.exec_cfg,
+            self.mode,
             run_id,
-            table.as_mut(),
+            rig.table.as_mut(),
             state_rx.clone(),
-            self.hub.clone(),
+            station.hub.clone(),
             cancel.clone(),
             hands,
         )
@@ -421,7 +392,7 @@ impl Station {
         if let Some(shared) = &s1_live {
             exec = exec.with_stage1(shared.clone());
         }
-        if target.is_some() {
+        if plan.target.is_some() {
             // The only instruction a verification has (table or not: nothing moves).
             let text = format!(
                 "verification: leave the unit still on its mount for {:.0} min ({:.0} s of alignment, then free-inertial navigation)",
@@ -429,9 +400,9 @@ impl Station {
                 cfg.verify.align_s
             );
             tracing::info!("{text}");
-            self.hub.publish(Message::Prompt(crate::control::Prompt {
+            station.hub.publish(Message::Prompt(crate::control::Prompt {
                 run: run_id,
-                id: self.hub.next_prompt_id(),
+                id: station.hub.next_prompt_id(),
                 step: 0,
                 text,
                 confirm: false,
@@ -448,7 +419,7 @@ impl Station {
         if let Some(a) = auto {
             a.abort();
         }
-        if let (Err(_), Some(t)) = (&exec_result, table.as_mut()) {
+        if let (Err(_), Some(t)) = (&exec_result, rig.table.as_mut()) {
             t.safe_stop().await;
         }
 
@@ -479,7 +450,7 @@ impl Station {
         if let Err(e) = &meta {
             tracing::error!("capture {}: {e}", capture_path.display());
         }
-        drop(sim);
+        rig.sim = None;
         let report = exec_result?;
         if let Ok(Err(e)) = source_result {
             tracing::warn!("IMU source ended with: {e}");
@@ -490,23 +461,33 @@ impl Station {
             _ => return Err(RunError::Engine("the engine thread stopped unexpectedly".into())),
         }
         meta?;
+        Ok(report)
+    }
 
-        // The second pass(es): the engine over the recorded capture, the same
-        // computation `station replay` does, so both give the same numbers.
-        self.hub.update_status(|s| s.state = State::Finishing);
-        self.notifier.status(&format!("run {run_id}: final pass over the capture"));
-        if accel {
-            return self.finish_stage1(run_id, mode, &capture_path, table.as_ref().map(|t| t.ident()), &report).await;
+    /// The second pass(es): the engine over the recorded capture, the same
+    /// computation `station replay` does, so both give the same numbers.
+    async fn final_pass(
+        &self,
+        plan: Plan,
+        table: Option<String>,
+        capture_path: &Path,
+        report: ExecReport,
+    ) -> Result<Completed, RunError> {
+        let (station, cfg, spec, run_id, mode) = (self.station, &self.station.cfg, self.spec, self.id, self.mode);
+        station.hub.update_status(|s| s.state = State::Finishing);
+        station.notifier.status(&format!("run {run_id}: final pass over the capture"));
+        if plan.accel {
+            return self.final_stage1(capture_path, table.as_deref(), &report).await;
         }
-        if let Some(t) = target {
-            let table = table.as_ref().map(|t| t.ident().to_string());
-            return self.finish_verify(spec, run_id, mode, &capture_path, table, &report, t).await;
+        if let Some(t) = plan.target {
+            return self.final_verify(capture_path, table, &report, t).await;
         }
+        let stage1 = plan.stage1;
         let mut result = {
             let cfg = cfg.clone();
-            let path = capture_path.clone();
+            let path = capture_path.to_path_buf();
             let s1 = stage1.as_ref().map(|r| r.params().clone());
-            let notifier = self.notifier.clone();
+            let notifier = station.notifier.clone();
             // The same computation as `station replay`, the watchdog fed as it moves.
             tokio::task::spawn_blocking(move || {
                 let alive = || notifier.watchdog();
@@ -525,72 +506,25 @@ impl Station {
         record_who(cfg, spec, &mut result);
         result.run.insert("mode".into(), mode.name().into());
         result.run.insert("capture".into(), capture_path.display().to_string().into());
-        if let Some(t) = &table {
-            result.run.insert("table".into(), t.ident().into());
+        if let Some(t) = table {
+            result.run.insert("table".into(), t.into());
         }
         result.run.insert("executor".into(), serde_json::to_value(&report).unwrap_or_default());
         let path = write_result(cfg, run_id, &result);
         Ok((result, path))
     }
-}
-
-/// Hand the final passes' freed memory back to the system (they run on a
-/// blocking-pool thread, whose malloc arena keeps what it freed). Measured
-/// by examples/soak.rs: without it RSS grew after each run (12.9, 37.9,
-/// 58.5 MB); with it, it stays bounded (66.8 MB after run 1, 59.7 MB after
-/// run 2). It does not bring the station back to its 13 MB: something live
-/// still holds the rest (open, issue 12's note).
-fn release_freed_memory() {
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: malloc_trim only returns free pages of the allocator's own
-    // heaps to the kernel; mallinfo2 only reads its counters. Neither takes
-    // pointers; both are thread-safe.
-    unsafe {
-        let before = libc::mallinfo2();
-        libc::malloc_trim(0);
-        let after = libc::mallinfo2();
-        // In use (small + mmapped chunks) against what the heaps hold: says
-        // whether RSS after a run is live data or the allocator's free lists.
-        tracing::debug!(
-            in_use_mb = (after.uordblks + after.hblkhd) as f64 / 1e6,
-            heap_mb = (after.arena + after.hblkhd) as f64 / 1e6,
-            free_before_trim_mb = before.fordblks as f64 / 1e6,
-            free_after_trim_mb = after.fordblks as f64 / 1e6,
-            "memory after the final passes"
-        );
-    }
-}
-
-impl Station {
-    /// The capture's size and SHA-256 into the run's row (the capture stays here).
-    async fn record_capture_digest(&self, run_id: i64, capture: &Path) {
-        let p = capture.to_path_buf();
-        match tokio::task::spawn_blocking(move || crate::store::file_digest(&p)).await {
-            Ok(Ok((size, sha))) => {
-                if let Err(e) = self.store(|s| s.set_capture_digest(run_id, size, &sha)) {
-                    tracing::warn!(run = run_id, "cannot record the capture's digest: {e}");
-                }
-            }
-            Ok(Err(e)) => {
-                tracing::warn!(run = run_id, capture = %capture.display(), "cannot read the capture for its digest: {e}")
-            }
-            Err(e) => tracing::warn!(run = run_id, "capture digest: {e}"),
-        }
-    }
 
     /// Stage 1's final pass: stage 1 over the recorded capture (what
     /// `station replay --stage accel` computes, so both give the same
     /// numbers), stored for the unit.
-    async fn finish_stage1(
+    async fn final_stage1(
         &self,
-        run_id: i64,
-        mode: RunMode,
         capture: &Path,
         table: Option<&str>,
-        report: &crate::path::executor::ExecReport,
-    ) -> Result<(CalibrationResult, Result<PathBuf, String>), RunError> {
-        let cfg = &self.cfg;
-        let (c, p, notifier) = (cfg.clone(), capture.to_path_buf(), self.notifier.clone());
+        report: &ExecReport,
+    ) -> Result<Completed, RunError> {
+        let (station, cfg, run_id, mode) = (self.station, &self.station.cfg, self.id, self.mode);
+        let (c, p, notifier) = (cfg.clone(), capture.to_path_buf(), station.notifier.clone());
         let (_, mut result) = tokio::task::spawn_blocking(move || {
             crate::replay::stage1(&c, &crate::replay::Capture::open(&p, false)?, &|| notifier.watchdog())
         })
@@ -607,7 +541,7 @@ impl Station {
         match crate::stage1::store::save(&cfg.store.results_dir, &result, &crate::store::now_rfc3339()) {
             Ok(record) => {
                 let row = crate::stage1::store::to_row(&record, &cfg.station.resolved_name());
-                if let Err(e) = self.store(|s| s.save_stage1(&row)) {
+                if let Err(e) = station.store(|s| s.save_stage1(&row)) {
                     tracing::warn!("the stage-1 record is in {} but not in the store: {e}", record.path.display());
                 }
                 let result = record.result;
@@ -617,25 +551,19 @@ impl Station {
             Err(e) => Ok((result, Err(format!("the stage-1 record for stage 2 was not saved: {e}")))),
         }
     }
-}
 
-impl Station {
     /// A verification's final pass: the navigation over the recorded
     /// capture with and without the compensation, stored in the run's
     /// result (`run.verification`).
-    #[allow(clippy::too_many_arguments)]
-    async fn finish_verify(
+    async fn final_verify(
         &self,
-        spec: &JobSpec,
-        run_id: i64,
-        mode: RunMode,
         capture: &Path,
         table: Option<String>,
-        report: &crate::path::executor::ExecReport,
+        report: &ExecReport,
         target: verify::Target,
-    ) -> Result<(CalibrationResult, Result<PathBuf, String>), RunError> {
-        let cfg = &self.cfg;
-        let (c, p, notifier) = (cfg.clone(), capture.to_path_buf(), self.notifier.clone());
+    ) -> Result<Completed, RunError> {
+        let (station, cfg, spec, run_id, mode) = (self.station, &self.station.cfg, self.spec, self.id, self.mode);
+        let (c, p, notifier) = (cfg.clone(), capture.to_path_buf(), station.notifier.clone());
         let v = tokio::task::spawn_blocking(move || verify::verify_recorded(&c, &p, &target, &|| notifier.watchdog()))
             .await
             .map_err(|e| RunError::Engine(e.to_string()))?
@@ -665,6 +593,152 @@ impl Station {
         );
         let path = write_result(cfg, run_id, &result);
         Ok((result, path))
+    }
+
+    /// The run's end in the store (tried twice), the capture's digest, the
+    /// spec verdict, and the result told to the hub.
+    async fn store(self, outcome: Result<Completed, RunError>, shutdown: &CancellationToken) -> RunResult {
+        let (station, cfg, run_id) = (self.station, &self.station.cfg, self.id);
+        let (status, result, result_file) = match outcome {
+            Ok((result, file)) => (RunStatus::Completed, Some(result), Some(file)),
+            Err(_) if shutdown.is_cancelled() => (RunStatus::Interrupted, None, None),
+            Err(RunError::Exec(ExecError::Aborted)) | Err(RunError::Aborted) => (RunStatus::Aborted, None, None),
+            Err(e) => (RunStatus::Failed(e.to_string()), None, None),
+        };
+        match &status {
+            RunStatus::Completed => tracing::info!(run = run_id, "run completed"),
+            RunStatus::Failed(r) => tracing::error!(run = run_id, "run failed: {r}"),
+            s => tracing::warn!(run = run_id, "run {s}"),
+        }
+        let (result_path, unwritten) = match result_file {
+            Some(Ok(p)) => (Some(p), None),
+            Some(Err(why)) => (None, Some(why)),
+            None => (None, None),
+        };
+        let capture_path = self.capture_path;
+        if let Some(p) = &capture_path {
+            record_capture_digest(station, run_id, p).await;
+        }
+        let mut result = result;
+        if let Some(r) = &mut result {
+            // The certificate says when the shared store was away at the end
+            // of the run: asked now (bounded by store.connect_timeout_s).
+            let store = station.store.clone();
+            let _ = tokio::task::spawn_blocking(move || store.lock().unwrap_or_else(|e| e.into_inner()).flush()).await;
+            let health = station.store_health();
+            if let Some(why) = &health.server_error {
+                r.run.insert(
+                    "store_queued".into(),
+                    serde_json::json!({
+                        "queued": health.queued,
+                        "reason": why,
+                        "note": "stored in the station's local queue; delivered to the shared store when it is back",
+                    }),
+                );
+            }
+        }
+        let json = result.as_ref().map(|r| r.to_json_pretty());
+        // The row always ends: a store that failed once is tried again.
+        let mut stored = station.store(|s| s.finish(run_id, &status, json.as_deref(), result_path.as_deref()));
+        if let Err(e) = &stored {
+            tracing::warn!("cannot record the end of run {run_id}: {e}; trying again");
+            tokio::time::sleep(Duration::from_secs(1)).await;
+            stored = station.store(|s| s.finish(run_id, &status, json.as_deref(), result_path.as_deref()));
+        }
+        let mut reason = status.reason().map(str::to_string);
+        match (&stored, &unwritten) {
+            (Ok(()), Some(why)) => {
+                let msg = format!(
+                    "the result file could not be written ({why}); the result is kept in the store: \
+                     `station results show {run_id}` or `station results export {run_id}`"
+                );
+                station.hub.publish(Message::warning(msg.clone()));
+                reason = Some(msg);
+            }
+            (Err(e), _) => {
+                tracing::error!("cannot record the end of run {run_id}: {e}");
+                let kept = match (&result_path, &json) {
+                    (Some(p), _) => format!("the result is in {}", p.display()),
+                    (None, Some(j)) => {
+                        // Neither file nor store: the journal keeps it.
+                        tracing::error!(run = run_id, "result of run {run_id}, stored nowhere else:\n{j}");
+                        "the result is printed in the log".to_string()
+                    }
+                    (None, None) => "there is no result".to_string(),
+                };
+                let msg = format!("the store could not record the end of run {run_id} ({e}); {kept}");
+                station.hub.publish(Message::warning(msg.clone()));
+                reason = Some(reason.map_or(msg.clone(), |r| format!("{r}; {msg}")));
+            }
+            _ => {}
+        }
+        let mut spec_failures = result.as_ref().map(|r| crate::report::spec_failures(r, &cfg.spec)).unwrap_or_default();
+        // A verification that fails its rule is out of spec too (exit code, status line).
+        if let Some(v) = result.as_ref().and_then(crate::verify::station::RunVerification::of_result) {
+            if !v.passed() {
+                spec_failures.push(format!("verification: {}", v.rule_text()));
+            }
+        }
+        let rr = RunResult {
+            run: run_id,
+            status: status.name().into(),
+            reason,
+            result_path: result_path.map(|p| p.display().to_string()),
+            capture_path: capture_path.map(|p: PathBuf| p.display().to_string()),
+            spec_failures,
+            result: result.map(Arc::new),
+        };
+        station.hub.publish(Message::Result(rr.clone()));
+        station.hub.update_status(|s| {
+            s.state = State::Idle;
+            s.prompt = None;
+        });
+        station.refresh_store_status();
+        station.notifier.status(&format!("idle; run {run_id} {}", status));
+        rr
+    }
+}
+
+/// The capture's size and SHA-256 into the run's row (the capture stays here).
+async fn record_capture_digest(station: &Station, run_id: i64, capture: &Path) {
+    let p = capture.to_path_buf();
+    match tokio::task::spawn_blocking(move || crate::store::file_digest(&p)).await {
+        Ok(Ok((size, sha))) => {
+            if let Err(e) = station.store(|s| s.set_capture_digest(run_id, size, &sha)) {
+                tracing::warn!(run = run_id, "cannot record the capture's digest: {e}");
+            }
+        }
+        Ok(Err(e)) => {
+            tracing::warn!(run = run_id, capture = %capture.display(), "cannot read the capture for its digest: {e}")
+        }
+        Err(e) => tracing::warn!(run = run_id, "capture digest: {e}"),
+    }
+}
+
+/// Hand the final passes' freed memory back to the system (they run on a
+/// blocking-pool thread, whose malloc arena keeps what it freed). Measured
+/// by examples/soak.rs: without it RSS grew after each run (12.9, 37.9,
+/// 58.5 MB); with it, it stays bounded (66.8 MB after run 1, 59.7 MB after
+/// run 2). It does not bring the station back to its 13 MB: something live
+/// still holds the rest (open, issue 12's note).
+fn release_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only returns free pages of the allocator's own
+    // heaps to the kernel; mallinfo2 only reads its counters. Neither takes
+    // pointers; both are thread-safe.
+    unsafe {
+        let before = libc::mallinfo2();
+        libc::malloc_trim(0);
+        let after = libc::mallinfo2();
+        // In use (small + mmapped chunks) against what the heaps hold: says
+        // whether RSS after a run is live data or the allocator's free lists.
+        tracing::debug!(
+            in_use_mb = (after.uordblks + after.hblkhd) as f64 / 1e6,
+            heap_mb = (after.arena + after.hblkhd) as f64 / 1e6,
+            free_before_trim_mb = before.fordblks as f64 / 1e6,
+            free_after_trim_mb = after.fordblks as f64 / 1e6,
+            "memory after the final passes"
+        );
     }
 }
 
