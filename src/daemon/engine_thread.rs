@@ -1,6 +1,8 @@
 //! The live side of a run on its own thread: the engine (stage 2), the
-//! stage-1 accumulator (stage 1), each fed [`ToEngine`] messages by the
-//! sample loop, telling the executor what the data shows ([`ImuState`]).
+//! stage-1 accumulator (stage 1) or a verification's front-end
+//! (`verify.rs`), each a [`LiveSide`] that [`feed`] gives the sample
+//! loop's [`ToEngine`] messages, telling the executor what the data shows
+//! ([`ImuState`]).
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
@@ -84,108 +86,185 @@ pub(super) fn note_batch(
     processed.fetch_add(batch.len() as u64, Ordering::Relaxed);
 }
 
-/// Stage 1's engine thread: the stage-1 accumulator (stillness with the
-/// gyros off, the per-position averages) over the live samples; positions
-/// from the executor in, verdicts out.
-pub(super) fn stage1_thread(
-    cfg: &Config,
+/// What a live thread does with the samples (the engine, the stage-1
+/// accumulator, a verification's front-end); [`feed`] is the loop around it.
+pub(super) trait LiveSide {
+    type Error;
+    /// Take one batch; false when nothing was taken (the executor is not woken).
+    fn take(&mut self, batch: &[Sample]) -> Result<bool, Self::Error>;
+    /// Whether the unit is still, after the batches taken so far.
+    fn is_still(&self) -> bool;
+    /// After a batch, once the executor's view has reached run time `t_s`.
+    fn after_batch(&mut self, _t_s: f64) -> Result<(), Self::Error> {
+        Ok(())
+    }
+}
+
+/// The one loop of every live thread: the sample loop's [`ToEngine`]
+/// messages in, until it closes; the executor's view ([`ImuState`]) out,
+/// on every batch and on every change the source reports.
+pub(super) fn feed<L: LiveSide>(
+    live: &mut L,
     mut rx: mpsc::Receiver<ToEngine>,
-    state_tx: watch::Sender<ImuState>,
-    processed: Arc<AtomicU64>,
-    shared: Stage1Shared,
-) -> Result<(), String> {
-    let mut acc = crate::stage1::Stage1Accumulator::live(cfg).map_err(|e| e.to_string())?;
+    state_tx: &watch::Sender<ImuState>,
+    processed: &AtomicU64,
+) -> Result<(), L::Error> {
     let mut st = ImuState { connected: true, last_motion_t_s: -1.0, ..Default::default() };
     let mut clock = ImuClock::default();
-    // The accumulator's (the recording's) time of run time 0: the first sample's clock.
-    let mut t_first_s: Option<f64> = None;
-    let mut judged = 0;
-    let take_pending = |acc: &mut crate::stage1::Stage1Accumulator, t_first_s: f64| -> Result<(), String> {
-        let mut sh = shared.lock().unwrap_or_else(|e| e.into_inner());
-        for mut p in std::mem::take(&mut sh.pending) {
-            p.t_start_s += t_first_s;
-            p.t_end_s += t_first_s;
-            acc.add_position(p.clone()).map_err(|e| e.to_string())?;
-            sh.recorded.push(p);
-        }
-        Ok(())
-    };
     while let Some(msg) = rx.blocking_recv() {
         match msg {
             ToEngine::Samples(batch) => {
-                let Some(first) = batch.first() else { continue };
-                let t_first = *t_first_s.get_or_insert(first.t_us as f64 * 1e-6);
-                // Positions started since the last batch, before their data.
-                take_pending(&mut acc, t_first)?;
-                for s in &batch {
-                    acc.push(s);
+                if !live.take(&batch)? {
+                    continue;
                 }
-                note_batch(&mut st, &mut clock, &batch, acc.is_still(), &processed);
-                let now = t_first + st.t_s;
-                let mut sh = None;
-                while judged < acc.positions().len() && acc.positions()[judged].t_end_s + VERDICT_MARGIN_S < now {
-                    let m = acc.measurement(judged);
-                    if let Some(why) = &m.disturbed {
-                        tracing::warn!(position = %m.label, "{why}");
-                    }
-                    sh.get_or_insert_with(|| shared.lock().unwrap_or_else(|e| e.into_inner()))
-                        .verdicts
-                        .insert(m.label.clone(), m.disturbed);
-                    judged += 1;
-                }
+                note_batch(&mut st, &mut clock, &batch, live.is_still(), processed);
+                live.after_batch(st.t_s)?;
             }
             other => {
-                if !note_source(&mut st, &state_tx, other) {
+                if !note_source(&mut st, state_tx, other) {
                     continue;
                 }
             }
         }
         state_tx.send_replace(st.clone());
     }
+    Ok(())
+}
+
+/// Stage 1's live side: the stage-1 accumulator (stillness with the gyros
+/// off, the per-position averages) over the live samples; positions from
+/// the executor in, verdicts out.
+struct Stage1Side {
+    acc: crate::stage1::Stage1Accumulator,
+    shared: Stage1Shared,
+    /// The accumulator's (the recording's) time of run time 0: the first sample's clock.
+    t_first_s: Option<f64>,
+    /// Positions judged so far.
+    judged: usize,
+}
+
+impl Stage1Side {
+    /// Positions started since the last batch, before their data.
+    fn take_pending(&mut self, t_first_s: f64) -> Result<(), String> {
+        let mut sh = self.shared.lock().unwrap_or_else(|e| e.into_inner());
+        for mut p in std::mem::take(&mut sh.pending) {
+            p.t_start_s += t_first_s;
+            p.t_end_s += t_first_s;
+            self.acc.add_position(p.clone()).map_err(|e| e.to_string())?;
+            sh.recorded.push(p);
+        }
+        Ok(())
+    }
+}
+
+impl LiveSide for Stage1Side {
+    type Error = String;
+
+    fn take(&mut self, batch: &[Sample]) -> Result<bool, String> {
+        let Some(first) = batch.first() else { return Ok(false) };
+        let t_first = *self.t_first_s.get_or_insert(first.t_us as f64 * 1e-6);
+        self.take_pending(t_first)?;
+        for s in batch {
+            self.acc.push(s);
+        }
+        Ok(true)
+    }
+
+    fn is_still(&self) -> bool {
+        self.acc.is_still()
+    }
+
+    fn after_batch(&mut self, t_s: f64) -> Result<(), String> {
+        let Some(t_first) = self.t_first_s else { return Ok(()) };
+        let now = t_first + t_s;
+        let (acc, judged) = (&self.acc, &mut self.judged);
+        let mut sh = None;
+        while *judged < acc.positions().len() && acc.positions()[*judged].t_end_s + VERDICT_MARGIN_S < now {
+            let m = acc.measurement(*judged);
+            if let Some(why) = &m.disturbed {
+                tracing::warn!(position = %m.label, "{why}");
+            }
+            sh.get_or_insert_with(|| self.shared.lock().unwrap_or_else(|e| e.into_inner()))
+                .verdicts
+                .insert(m.label.clone(), m.disturbed);
+            *judged += 1;
+        }
+        Ok(())
+    }
+}
+
+/// Stage 1's engine thread: [`Stage1Side`] fed until the sample loop closes.
+pub(super) fn stage1_thread(
+    cfg: &Config,
+    rx: mpsc::Receiver<ToEngine>,
+    state_tx: watch::Sender<ImuState>,
+    processed: Arc<AtomicU64>,
+    shared: Stage1Shared,
+) -> Result<(), String> {
+    let acc = crate::stage1::Stage1Accumulator::live(cfg).map_err(|e| e.to_string())?;
+    let mut side = Stage1Side { acc, shared, t_first_s: None, judged: 0 };
+    feed(&mut side, rx, &state_tx, &processed)?;
     // A position started just before the end is still recorded.
-    if let Some(t) = t_first_s {
-        take_pending(&mut acc, t)?;
+    if let Some(t) = side.t_first_s {
+        side.take_pending(t)?;
     }
     Ok(())
+}
+
+/// Stage 2's live side: the engine, its events forwarded to the hub.
+struct EngineSide<'a> {
+    engine: Engine,
+    events: Vec<Event>,
+    hub: &'a Hub,
+    run_id: i64,
+    last_estimate: Option<Instant>,
+}
+
+impl EngineSide<'_> {
+    fn forward_events(&mut self) {
+        for e in self.events.drain(..) {
+            forward_event(self.hub, self.run_id, e, &mut self.last_estimate);
+        }
+    }
+}
+
+impl LiveSide for EngineSide<'_> {
+    type Error = std::convert::Infallible;
+
+    fn take(&mut self, batch: &[Sample]) -> Result<bool, Self::Error> {
+        for s in batch {
+            self.engine.push(s, &mut self.events);
+        }
+        Ok(true)
+    }
+
+    fn is_still(&self) -> bool {
+        self.engine.is_still()
+    }
+
+    fn after_batch(&mut self, _t_s: f64) -> Result<(), Self::Error> {
+        self.forward_events();
+        Ok(())
+    }
 }
 
 /// The engine's own thread: samples in, state and events out.
 pub(super) fn engine_thread(
     cfg: &Config,
     stage1: Option<&crate::result::AccelStage1Result>,
-    mut rx: mpsc::Receiver<ToEngine>,
+    rx: mpsc::Receiver<ToEngine>,
     state_tx: watch::Sender<ImuState>,
     hub: Arc<Hub>,
     run_id: i64,
     processed: Arc<AtomicU64>,
 ) -> Result<CalibrationResult, crate::engine::EngineError> {
-    let mut engine = Engine::new(&cfg.engine(), stage1)?;
-    let mut events = Vec::new();
-    let mut st = ImuState { connected: true, last_motion_t_s: -1.0, ..Default::default() };
-    let mut clock = ImuClock::default();
-    let mut last_estimate: Option<Instant> = None;
-    while let Some(msg) = rx.blocking_recv() {
-        match msg {
-            ToEngine::Samples(batch) => {
-                for s in &batch {
-                    engine.push(s, &mut events);
-                }
-                note_batch(&mut st, &mut clock, &batch, engine.is_still(), &processed);
-                for e in events.drain(..) {
-                    forward_event(&hub, run_id, e, &mut last_estimate);
-                }
-            }
-            other => {
-                if !note_source(&mut st, &state_tx, other) {
-                    continue;
-                }
-            }
-        }
-        state_tx.send_replace(st.clone());
-    }
+    let engine = Engine::new(&cfg.engine(), stage1)?;
+    let mut side = EngineSide { engine, events: Vec::new(), hub: &hub, run_id, last_estimate: None };
+    let Ok(()) = feed(&mut side, rx, &state_tx, &processed);
+    let EngineSide { engine, mut events, hub, run_id, mut last_estimate } = side;
     let r = engine.finish(&mut events);
     for e in events.drain(..) {
-        forward_event(&hub, run_id, e, &mut last_estimate);
+        forward_event(hub, run_id, e, &mut last_estimate);
     }
     r
 }

@@ -13,7 +13,7 @@ use std::sync::Arc;
 use tokio::sync::{mpsc, watch};
 
 use crate::config::Config;
-use crate::engine::frontend::FrontEnd;
+use crate::engine::frontend::{FrontEnd, NavIncrement};
 use crate::export::Compensation;
 use crate::noise::dwell::RunNoise;
 use crate::path::executor::ImuState;
@@ -22,8 +22,8 @@ use crate::result::CalibrationResult;
 use crate::store::RunStore;
 use crate::verify::station::{RunVerification, VerifiedCalibration, RUN_VERIFY_SCHEMA};
 
-use super::engine_thread::{note_batch, note_source};
-use super::source::{ImuClock, ToEngine};
+use super::engine_thread::{feed, LiveSide};
+use super::source::ToEngine;
 
 /// What a verify run verifies: the unit's newest stored stage-2 result and
 /// the compensation built from it.
@@ -142,34 +142,37 @@ pub fn exec_config(cfg: &Config) -> Config {
 /// The live side of a verify run: the engine's front-end over the samples,
 /// for the stillness the executor's dwells wait for (no estimation live:
 /// the verification is computed over the recorded capture at the end).
+struct VerifySide {
+    front: FrontEnd,
+    out: Vec<NavIncrement>,
+}
+
+impl LiveSide for VerifySide {
+    type Error = String;
+
+    fn take(&mut self, batch: &[station_drivers::imu::Sample]) -> Result<bool, String> {
+        for s in batch {
+            self.front.push(s, &mut self.out);
+            self.out.clear();
+        }
+        Ok(true)
+    }
+
+    fn is_still(&self) -> bool {
+        self.front.is_still()
+    }
+}
+
+/// A verify run's engine thread: [`VerifySide`] fed until the sample loop closes.
 pub(super) fn verify_thread(
     cfg: &Config,
-    mut rx: mpsc::Receiver<ToEngine>,
+    rx: mpsc::Receiver<ToEngine>,
     state_tx: watch::Sender<ImuState>,
     processed: Arc<AtomicU64>,
 ) -> Result<(), String> {
-    let mut front = FrontEnd::new(&cfg.engine(), None).map_err(|e| e.to_string())?;
-    let mut out = Vec::new();
-    let mut st = ImuState { connected: true, last_motion_t_s: -1.0, ..Default::default() };
-    let mut clock = ImuClock::default();
-    while let Some(msg) = rx.blocking_recv() {
-        match msg {
-            ToEngine::Samples(batch) => {
-                for s in &batch {
-                    front.push(s, &mut out);
-                    out.clear();
-                }
-                note_batch(&mut st, &mut clock, &batch, front.is_still(), &processed);
-            }
-            other => {
-                if !note_source(&mut st, &state_tx, other) {
-                    continue;
-                }
-            }
-        }
-        state_tx.send_replace(st.clone());
-    }
-    Ok(())
+    let front = FrontEnd::new(&cfg.engine(), None).map_err(|e| e.to_string())?;
+    let mut side = VerifySide { front, out: Vec::new() };
+    feed(&mut side, rx, &state_tx, &processed)
 }
 
 /// The final pass of a verify run: over the recorded capture, the
