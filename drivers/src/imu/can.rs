@@ -10,7 +10,6 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use tokio::sync::mpsc;
-use tokio::time::Instant;
 use tokio_util::sync::CancellationToken;
 
 pub use super::can_frame::{
@@ -19,7 +18,7 @@ pub use super::can_frame::{
 use super::capture::{format_candump, CandumpReader, CaptureError};
 use super::frame::DecodeCounters;
 use super::sample::Sample;
-use super::source::{report_connected, retry_after, send_all, SourceBuilder, SourceEvent, SourceOptions, SourceStats};
+use super::source::{run_reconnecting, send_all, Reconnecting, SourceBuilder, SourceEvent, SourceOptions, SourceStats};
 
 // ---------------------------------------------------------------------------
 // Transports.
@@ -142,6 +141,65 @@ impl CanTransport for SocketCanTransport {
     }
 }
 
+/// A CAN source running over the transports `open` makes; the assembler
+/// is kept across reopenings, so that an outage shows as a `seq` gap.
+struct CanRun<T, O> {
+    source: CanSource,
+    open: O,
+    transport: std::marker::PhantomData<fn() -> T>,
+}
+
+impl<T: CanTransport, O: FnMut() -> Result<T, CanError> + Send> Reconnecting for CanRun<T, O> {
+    type Conn = T;
+    type Error = CanError;
+    const RETRYING: &'static str = "reopening";
+
+    fn device(&self) -> String {
+        self.source.interface.clone()
+    }
+
+    fn options(&self) -> &SourceOptions {
+        &self.source.opts
+    }
+
+    fn open(&mut self) -> Result<T, CanError> {
+        (self.open)()
+    }
+
+    async fn read(
+        &mut self,
+        mut transport: T,
+        stats: &mut SourceStats,
+        tick: &mut tokio::time::Interval,
+        samples: &mpsc::Sender<Sample>,
+        cancel: &CancellationToken,
+        emit: &impl Fn(SourceEvent),
+    ) -> Option<String> {
+        match self.source.pump(&mut transport, samples, cancel, tick, stats, emit).await {
+            Pump::Stopped => None,
+            Pump::Ended => Some(format!(
+                "CAN interface {}: the transport ended (interface down or adapter unplugged)",
+                self.source.interface
+            )),
+            Pump::Failed(e) => Some(e.to_string()),
+        }
+    }
+
+    fn lost(&mut self) -> Vec<Sample> {
+        // The assembler holds its partial sample over the outage.
+        Vec::new()
+    }
+
+    fn finish(
+        &mut self,
+        samples: &mpsc::Sender<Sample>,
+        stats: &SourceStats,
+        emit: &impl Fn(SourceEvent),
+    ) -> SourceStats {
+        self.source.finish(samples, stats, emit)
+    }
+}
+
 /// How one transport's reading ended.
 enum Pump {
     /// Cancelled, or the sample receiver went away.
@@ -192,64 +250,14 @@ impl CanSource {
     /// (re)connection. A transport that errors or ends is a lost interface.
     /// Errors only when the first open fails under [`FirstOpen::FailFast`].
     pub async fn run_with<T: CanTransport, O: FnMut() -> Result<T, CanError> + Send>(
-        mut self,
-        mut open: O,
+        self,
+        open: O,
         samples: mpsc::Sender<Sample>,
         events: mpsc::Sender<SourceEvent>,
         cancel: CancellationToken,
     ) -> Result<SourceStats, CanError> {
-        let dev = self.interface.clone();
-        let mut stats = SourceStats::default();
-        let mut backoff = self.opts.backoff_initial();
-        let mut failed_attempts = 0u32;
-        let mut lost_at: Option<Instant> = None;
-        let mut stats_tick = tokio::time::interval(self.opts.stats_interval());
-        stats_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-        let emit = |e: SourceEvent| {
-            // Status events must never stall acquisition: drop one when full.
-            if let Err(mpsc::error::TrySendError::Full(e)) = events.try_send(e) {
-                tracing::debug!(?e, "source event channel full, event dropped");
-            }
-        };
-        'outer: loop {
-            if cancel.is_cancelled() {
-                break;
-            }
-            let mut transport = match open() {
-                Ok(t) => t,
-                Err(e) => {
-                    if self.opts.fails_fast(&stats) {
-                        return Err(e);
-                    }
-                    failed_attempts += 1;
-                    let max = self.opts.backoff_max();
-                    if !retry_after(&dev, e.to_string(), &mut backoff, max, &emit, &cancel).await {
-                        break 'outer;
-                    }
-                    continue;
-                }
-            };
-            report_connected(&mut stats, &dev, failed_attempts, lost_at, &emit);
-            failed_attempts = 0;
-            backoff = self.opts.backoff_initial();
-            let reason = match self.pump(&mut transport, &samples, &cancel, &mut stats_tick, &stats, &emit).await {
-                Pump::Stopped => break 'outer,
-                Pump::Ended => {
-                    format!("CAN interface {dev}: the transport ended (interface down or adapter unplugged)")
-                }
-                Pump::Failed(e) => e.to_string(),
-            };
-            stats.connected = false;
-            lost_at = Some(Instant::now());
-            tracing::warn!("{reason}; reopening");
-            emit(SourceEvent::Lost { device: dev.clone(), reason });
-            tokio::select! {
-                _ = cancel.cancelled() => break 'outer,
-                _ = tokio::time::sleep(backoff) => {}
-            }
-        }
-        stats.connected = false;
-        Ok(self.finish(&samples, &stats, &emit))
+        let run = CanRun { source: self, open, transport: std::marker::PhantomData };
+        run_reconnecting(run, samples, events, cancel).await
     }
 
     /// Read one finite transport (a candump log, frames in memory) to its

@@ -19,13 +19,12 @@ use std::time::Duration;
 
 use bytes::{Bytes, BytesMut};
 use tokio::sync::mpsc;
-use tokio::time::Instant;
 use tokio_util::codec::Decoder;
 use tokio_util::sync::CancellationToken;
 
 use super::frame::{DecodeCounters, FrameDecoder};
 use super::sample::Sample;
-use super::source::{report_connected, retry_after, send_all};
+use super::source::{run_reconnecting, send_all, Reconnecting};
 pub use super::source::{FirstOpen, SourceBuilder, SourceEvent, SourceOptions, SourceStats};
 
 /// Why the port could not be used, worded to say what to do.
@@ -278,75 +277,80 @@ impl SerialSource {
     /// the final counters (also sent as a last `Stats` event). Errors only
     /// when the first open fails under [`FirstOpen::FailFast`].
     pub async fn run(
-        mut self,
+        self,
         samples: mpsc::Sender<Sample>,
         events: mpsc::Sender<SourceEvent>,
         cancel: CancellationToken,
     ) -> Result<SourceStats, SerialError> {
-        let dev = self.device.display().to_string();
-        let mut codec = FrameCodec::new();
-        let mut stats = SourceStats::default();
-        let mut backoff = self.opts.backoff_initial();
-        let mut failed_attempts = 0u32;
-        let mut lost_at: Option<Instant> = None;
-        let mut stats_tick = tokio::time::interval(self.opts.stats_interval());
-        stats_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-        let emit = |e: SourceEvent| {
-            // Status events must never stall acquisition: drop one when full.
-            if let Err(mpsc::error::TrySendError::Full(e)) = events.try_send(e) {
-                tracing::debug!(?e, "source event channel full, event dropped");
-            }
-        };
+        run_reconnecting(SerialRun { source: self, codec: FrameCodec::new() }, samples, events, cancel).await
+    }
+}
 
-        'outer: loop {
-            if cancel.is_cancelled() {
-                break;
-            }
-            let port = match self.open() {
-                Ok(p) => p,
-                Err(e) => {
-                    if self.opts.fails_fast(&stats) {
-                        return Err(e);
-                    }
-                    failed_attempts += 1;
-                    let max = self.opts.backoff_max();
-                    if !retry_after(&dev, e.to_string(), &mut backoff, max, &emit, &cancel).await {
-                        break 'outer;
-                    }
-                    continue;
-                }
-            };
-            report_connected(&mut stats, &dev, failed_attempts, lost_at, &emit);
-            failed_attempts = 0;
-            backoff = self.opts.backoff_initial();
+/// An open port, as [`SerialSource::pump`] reads it.
+struct Port(Box<dyn AsRawFd + Send + Sync>);
 
-            let reason = self.pump(&port, &mut codec, &mut stats, &mut stats_tick, &samples, &cancel, &emit).await;
-            drop(port);
-            let Some(reason) = reason else { break 'outer };
-            let tail = codec.finish();
-            stats.connected = false;
-            lost_at = Some(Instant::now());
-            tracing::warn!("{reason}; reconnecting");
-            emit(SourceEvent::Lost { device: dev.clone(), reason });
-            if !send_all(&samples, tail, &cancel).await {
-                break;
-            }
-            tokio::select! {
-                _ = cancel.cancelled() => break 'outer,
-                _ = tokio::time::sleep(backoff) => {}
-            }
-        }
-        let tail = codec.finish();
+impl AsRawFd for Port {
+    fn as_raw_fd(&self) -> std::os::fd::RawFd {
+        self.0.as_raw_fd()
+    }
+}
+
+/// A serial source running: the source and its frame decoder, kept across
+/// reconnections (a partial frame at a loss is decided when it is lost).
+struct SerialRun {
+    source: SerialSource,
+    codec: FrameCodec,
+}
+
+impl Reconnecting for SerialRun {
+    type Conn = Port;
+    type Error = SerialError;
+    const RETRYING: &'static str = "reconnecting";
+
+    fn device(&self) -> String {
+        self.source.device.display().to_string()
+    }
+
+    fn options(&self) -> &SourceOptions {
+        &self.source.opts
+    }
+
+    fn open(&mut self) -> Result<Port, SerialError> {
+        Ok(Port(Box::new(self.source.open()?)))
+    }
+
+    async fn read(
+        &mut self,
+        port: Port,
+        stats: &mut SourceStats,
+        tick: &mut tokio::time::Interval,
+        samples: &mpsc::Sender<Sample>,
+        cancel: &CancellationToken,
+        emit: &impl Fn(SourceEvent),
+    ) -> Option<String> {
+        self.source.pump(&port, &mut self.codec, stats, tick, samples, cancel, emit).await
+    }
+
+    fn lost(&mut self) -> Vec<Sample> {
+        self.codec.finish()
+    }
+
+    fn finish(
+        &mut self,
+        samples: &mpsc::Sender<Sample>,
+        stats: &SourceStats,
+        emit: &impl Fn(SourceEvent),
+    ) -> SourceStats {
+        let tail = self.codec.finish();
         // Best effort: the receiver may be gone at shutdown.
         for s in tail {
             if samples.try_send(s).is_err() {
                 break;
             }
         }
-        stats.decode = codec.counters();
-        stats.connected = false;
+        let stats = SourceStats { decode: self.codec.counters(), ..*stats };
         emit(SourceEvent::Stats(stats));
-        Ok(stats)
+        stats
     }
 }
 

@@ -1,7 +1,8 @@
 //! What the serial and the CAN source share: the events they report, their
 //! counters, the builder options (raw tee, reconnect backoff, stats cadence,
-//! what a failed first open does) and the reconnect helpers. The sources
-//! themselves are `serial.rs` and `can.rs`.
+//! what a failed first open does) and the reconnect loop
+//! ([`run_reconnecting`]) over what each source does differently
+//! ([`Reconnecting`]). The sources themselves are `serial.rs` and `can.rs`.
 
 use std::time::Duration;
 
@@ -105,6 +106,107 @@ impl SourceOptions {
             }
         }
     }
+}
+
+/// What the reconnect loop ([`run_reconnecting`]) needs of a source: how
+/// to open its device, read one connection, and stop.
+pub(crate) trait Reconnecting {
+    /// An open device: the port, the CAN transport.
+    type Conn;
+    type Error: std::fmt::Display;
+    /// What the log says the source does after a loss.
+    const RETRYING: &'static str;
+
+    /// The device's name in events and logs.
+    fn device(&self) -> String;
+    fn options(&self) -> &SourceOptions;
+    fn open(&mut self) -> Result<Self::Conn, Self::Error>;
+    /// Read one connection until it is lost (the reason) or stopped
+    /// (`None`: cancelled, or the sample receiver went away).
+    async fn read(
+        &mut self,
+        conn: Self::Conn,
+        stats: &mut SourceStats,
+        tick: &mut tokio::time::Interval,
+        samples: &mpsc::Sender<Sample>,
+        cancel: &CancellationToken,
+        emit: &impl Fn(SourceEvent),
+    ) -> Option<String>;
+    /// The connection was lost: the samples it completed at its end.
+    fn lost(&mut self) -> Vec<Sample>;
+    /// The source stops: what it holds sent on (best effort: the receiver
+    /// may be gone at shutdown), and the final counters, also as a last
+    /// `Stats` event.
+    fn finish(
+        &mut self,
+        samples: &mpsc::Sender<Sample>,
+        stats: &SourceStats,
+        emit: &impl Fn(SourceEvent),
+    ) -> SourceStats;
+}
+
+/// The loop of both sources: open the device, read it until it is lost,
+/// say so, wait out the backoff and open it again (a failed open retried
+/// with a growing backoff), until `cancel` or until the sample receiver
+/// goes away. Returns the final counters (also sent as a last `Stats`
+/// event). Errors only when the first open fails under [`FirstOpen::FailFast`].
+pub(crate) async fn run_reconnecting<S: Reconnecting>(
+    mut source: S,
+    samples: mpsc::Sender<Sample>,
+    events: mpsc::Sender<SourceEvent>,
+    cancel: CancellationToken,
+) -> Result<SourceStats, S::Error> {
+    let dev = source.device();
+    let mut stats = SourceStats::default();
+    let mut backoff = source.options().backoff_initial();
+    let mut failed_attempts = 0u32;
+    let mut lost_at: Option<Instant> = None;
+    let mut stats_tick = tokio::time::interval(source.options().stats_interval());
+    stats_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let emit = |e: SourceEvent| {
+        // Status events must never stall acquisition: drop one when full.
+        if let Err(mpsc::error::TrySendError::Full(e)) = events.try_send(e) {
+            tracing::debug!(?e, "source event channel full, event dropped");
+        }
+    };
+    loop {
+        if cancel.is_cancelled() {
+            break;
+        }
+        let conn = match source.open() {
+            Ok(c) => c,
+            Err(e) => {
+                if source.options().fails_fast(&stats) {
+                    return Err(e);
+                }
+                failed_attempts += 1;
+                let max = source.options().backoff_max();
+                if !retry_after(&dev, e.to_string(), &mut backoff, max, &emit, &cancel).await {
+                    break;
+                }
+                continue;
+            }
+        };
+        report_connected(&mut stats, &dev, failed_attempts, lost_at, &emit);
+        failed_attempts = 0;
+        backoff = source.options().backoff_initial();
+        let read = source.read(conn, &mut stats, &mut stats_tick, &samples, &cancel, &emit).await;
+        let Some(reason) = read else { break };
+        let tail = source.lost();
+        stats.connected = false;
+        lost_at = Some(Instant::now());
+        tracing::warn!("{reason}; {}", S::RETRYING);
+        emit(SourceEvent::Lost { device: dev.clone(), reason });
+        if !send_all(&samples, tail, &cancel).await {
+            break;
+        }
+        tokio::select! {
+            _ = cancel.cancelled() => break,
+            _ = tokio::time::sleep(backoff) => {}
+        }
+    }
+    stats.connected = false;
+    Ok(source.finish(&samples, &stats, &emit))
 }
 
 /// An open failed: say so, wait out the backoff (doubling it, up to
