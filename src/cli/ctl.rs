@@ -66,7 +66,7 @@ pub enum Command {
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let socket = match &args.socket {
         Some(s) => s.clone(),
-        None => super::run::load_config(args.config.as_deref())?.control.socket,
+        None => super::locate::load_config(args.config.as_deref())?.control.socket,
     };
     let mut client = Client::connect(&socket)?;
     let req = match &args.command {

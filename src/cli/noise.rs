@@ -28,7 +28,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let cfg = super::run::load_config(args.config.as_deref())?;
+    let cfg = super::locate::load_config(args.config.as_deref())?;
     let capture = crate::replay::Capture::open(&args.capture, args.can)?;
     let cfg = capture.config_for(&cfg);
     let started = std::time::Instant::now();

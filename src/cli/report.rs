@@ -5,7 +5,6 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 
-use crate::config::Config;
 use crate::report::render_with;
 
 use super::source::{resolve, Source};
@@ -29,11 +28,6 @@ pub struct Args {
     pub operator: Option<String>,
 }
 
-/// The config named on the command line, or ./station.toml, or the defaults.
-pub fn load_config(path: Option<&Path>) -> anyhow::Result<Config> {
-    super::run::load_config(path)
-}
-
 /// Write the report of `src` under `dir`; returns the HTML path and whether it passed.
 pub fn write_report(src: &Source, dir: &Path) -> anyhow::Result<(PathBuf, bool)> {
     let report = render_with(&src.result, &src.spec, &src.meta, src.verification.as_ref())?;
@@ -50,7 +44,7 @@ pub fn write_report(src: &Source, dir: &Path) -> anyhow::Result<(PathBuf, bool)>
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let cfg = load_config(args.config.as_deref())?;
+    let cfg = super::locate::load_config(args.config.as_deref())?;
     let mut src = resolve(&args.run, &cfg, args.config.is_some())?;
     if let Some(s) = &args.station {
         src.meta.push("Station", s.clone());

@@ -70,7 +70,7 @@ pub enum Command {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let cfg = super::run::load_config(args.config.as_deref())?;
+    let cfg = super::locate::load_config(args.config.as_deref())?;
     if let Command::Export { run, serial, format, out, force } = &args.command {
         let run = match (run, serial) {
             (_, Some(serial)) => newest_valid(&cfg, serial)?.to_string(),

@@ -2,7 +2,7 @@
 
 use std::fmt::Write as _;
 use std::io::{IsTerminal, Write};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
 
@@ -82,7 +82,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         eprintln!("error: --operator: {e}");
         return Ok(ExitCode::from(exit::USAGE));
     }
-    let cfg = load_config(args.config.as_deref())?;
+    let cfg = super::locate::load_config(args.config.as_deref())?;
     // Stage 2's path is checked for observability; stage 1's positions are
     // checked by the station before it starts (`[stage1]`).
     if matches!(args.stage, StageArg::Gyro) {
@@ -331,11 +331,6 @@ pub fn sigma_summary(r: &CalibrationResult) -> String {
         ),
         None => String::new(),
     }
-}
-
-/// The station's config: see [`super::locate`].
-pub fn load_config(path: Option<&Path>) -> anyhow::Result<Config> {
-    super::locate::load_config(path)
 }
 
 /// The result table of `station run`, `station replay` and `station
