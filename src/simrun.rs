@@ -5,6 +5,14 @@
 //! This is the glue between the station's config (`[site]`, `[imu]`,
 //! `[table]`, `[path]`) and the simulator in `station_drivers::sim`, whose
 //! physics knows nothing of the engine.
+//!
+//! "sim" in four places, one job each: `station_drivers::sim` is the
+//! simulator (physics, the simulated IMU and table, their servers; it knows
+//! nothing of `station.toml`); `station::simrun` maps the station's config
+//! onto it (the offline run, the truth, the devices' `ServeConfig`);
+//! `station::daemon::sim` starts its devices in-process for a run with
+//! `interface.kind` or `table.kind = "sim"`; `station::cli::sim` is the
+//! `station sim` command.
 
 use serde::Serialize;
 use station_drivers::imu::Sample;
@@ -191,19 +199,31 @@ pub fn simulate_to_vec(cfg: &Config) -> Result<(Vec<Sample>, SimRun), SimError> 
     Ok((v, run))
 }
 
-/// The live mock devices for this config (`station sim serve`, or in-process
-/// from `station run`): the IMU on a pty, the table on `table.address`
-/// (unless `table_address` overrides it) and on a pty.
-pub fn serve_config(cfg: &Config, table_address: Option<String>) -> station_drivers::sim::ServeConfig {
+/// The simulated devices this config describes (`[sim]`, the site, the
+/// IMU's resolution and rate, the table's geometry, the operator when there
+/// is no table), on no table port yet: [`serve_config`] (`station sim
+/// serve`) and the daemon's in-process devices (`daemon::sim`) say where.
+pub fn devices_config(cfg: &Config) -> station_drivers::sim::ServeConfig {
     station_drivers::sim::ServeConfig {
         sim: cfg.sim.clone(),
         site: site(&cfg.site),
         nominal: imu_nominal(&cfg.imu),
         geometry: cfg.table.geometry(),
         operator: cfg.table.kind == TableKind::None,
-        table_address: Some(table_address.unwrap_or_else(|| cfg.table.address.clone())),
-        table_pty: true,
+        table_address: None,
+        table_pty: false,
         imu_link: None,
         duration_s: None,
+    }
+}
+
+/// The live mock devices for this config (`station sim serve`): the IMU on
+/// a pty, the table on `table.address` (unless `table_address` overrides
+/// it) and on a pty.
+pub fn serve_config(cfg: &Config, table_address: Option<String>) -> station_drivers::sim::ServeConfig {
+    station_drivers::sim::ServeConfig {
+        table_address: Some(table_address.unwrap_or_else(|| cfg.table.address.clone())),
+        table_pty: true,
+        ..devices_config(cfg)
     }
 }

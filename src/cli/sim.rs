@@ -5,6 +5,14 @@
 //!   (docs/icd.md section 1 frames, plus its sidecar) and the true parameters.
 //! - `station sim serve [--config FILE]` serves the mock IMU on a pty and the
 //!   simulated rate table on loopback TCP and a pty, until Ctrl-C.
+//!
+//! "sim" in four places, one job each: `station_drivers::sim` is the
+//! simulator (physics, the simulated IMU and table, their servers; it knows
+//! nothing of `station.toml`); `station::simrun` maps the station's config
+//! onto it (the offline run, the truth, the devices' `ServeConfig`);
+//! `station::daemon::sim` starts its devices in-process for a run with
+//! `interface.kind` or `table.kind = "sim"`; `station::cli::sim` is the
+//! `station sim` command.
 
 use std::path::PathBuf;
 use std::process::ExitCode;

@@ -3,6 +3,14 @@
 //! device behind a stable symlink) and the simulated rate table on loopback
 //! TCP, accelerated by `sim.speedup`. With `table.kind = "none"` the
 //! simulator also plays the operator ([`OperatorHands`]).
+//!
+//! "sim" in four places, one job each: `station_drivers::sim` is the
+//! simulator (physics, the simulated IMU and table, their servers; it knows
+//! nothing of `station.toml`); `station::simrun` maps the station's config
+//! onto it (the offline run, the truth, the devices' `ServeConfig`);
+//! `station::daemon::sim` starts its devices in-process for a run with
+//! `interface.kind` or `table.kind = "sim"`; `station::cli::sim` is the
+//! `station sim` command.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -53,16 +61,11 @@ impl SimDevices {
         static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
         let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let link = dir.join(format!("sim-imu-{}-{n}", std::process::id()));
+        // The config's devices (`operator` among them), the table on a free loopback port.
         let serve = ServeConfig {
-            sim: cfg.sim.clone(),
-            site: crate::simrun::site(&cfg.site),
-            nominal: crate::simrun::imu_nominal(&cfg.imu),
-            geometry: cfg.table.geometry(),
-            operator,
             table_address: (cfg.table.kind == TableKind::Sim).then(|| "127.0.0.1:0".to_string()),
-            table_pty: false,
             imu_link: Some(link.clone()),
-            duration_s: None,
+            ..crate::simrun::devices_config(cfg)
         };
         let server = SimServer::start(serve).map_err(|e| format!("the simulated station: {e}"))?;
         let server = Arc::new(server);

@@ -15,6 +15,14 @@
 //! `simulate` runs a path offline, `serve_config` + [`SimServer::start`]
 //! serve the live devices (`station sim serve`, or in-process).
 //!
+//! "sim" in four places, one job each: `station_drivers::sim` is the
+//! simulator (physics, the simulated IMU and table, their servers; it knows
+//! nothing of `station.toml`); `station::simrun` maps the station's config
+//! onto it (the offline run, the truth, the devices' [`ServeConfig`]);
+//! `station::daemon::sim` starts its devices in-process for a run with
+//! `interface.kind` or `table.kind = "sim"`; `station::cli::sim` is the
+//! `station sim` command.
+//!
 //! Mounting: the default table geometry (inner axis 45 deg between body x
 //! and y, z up at zero) turns about an axis with components on x and y and,
 //! with the vertical outer axis, reaches z-up and the x-y diagonal up with no
