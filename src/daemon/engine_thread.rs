@@ -17,6 +17,7 @@ use crate::control::{Estimate, Hub, Message};
 use crate::engine::{Engine, Event};
 use crate::path::executor::{ImuState, Stage1Shared};
 use crate::result::CalibrationResult;
+use crate::stage1::Stage1Error;
 
 use super::source::{ImuClock, ToEngine};
 
@@ -86,6 +87,17 @@ pub(super) fn note_batch(
     processed.fetch_add(batch.len() as u64, Ordering::Relaxed);
 }
 
+/// Why a live thread stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum LiveError {
+    #[error(transparent)]
+    Engine(#[from] crate::engine::EngineError),
+    #[error(transparent)]
+    Stage1(#[from] crate::stage1::Stage1Error),
+    #[error(transparent)]
+    FrontEnd(#[from] crate::engine::frontend::FrontEndError),
+}
+
 /// What a live thread does with the samples (the engine, the stage-1
 /// accumulator, a verification's front-end); [`feed`] is the loop around it.
 pub(super) trait LiveSide {
@@ -145,12 +157,12 @@ struct Stage1Side {
 
 impl Stage1Side {
     /// Positions started since the last batch, before their data.
-    fn take_pending(&mut self, t_first_s: f64) -> Result<(), String> {
+    fn take_pending(&mut self, t_first_s: f64) -> Result<(), Stage1Error> {
         let mut sh = self.shared.lock().unwrap_or_else(|e| e.into_inner());
         for mut p in std::mem::take(&mut sh.pending) {
             p.t_start_s += t_first_s;
             p.t_end_s += t_first_s;
-            self.acc.add_position(p.clone()).map_err(|e| e.to_string())?;
+            self.acc.add_position(p.clone())?;
             sh.recorded.push(p);
         }
         Ok(())
@@ -158,9 +170,9 @@ impl Stage1Side {
 }
 
 impl LiveSide for Stage1Side {
-    type Error = String;
+    type Error = Stage1Error;
 
-    fn take(&mut self, batch: &[Sample]) -> Result<bool, String> {
+    fn take(&mut self, batch: &[Sample]) -> Result<bool, Stage1Error> {
         let Some(first) = batch.first() else { return Ok(false) };
         let t_first = *self.t_first_s.get_or_insert(first.t_us as f64 * 1e-6);
         self.take_pending(t_first)?;
@@ -174,7 +186,7 @@ impl LiveSide for Stage1Side {
         self.acc.is_still()
     }
 
-    fn after_batch(&mut self, t_s: f64) -> Result<(), String> {
+    fn after_batch(&mut self, t_s: f64) -> Result<(), Stage1Error> {
         let Some(t_first) = self.t_first_s else { return Ok(()) };
         let now = t_first + t_s;
         let (acc, judged) = (&self.acc, &mut self.judged);
@@ -200,8 +212,8 @@ pub(super) fn stage1_thread(
     state_tx: watch::Sender<ImuState>,
     processed: Arc<AtomicU64>,
     shared: Stage1Shared,
-) -> Result<(), String> {
-    let acc = crate::stage1::Stage1Accumulator::live(cfg).map_err(|e| e.to_string())?;
+) -> Result<(), Stage1Error> {
+    let acc = crate::stage1::Stage1Accumulator::live(cfg)?;
     let mut side = Stage1Side { acc, shared, t_first_s: None, judged: 0 };
     feed(&mut side, rx, &state_tx, &processed)?;
     // A position started just before the end is still recorded.

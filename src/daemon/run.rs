@@ -29,7 +29,7 @@ use crate::result::CalibrationResult;
 use crate::stage1::store::Stage1Record;
 use crate::store::{NewRun, RunStatus};
 
-use super::engine_thread::{engine_thread, stage1_thread};
+use super::engine_thread::{engine_thread, stage1_thread, LiveError};
 use super::source::{sample_loop, ToEngine, BATCH, ENGINE_QUEUE};
 use super::{default_mode, preflight, sim, verify, JobSpec, Station};
 
@@ -176,7 +176,8 @@ impl<'a> Run<'a> {
         // A verification needs the stage-2 result it verifies: refused before anything starts.
         let target = if spec.stage == Stage::Verify {
             let store = self.station.store.lock().unwrap_or_else(|e| e.into_inner());
-            let t = verify::newest_stage2(cfg, &**store, &spec.unit.serial_number).map_err(RunError::Setup)?;
+            let t =
+                verify::newest_stage2(cfg, &**store, &spec.unit.serial_number).map_err(RunError::NothingToVerify)?;
             tracing::info!(run = t.verified.run, "verifying the stage-2 compensation of run {}", t.verified.run);
             Some(t)
         } else {
@@ -191,8 +192,7 @@ impl<'a> Run<'a> {
             None
         } else {
             let store = self.station.store.lock().unwrap_or_else(|e| e.into_inner());
-            crate::stage1::store::for_stage2_from(cfg, &**store, &spec.unit.serial_number)
-                .map_err(|e| RunError::Setup(e.to_string()))?
+            crate::stage1::store::for_stage2_from(cfg, &**store, &spec.unit.serial_number)?
         };
         let sim_cfg = if accel {
             let mut c = cfg.clone();
@@ -209,7 +209,7 @@ impl<'a> Run<'a> {
             cfg.clone()
         };
         // Nothing starts, nothing moves, unless the run can keep its data.
-        preflight::check_storage(&exec_cfg).map_err(RunError::Setup)?;
+        preflight::check_storage(&exec_cfg).map_err(RunError::Storage)?;
         Ok(Plan { accel, target, stage1, sim_cfg, exec_cfg })
     }
 
@@ -218,7 +218,7 @@ impl<'a> Run<'a> {
     async fn record(&mut self, plan: &Plan) -> Result<(Rig, Recording), RunError> {
         let (cfg, spec, run_id) = (&self.station.cfg, self.spec, self.id);
         let sim = if cfg.interface.kind == InterfaceKind::Sim || cfg.table.kind == TableKind::Sim {
-            Some(sim::SimDevices::start(&plan.sim_cfg, &self.cancel).await.map_err(RunError::Setup)?)
+            Some(sim::SimDevices::start(&plan.sim_cfg, &self.cancel).await.map_err(RunError::Simulator)?)
         } else {
             None
         };
@@ -231,7 +231,7 @@ impl<'a> Run<'a> {
 
         // The raw capture, created before the first byte arrives.
         std::fs::create_dir_all(&cfg.capture.dir)
-            .map_err(|e| RunError::Setup(format!("capture.dir {}: {e}", cfg.capture.dir.display())))?;
+            .map_err(|source| RunError::CaptureDir { dir: cfg.capture.dir.clone(), source })?;
         let stamp = crate::store::now_rfc3339().replace([':', '-'], "").replace('.', "_");
         // A CAN capture is a candump log (docs/icd.md section 3).
         let can = cfg.interface.kind == InterfaceKind::Can;
@@ -265,10 +265,10 @@ impl<'a> Run<'a> {
             meta.extra.insert("simulated".into(), true.into());
             meta.extra.insert("sim_seed".into(), plan.sim_cfg.sim.seed.into());
         }
-        let writer = CaptureWriter::create(&capture_path, meta).map_err(|e| RunError::Setup(e.to_string()))?;
+        let writer = CaptureWriter::create(&capture_path, meta)?;
         let capture = Arc::new(Mutex::new(writer));
         self.capture_path = Some(capture_path.clone());
-        self.station.store(|s| s.set_capture(run_id, &capture_path)).map_err(RunError::Setup)?;
+        self.station.store.lock().unwrap_or_else(|e| e.into_inner()).set_capture(run_id, &capture_path)?;
 
         // The table.
         let table = match cfg.table.kind {
@@ -353,13 +353,17 @@ impl<'a> Run<'a> {
             std::thread::Builder::new()
                 .name("engine".into())
                 .spawn(move || match live {
-                    Some(shared) => stage1_thread(&cfg, engine_rx, state_tx, processed, shared),
-                    None if verifying => verify::verify_thread(&cfg, engine_rx, state_tx, processed),
+                    Some(shared) => {
+                        stage1_thread(&cfg, engine_rx, state_tx, processed, shared).map_err(LiveError::from)
+                    }
+                    None if verifying => {
+                        verify::verify_thread(&cfg, engine_rx, state_tx, processed).map_err(LiveError::from)
+                    }
                     None => engine_thread(&cfg, s1.as_ref(), engine_rx, state_tx, hub, run_id, processed)
                         .map(|_| ())
-                        .map_err(|e| e.to_string()),
+                        .map_err(LiveError::from),
                 })
-                .map_err(|e| RunError::Setup(format!("cannot start the engine thread: {e}")))?
+                .map_err(RunError::EngineThread)?
         };
         let sample_loop = tokio::spawn(sample_loop(
             sample_rx,
@@ -440,10 +444,10 @@ impl<'a> Run<'a> {
         let meta = {
             let w = Arc::try_unwrap(capture).map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()));
             match w {
-                Ok(w) => w.finish().map_err(|e| RunError::Setup(e.to_string())),
+                Ok(w) => w.finish().map_err(RunError::Capture),
                 Err(shared) => {
                     let mut g = shared.lock().unwrap_or_else(|e| e.into_inner());
-                    g.flush().map_err(|e| RunError::Setup(e.to_string())).map(|()| g.meta().clone())
+                    g.flush().map_err(RunError::Capture).map(|()| g.meta().clone())
                 }
             }
         };
@@ -457,8 +461,8 @@ impl<'a> Run<'a> {
         }
         match live {
             Ok(Ok(Ok(()))) => {}
-            Ok(Ok(Err(e))) => return Err(RunError::Engine(e)),
-            _ => return Err(RunError::Engine("the engine thread stopped unexpectedly".into())),
+            Ok(Ok(Err(e))) => return Err(RunError::Live(e)),
+            _ => return Err(RunError::EngineStopped),
         }
         meta?;
         Ok(report)
@@ -495,7 +499,7 @@ impl<'a> Run<'a> {
                 crate::replay::stage2(&cfg, &capture, s1.as_ref(), cfg.filter.passes, &mut |_, _| alive(), &alive)
             })
             .await
-            .map_err(|e| RunError::Engine(e.to_string()))??
+            .map_err(RunError::FinalPass)??
         };
         release_freed_memory();
         result.imu = spec.unit.clone();
@@ -529,7 +533,7 @@ impl<'a> Run<'a> {
             crate::replay::stage1(&c, &crate::replay::Capture::open(&p, false)?, &|| notifier.watchdog())
         })
         .await
-        .map_err(|e| RunError::Engine(e.to_string()))??;
+        .map_err(RunError::FinalPass)??;
         release_freed_memory();
         result.run.insert("mode".into(), mode.name().into());
         if let Some(t) = table {
@@ -566,8 +570,8 @@ impl<'a> Run<'a> {
         let (c, p, notifier) = (cfg.clone(), capture.to_path_buf(), station.notifier.clone());
         let v = tokio::task::spawn_blocking(move || verify::verify_recorded(&c, &p, &target, &|| notifier.watchdog()))
             .await
-            .map_err(|e| RunError::Engine(e.to_string()))?
-            .map_err(RunError::Engine)?;
+            .map_err(RunError::FinalPass)?
+            .map_err(RunError::Verification)?;
         release_freed_memory();
         tracing::info!(
             run = run_id,
@@ -589,7 +593,7 @@ impl<'a> Run<'a> {
         result.run.insert("executor".into(), serde_json::to_value(report).unwrap_or_default());
         result.run.insert(
             crate::verify::station::RESULT_KEY.into(),
-            serde_json::to_value(&v).map_err(|e| RunError::Engine(e.to_string()))?,
+            serde_json::to_value(&v).map_err(RunError::VerificationEncode)?,
         );
         let path = write_result(cfg, run_id, &result);
         Ok((result, path))
@@ -746,21 +750,13 @@ fn release_freed_memory() {
 /// valid `[stage1]` path on it, a usable serial number.
 fn stage1_preflight(cfg: &Config, serial: &str) -> Result<(), RunError> {
     if cfg.table.kind == TableKind::None {
-        return Err(RunError::Setup(
-            "stage 1 needs the precise rate table as the attitude reference (table-reported angles), but \
-             table.kind = \"none\": an operator fixture is not supported for stage 1 in this build (its attitude \
-             is not known to the arcseconds stage 1 needs); set table.kind to the table (\"tcp\", \"serial\" or \"sim\")"
-                .into(),
-        ));
+        return Err(RunError::Stage1NeedsTable);
     }
     let issues = cfg.stage1.check_path(&cfg.table);
     if !issues.is_empty() {
-        return Err(RunError::Setup(format!(
-            "the [stage1] positions cannot run on this table:\n{}",
-            issues.iter().map(|i| format!("  - {i}")).collect::<Vec<_>>().join("\n")
-        )));
+        return Err(RunError::Stage1Path(issues));
     }
-    crate::stage1::store::unit_dir(&cfg.store.results_dir, serial).map_err(|e| RunError::Setup(e.to_string()))?;
+    crate::stage1::store::unit_dir(&cfg.store.results_dir, serial)?;
     Ok(())
 }
 
@@ -774,18 +770,65 @@ fn write_result(cfg: &Config, run_id: i64, result: &CalibrationResult) -> Result
         .map(|()| path)
 }
 
+/// Why a run failed: the step that failed, with the error it met. The text
+/// is what the run's row, `status` and `station run` say.
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
+    #[error(
+        "stage 1 needs the precise rate table as the attitude reference (table-reported angles), but \
+         table.kind = \"none\": an operator fixture is not supported for stage 1 in this build (its attitude \
+         is not known to the arcseconds stage 1 needs); set table.kind to the table (\"tcp\", \"serial\" or \"sim\")"
+    )]
+    Stage1NeedsTable,
+    #[error(
+        "the [stage1] positions cannot run on this table:\n{}",
+        .0.iter().map(|i| format!("  - {i}")).collect::<Vec<_>>().join("\n")
+    )]
+    Stage1Path(Vec<crate::config::ConfigIssue>),
+    /// The unit's stage-1 directory, or the stage-1 record stage 2 applies.
+    #[error(transparent)]
+    Stage1Store(#[from] crate::stage1::store::Stage1StoreError),
+    /// A verification with no stage-2 result to verify (what to do is in the text).
     #[error("{0}")]
-    Setup(String),
+    NothingToVerify(String),
+    /// A place the run writes is not writable or has no room (`daemon::preflight`).
+    #[error("{0}")]
+    Storage(String),
+    /// The simulated devices did not start.
+    #[error("{0}")]
+    Simulator(String),
+    #[error("capture.dir {}: {source}", .dir.display())]
+    CaptureDir {
+        dir: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The raw capture could not be created, flushed or closed.
+    #[error(transparent)]
+    Capture(#[from] station_drivers::imu::capture::CaptureError),
+    #[error(transparent)]
+    Store(#[from] crate::store::StoreError),
     #[error(transparent)]
     Table(#[from] station_drivers::table::TableError),
+    #[error("cannot start the engine thread: {0}")]
+    EngineThread(#[source] std::io::Error),
     #[error(transparent)]
     Exec(#[from] ExecError),
+    /// The live engine (or stage-1 accumulator, or front-end) stopped with an error.
     #[error("engine: {0}")]
-    Engine(String),
+    Live(#[source] LiveError),
+    #[error("engine: the engine thread stopped unexpectedly")]
+    EngineStopped,
+    /// The final pass's thread did not come back (it panicked or was cancelled).
+    #[error("engine: {0}")]
+    FinalPass(#[source] tokio::task::JoinError),
     #[error(transparent)]
     Replay(#[from] crate::replay::ReplayError),
+    /// A verification's final pass failed (what failed is in the text).
+    #[error("engine: {0}")]
+    Verification(String),
+    #[error("engine: {0}")]
+    VerificationEncode(#[source] serde_json::Error),
     #[error("aborted")]
     Aborted,
 }

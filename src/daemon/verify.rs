@@ -148,9 +148,9 @@ struct VerifySide {
 }
 
 impl LiveSide for VerifySide {
-    type Error = String;
+    type Error = std::convert::Infallible;
 
-    fn take(&mut self, batch: &[station_drivers::imu::Sample]) -> Result<bool, String> {
+    fn take(&mut self, batch: &[station_drivers::imu::Sample]) -> Result<bool, Self::Error> {
         for s in batch {
             self.front.push(s, &mut self.out);
             self.out.clear();
@@ -169,10 +169,11 @@ pub(super) fn verify_thread(
     rx: mpsc::Receiver<ToEngine>,
     state_tx: watch::Sender<ImuState>,
     processed: Arc<AtomicU64>,
-) -> Result<(), String> {
-    let front = FrontEnd::new(&cfg.engine(), None).map_err(|e| e.to_string())?;
+) -> Result<(), crate::engine::frontend::FrontEndError> {
+    let front = FrontEnd::new(&cfg.engine(), None)?;
     let mut side = VerifySide { front, out: Vec::new() };
-    feed(&mut side, rx, &state_tx, &processed)
+    let Ok(()) = feed(&mut side, rx, &state_tx, &processed);
+    Ok(())
 }
 
 /// The final pass of a verify run: over the recorded capture, the
