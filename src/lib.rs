@@ -8,8 +8,11 @@
 //!   a report's source (`cli::source`). Rule: nothing below it prints.
 //! - `daemon`: the run as tokio tasks (IMU source, sample loop, engine
 //!   thread, executor, control socket, sd_notify; `daemon::preflight` checks
-//!   storage before anything moves). Rule: a run always ends stored, with
-//!   its outcome; device and data trouble never panic it.
+//!   storage before anything moves). `daemon/mod.rs` is the `Station` and
+//!   `serve`; `daemon::run` one run's life, phase by phase; `daemon::source`
+//!   the sample loop; `daemon::engine_thread` the live threads. Rule: a run
+//!   always ends stored, with its outcome; device and data trouble never
+//!   panic it.
 //! - `web`: the page beside the table (`[web]`, docs/web.md): an HTTP
 //!   server over the same hub as the control socket, its page compiled in.
 //!   Rule: every request passes `web::auth` (token, read-only switch,
