@@ -35,7 +35,6 @@ use crate::result::UnitIdent;
 use crate::store::RunStore;
 
 pub use notify::Notifier;
-pub use run::RunError;
 
 /// What to run.
 #[derive(Debug, Clone)]

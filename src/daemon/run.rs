@@ -49,7 +49,7 @@ impl Station {
     pub async fn run_job(&self, spec: JobSpec, abort: CancellationToken, shutdown: CancellationToken) -> RunResult {
         let mut run = match Run::begin(self, &spec) {
             Ok(run) => run,
-            Err(refused) => return refused,
+            Err(refused) => return *refused,
         };
         // The run stops on an abort or a shutdown, whichever comes first.
         let link = {
@@ -112,16 +112,18 @@ struct Recording {
 impl<'a> Run<'a> {
     /// The run's row in the store (and the hub told it is starting); a
     /// refusal is the run's result at once.
-    fn begin(station: &'a Station, spec: &'a JobSpec) -> Result<Self, RunResult> {
+    fn begin(station: &'a Station, spec: &'a JobSpec) -> Result<Self, Box<RunResult>> {
         let cfg = &station.cfg;
-        let refused = |reason: String| RunResult {
-            run: 0,
-            status: "failed".into(),
-            reason: Some(reason),
-            result_path: None,
-            capture_path: None,
-            spec_failures: Vec::new(),
-            result: None,
+        let refused = |reason: String| {
+            Box::new(RunResult {
+                run: 0,
+                status: "failed".into(),
+                reason: Some(reason),
+                result_path: None,
+                capture_path: None,
+                spec_failures: Vec::new(),
+                result: None,
+            })
         };
         // Before anything is created: the unit's names name files.
         if let Err(e) = spec.unit.check() {
@@ -477,7 +479,7 @@ impl<'a> Run<'a> {
         capture_path: &Path,
         report: ExecReport,
     ) -> Result<Completed, RunError> {
-        let (station, cfg, spec, run_id, mode) = (self.station, &self.station.cfg, self.spec, self.id, self.mode);
+        let (station, cfg, spec, run_id) = (self.station, &self.station.cfg, self.spec, self.id);
         station.hub.update_status(|s| s.state = State::Finishing);
         station.notifier.status(&format!("run {run_id}: final pass over the capture"));
         if plan.accel {
@@ -506,16 +508,23 @@ impl<'a> Run<'a> {
         if let Some(r) = &stage1 {
             r.mark_applied(&mut result);
         }
-        result.run.insert("run_id".into(), run_id.into());
-        record_who(cfg, spec, &mut result);
-        result.run.insert("mode".into(), mode.name().into());
-        result.run.insert("capture".into(), capture_path.display().to_string().into());
+        self.note_run(&mut result, capture_path, table, &report);
+        let path = write_result(cfg, run_id, &result);
+        Ok((result, path))
+    }
+
+    /// What a stage-2 or verification result says of the run that made it
+    /// (in this order): its id, who made it, the mode, the capture, the
+    /// table, the executor's report.
+    fn note_run(&self, result: &mut CalibrationResult, capture: &Path, table: Option<String>, report: &ExecReport) {
+        result.run.insert("run_id".into(), self.id.into());
+        record_who(&self.station.cfg, self.spec, result);
+        result.run.insert("mode".into(), self.mode.name().into());
+        result.run.insert("capture".into(), capture.display().to_string().into());
         if let Some(t) = table {
             result.run.insert("table".into(), t.into());
         }
-        result.run.insert("executor".into(), serde_json::to_value(&report).unwrap_or_default());
-        let path = write_result(cfg, run_id, &result);
-        Ok((result, path))
+        result.run.insert("executor".into(), serde_json::to_value(report).unwrap_or_default());
     }
 
     /// Stage 1's final pass: stage 1 over the recorded capture (what
@@ -566,7 +575,7 @@ impl<'a> Run<'a> {
         report: &ExecReport,
         target: verify::Target,
     ) -> Result<Completed, RunError> {
-        let (station, cfg, spec, run_id, mode) = (self.station, &self.station.cfg, self.spec, self.id, self.mode);
+        let (station, cfg, spec, run_id) = (self.station, &self.station.cfg, self.spec, self.id);
         let (c, p, notifier) = (cfg.clone(), capture.to_path_buf(), station.notifier.clone());
         let v = tokio::task::spawn_blocking(move || verify::verify_recorded(&c, &p, &target, &|| notifier.watchdog()))
             .await
@@ -583,14 +592,7 @@ impl<'a> Run<'a> {
         );
         let mut result = CalibrationResult::new(spec.unit.clone());
         result.run.insert("stage".into(), crate::verify::station::STAGE.into());
-        result.run.insert("run_id".into(), run_id.into());
-        record_who(cfg, spec, &mut result);
-        result.run.insert("mode".into(), mode.name().into());
-        result.run.insert("capture".into(), capture.display().to_string().into());
-        if let Some(t) = table {
-            result.run.insert("table".into(), t.into());
-        }
-        result.run.insert("executor".into(), serde_json::to_value(report).unwrap_or_default());
+        self.note_run(&mut result, capture, table, report);
         result.run.insert(
             crate::verify::station::RESULT_KEY.into(),
             serde_json::to_value(&v).map_err(RunError::VerificationEncode)?,
@@ -606,7 +608,7 @@ impl<'a> Run<'a> {
         let (status, result, result_file) = match outcome {
             Ok((result, file)) => (RunStatus::Completed, Some(result), Some(file)),
             Err(_) if shutdown.is_cancelled() => (RunStatus::Interrupted, None, None),
-            Err(RunError::Exec(ExecError::Aborted)) | Err(RunError::Aborted) => (RunStatus::Aborted, None, None),
+            Err(RunError::Exec(ExecError::Aborted)) => (RunStatus::Aborted, None, None),
             Err(e) => (RunStatus::Failed(e.to_string()), None, None),
         };
         match &status {
@@ -829,8 +831,6 @@ pub enum RunError {
     Verification(String),
     #[error("engine: {0}")]
     VerificationEncode(#[source] serde_json::Error),
-    #[error("aborted")]
-    Aborted,
 }
 
 /// Dry runs: confirm each prompt as it comes (the executor still waits for

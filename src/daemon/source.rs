@@ -14,7 +14,7 @@ use station_drivers::imu::Sample;
 
 use crate::control::{Hub, Message};
 
-use super::Notifier;
+use super::notify::Notifier;
 
 /// Samples per batch handed to the engine thread, and batches in flight:
 /// about 2 s of data at 2000 Hz before the source is held back.
