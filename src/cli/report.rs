@@ -5,7 +5,6 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 
-use crate::config::Config;
 use crate::report::render_with;
 
 use super::source::{resolve, Source};
@@ -34,11 +33,6 @@ pub struct Args {
     /// never replaced).
     #[arg(long)]
     pub operator: Option<String>,
-}
-
-/// The config named on the command line, or ./station.toml, or the defaults.
-pub fn load_config(path: Option<&Path>) -> anyhow::Result<Config> {
-    super::run::load_config(path)
 }
 
 /// `given` on the certificate as `label` when the run recorded none (in the
@@ -79,7 +73,7 @@ pub fn write_report(src: &Source, dir: &Path) -> anyhow::Result<(PathBuf, bool)>
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let cfg = load_config(args.config.as_deref())?;
+    let cfg = super::locate::load_config(args.config.as_deref())?;
     let spec = super::source::load_spec(args.spec.as_deref())?;
     let mut src = resolve(&args.run, &cfg, spec.as_ref())?;
     fill_unrecorded(&mut src, "Station", "station", args.station.as_deref());

@@ -73,7 +73,7 @@ pub enum Command {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let cfg = super::run::load_config(args.config.as_deref())?;
+    let cfg = super::locate::load_config(args.config.as_deref())?;
     if let Command::Export { run, serial, format, out, force, spec } = &args.command {
         let spec = super::source::load_spec(spec.as_deref())?;
         let run = match (run, serial) {
