@@ -272,8 +272,11 @@ fn serial_link_faults_cost_information_never_correctness() {
 /// Known open failure (issue "Honest calibration on a real link"): at 1e-3
 /// every family's Monte Carlo rms(error/sigma) is 0.88-1.11, but one of the
 /// 150 errors (seed 1, a gyro bias) is 3.14 sigma (with the cubic bridge it
-/// was seed 7, a misalignment, at 3.15; the same seeds' clean captures
-/// reach 2.75 in gyro bias). Run it with
+/// was seed 7, a misalignment, at 3.15). The sigmas there grow 2.1-3.0x
+/// over the clean capture's and the estimates move by what that growth
+/// allows (shift over sqrt(sigma^2 - sigma_clean^2): rms 1.05 per gyro
+/// family), so the 3.14 is mostly a fresh draw; one of 150 honest errors
+/// passes 3.14 sigma about one time in five. Run it with
 /// `cargo test --release --test link_faults -- --ignored --nocapture`.
 #[test]
 #[ignore = "open: one error of 150 at 3.14 sigma at a 1e-3 drop rate (see the issue's note)"]
