@@ -20,7 +20,8 @@
 
 use station::config::{Config, TableKind};
 use station::engine::FilterModel;
-use station::path::{predict_sigmas, BodyAxis, PathConfig, Step, Turn, TurnAxis};
+use station::path::predict::predict_sigmas;
+use station::path::{BodyAxis, PathConfig, Step, Turn, TurnAxis};
 
 const ARCSEC: f64 = std::f64::consts::PI / 180.0 / 3600.0;
 

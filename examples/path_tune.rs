@@ -6,7 +6,7 @@
 //! prints the predicted 1-sigma of `station::path::table_path` with those
 //! parameters (default: the default path's) at realistic and at low noise.
 use station::config::Config;
-use station::path::predict_sigmas;
+use station::path::predict::predict_sigmas;
 use station::path::table_path;
 
 fn main() -> std::process::ExitCode {

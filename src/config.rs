@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 
 pub use station_drivers::sim::SimConfig;
 
-pub use crate::check::{Checker, ConfigIssue};
+pub use crate::engine::check::{Checker, ConfigIssue};
 pub use crate::engine::{EngineConfig, ImuConfig, SiteConfig};
 pub use crate::table::{TableConfig, TableKind};
 

@@ -30,7 +30,9 @@
 //!   and a result out, configured by its own `EngineConfig` (site, `[imu]`,
 //!   `[filter]`, dither stripping; `Config::engine()` builds it). Rule: pure
 //!   and synchronous: no I/O, no clock, no tokio; it imports only its own
-//!   modules, `check`, `result`, the drivers' `Sample` and nalgebra.
+//!   modules, `result`, the drivers' `Sample` and nalgebra. Its
+//!   `engine::check` (a config issue and the checker that names its key) is
+//!   a leaf every config section checks its keys with.
 //! - `stage1`: the multi-position accelerometer calibration and its record
 //!   store (its command-line side is `cli::stage1`). Rule: pure but for the
 //!   record store.
@@ -57,8 +59,8 @@
 //!   key; no section type imports `config`, so nothing imports it back.
 //! - `table`: `[table]`, the rate table and the IMU's mount on it, and its
 //!   geometry. Rule: a leaf of the config.
-//! - `check`: a config issue and the checker that names its key. `text`:
-//!   outside text made safe for a terminal (`printable`). Rule: leaves.
+//! - `text`: outside text made safe for a terminal (`printable`). Rule: a
+//!   leaf.
 //! - `result`: the result file (docs/icd.md section 5) and the rule for a
 //!   unit's serial number and model, wherever they enter.
 //! - `simrun`: the simulated station's offline runs and its mock devices'
@@ -71,7 +73,6 @@
 //! and the simulator are in the `station-drivers` crate, behind small
 //! traits.
 
-pub mod check;
 pub mod cli;
 pub mod config;
 pub mod control;

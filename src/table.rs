@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 use station_drivers::sim::TableGeometry;
 
-use crate::check::Checker;
+use crate::engine::check::Checker;
 
 /// How the unit is turned.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -13,7 +13,7 @@ mod seeds_support;
 
 use station::config::Config;
 use station::engine::calibrate;
-use station::path::predict_sigmas;
+use station::path::predict::predict_sigmas;
 use station::result::{CalibrationResult, Misalignment};
 use station::simrun::simulate;
 

@@ -8,7 +8,7 @@ use station::config::Config;
 use station::engine::filter::model::{Params, MIS_PAIRS};
 use station::engine::nav::NavCore;
 use station::engine::units::{ARCSEC, DEG_H, PPM};
-use station::path::ideal_increments;
+use station::path::predict::ideal_increments;
 
 fn truth() -> Params {
     let mis = [-57.58, 112.83, -21.66, 25.26, -13.88, 141.09].map(|a: f64| a * ARCSEC);

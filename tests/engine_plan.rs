@@ -1,7 +1,7 @@
 //! Covariance analysis of the default paths.
 
 use station::config::Config;
-use station::path::predict_sigmas;
+use station::path::predict::predict_sigmas;
 
 fn show(p: &station::engine::Prediction) {
     for o in &p.observability {

@@ -9,7 +9,7 @@ use std::path::Path;
 
 use station::config::Config;
 use station::engine::{calibrate, FilterModel};
-use station::path::predict_sigmas;
+use station::path::predict::predict_sigmas;
 use station::path::{compile, Op, PathPreset};
 use station::simrun::simulate;
 

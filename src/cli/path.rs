@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use crate::engine::observability_of;
-use crate::path::predict_sigmas_with_progress;
+use crate::path::predict::predict_sigmas_with_progress;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {

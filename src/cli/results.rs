@@ -255,32 +255,11 @@ fn export(
     Ok(ExitCode::SUCCESS)
 }
 
-/// Every run of `serial` with a readable result (`analyse` sorts them).
-pub fn history_entries<S: RunHistory + ?Sized>(
-    store: &S,
-    serial: &str,
-) -> anyhow::Result<Vec<crate::report::HistoryEntry>> {
-    let mut entries = Vec::new();
-    for s in store.list()?.into_iter().filter(|s| s.serial_number == serial) {
-        let rec = store.get(s.id)?;
-        let Some(v) = rec.result else { continue };
-        match serde_json::from_value(v) {
-            Ok(result) => entries.push(crate::report::HistoryEntry {
-                run_id: s.id.to_string(),
-                started: s.started.clone(),
-                result,
-            }),
-            Err(e) => tracing::warn!(run = s.id, "stored result unreadable, left out of the history: {e}"),
-        }
-    }
-    Ok(entries)
-}
-
 fn history(store: &dyn RunHistory, serial: &str, json: bool, plot: Option<PathBuf>) -> anyhow::Result<ExitCode> {
     use crate::report::history::analyse;
     // It names the plot's file.
     crate::result::check_serial_number(serial)?;
-    let entries = history_entries(store, serial)?;
+    let entries = crate::report::history::stored_entries(store, serial)?;
     if entries.is_empty() {
         anyhow::bail!("no calibration of '{serial}' with a result in {}", store.describe());
     }

@@ -95,7 +95,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
 /// path check`, no data): a path that cannot observe a parameter is refused
 /// unless `allow` says to run it anyway.
 fn refuse_unobservable_path(cfg: &Config, allow: bool) -> anyhow::Result<()> {
-    let prediction = crate::path::predict_sigmas(cfg).context("checking the path before running it")?;
+    let prediction = crate::path::predict::predict_sigmas(cfg).context("checking the path before running it")?;
     let blind: Vec<&str> = prediction.observability.iter().filter(|o| !o.observable).map(|o| o.state).collect();
     if blind.is_empty() {
         return Ok(());

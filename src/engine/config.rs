@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::check::{Checker, ConfigIssue};
+use super::check::{Checker, ConfigIssue};
 
 /// What the filter's process noise (ARW, VRW), and so every sigma, rests on
 /// (`filter.noise`, docs/noise.md "The calibration's own noise").

@@ -7,6 +7,7 @@
 //! feedback) -> events and the result (docs/icd.md section 5).
 
 pub mod align;
+pub mod check;
 mod config;
 mod covariance;
 pub mod earth;
@@ -24,8 +25,8 @@ pub use result_build::{observability, observability_of, ObservabilityRow};
 
 use station_drivers::imu::Sample;
 
-use crate::check::ConfigIssue;
 use crate::result::{AccelStage1Result, CalibrationResult};
+use check::ConfigIssue;
 use filter::model::{ConsiderVec, CONSIDER_NAMES, NC};
 use nav::{Inc, NavCore};
 

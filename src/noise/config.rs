@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::check::Checker;
+use crate::engine::check::Checker;
 
 /// `[noise]`: how `station noise` reads a record.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -9,13 +9,14 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::check::Checker;
+use crate::engine::check::Checker;
 use crate::table::{TableConfig, TableKind};
 
 pub mod executor;
-mod predict;
-
-pub use predict::{ideal_increments, predict_sigmas, predict_sigmas_with_progress};
+/// The path's predicted sigmas. Not re-exported here: it reads the whole
+/// station config, which holds a [`PathConfig`], so the path's own types
+/// stay free of it.
+pub mod predict;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

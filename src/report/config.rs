@@ -8,7 +8,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::check::Checker;
+use crate::engine::check::Checker;
 
 use super::params::{Group, Kind, Param};
 

@@ -205,3 +205,20 @@ impl History {
         trend_figure(&panels, 3)
     }
 }
+
+/// Every run of `serial` with a readable result (`analyse` sorts them).
+pub fn stored_entries<S: crate::store::RunHistory + ?Sized>(
+    store: &S,
+    serial: &str,
+) -> anyhow::Result<Vec<HistoryEntry>> {
+    let mut entries = Vec::new();
+    for s in store.list()?.into_iter().filter(|s| s.serial_number == serial) {
+        let rec = store.get(s.id)?;
+        let Some(v) = rec.result else { continue };
+        match serde_json::from_value(v) {
+            Ok(result) => entries.push(HistoryEntry { run_id: s.id.to_string(), started: s.started.clone(), result }),
+            Err(e) => tracing::warn!(run = s.id, "stored result unreadable, left out of the history: {e}"),
+        }
+    }
+    Ok(entries)
+}

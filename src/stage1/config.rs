@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::check::{Checker, ConfigIssue};
+use crate::engine::check::{Checker, ConfigIssue};
 use crate::path::{BodyAxis, PathConfig, Step};
 use crate::table::TableConfig;
 

@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::check::Checker;
+use crate::engine::check::Checker;
 
 /// Shortest navigation worth a drift rate, s.
 pub const MIN_NAVIGATE_S: f64 = 300.0;

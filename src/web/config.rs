@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-use crate::check::Checker;
+use crate::engine::check::Checker;
 
 /// The shortest token accepted: a guessable token is no lock.
 pub const MIN_TOKEN_CHARS: usize = 16;

@@ -390,7 +390,7 @@ async fn history_svg(State(st): State<Shared>, Path(serial): Path<String>) -> Re
         return error(StatusCode::BAD_REQUEST, &format!("serial number: {e}"));
     }
     let who = serial.clone();
-    let entries = match with_store(&st, move |s| crate::cli::results::history_entries(s, &who)).await {
+    let entries = match with_store(&st, move |s| crate::report::history::stored_entries(s, &who)).await {
         Ok(e) => e,
         Err(r) => return r,
     };
