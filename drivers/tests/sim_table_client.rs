@@ -82,3 +82,31 @@ async fn client_reports_a_fault_mid_move_and_a_stalled_move() {
     }
     server.shutdown();
 }
+
+/// A host on a loaded machine reads the table only every 150 ms while the
+/// simulation runs at 1000x, where the table would turn 300 deg (at the
+/// simulator's 2000 deg/s wall pace) between two reads: the world waits for
+/// each read, so the turns come out exactly as asked, by the simulator's
+/// own count of the axis angle, not only by the client's.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_slow_host_turns_the_fast_simulated_table_exactly_as_asked() {
+    let mut sim = SimConfig::default();
+    sim.speedup = 1000.0;
+    let server = serve(sim);
+    let addr = server.table_addr().unwrap().to_string();
+    let link = StreamLink::tcp(&addr, Duration::from_secs(2)).await.unwrap();
+    let slow = ClientOptions { poll_interval: Duration::from_millis(150), ..ClientOptions::default() };
+    let mut c = TableClient::connect(Box::new(link), Box::new(Acutrol), slow).await.unwrap();
+    c.prepare(&[Axis::Inner, Axis::Outer]).await.unwrap();
+    let cancel = CancellationToken::new();
+    for (axis, deg) in [(Axis::Inner, 1620.0), (Axis::Outer, -180.0), (Axis::Inner, -1620.0), (Axis::Outer, 180.0)] {
+        let (inner0, outer0) = server.table_angles_deg().unwrap();
+        let r = c.turn(axis, deg, 50.0, &cancel).await.unwrap();
+        let (inner1, outer1) = server.table_angles_deg().unwrap();
+        let turned = if axis == Axis::Inner { inner1 - inner0 } else { outer1 - outer0 };
+        assert!((turned - deg).abs() < 0.01, "{axis} asked {deg:+} deg, the table turned {turned:+.3} deg ({r:?})");
+        assert!((r.turned_deg - deg).abs() < 0.01, "{axis} asked {deg:+} deg, the client counted {r:?}");
+    }
+    c.shutdown().await;
+    server.shutdown();
+}

@@ -88,6 +88,9 @@ struct AxisState {
     fault_at_s: Option<f64>,
     /// The current move was made to stall short of its target.
     stalled: bool,
+    /// The unwrapped angle when a host last read the position
+    /// (`:READ:POS?`); `None` until one does, or once it stopped reading.
+    read_deg: Option<f64>,
 }
 
 impl AxisState {
@@ -102,6 +105,7 @@ impl AxisState {
             at_limit: false,
             fault_at_s: None,
             stalled: false,
+            read_deg: None,
         }
     }
 
@@ -204,6 +208,25 @@ impl SimTable {
     /// The faster axis's rate now, deg/s (absolute).
     pub fn max_rate_deg_s(&self) -> f64 {
         self.axes.iter().map(|a| a.eval(self.now_s).1.abs()).fold(0.0, f64::max)
+    }
+
+    /// The most either axis will have turned at `t_s` since a host last
+    /// read its position, deg (0 for an axis nobody reads). The world waits
+    /// for the host's next read before this passes half a revolution: a
+    /// host counts a multi-revolution turn from wrapped readings
+    /// (docs/icd.md section 6), which a real table gives it every few
+    /// tenths of a degree, and an accelerated simulation on a loaded machine
+    /// would otherwise let the table run on between two of its reads.
+    pub fn unread_turn_deg(&self, t_s: f64) -> f64 {
+        self.axes.iter().filter_map(|a| a.read_deg.map(|r| (a.eval(t_s).0 - r).abs())).fold(0.0, f64::max)
+    }
+
+    /// The host stopped reading (gone, or not following this move): the
+    /// world no longer waits for it, until it reads again.
+    pub fn forget_reads(&mut self) {
+        for ax in &mut self.axes {
+            ax.read_deg = None;
+        }
     }
 
     /// Unwrapped axis angles (inner, outer) at `t_s`, deg.
@@ -387,7 +410,9 @@ impl SimTable {
             }
             ":READ:POS?" => {
                 let i = self.axis_index(args)?;
-                Ok(Some(format!("{:.6}", wrap_360(self.axes[i].eval(now).0))))
+                let deg = self.axes[i].eval(now).0;
+                self.axes[i].read_deg = Some(deg);
+                Ok(Some(format!("{:.6}", wrap_360(deg))))
             }
             ":READ:RATE?" => {
                 let i = self.axis_index(args)?;
@@ -581,6 +606,25 @@ mod tests {
         t.set_time(13.0);
         assert_eq!(t.handle_line(":READ:RATE? 1"), "OK 0.000000");
         assert_eq!(t.status_bits(0) & 8, 0);
+    }
+
+    #[test]
+    fn the_angle_turned_since_the_last_read_counts_from_each_read() {
+        let mut t = table();
+        t.handle_line(":INTERLOCK:CLOSE 1");
+        t.handle_line(":MODE:RATE 1");
+        t.handle_line(":LIM:ACC POS,1,20");
+        assert_eq!(t.handle_line(":DEM:RATE 1,-30"), "OK");
+        // Nobody has read axis 1 yet: nothing to wait for.
+        assert_eq!(t.unread_turn_deg(10.0), 0.0);
+        t.set_time(11.5);
+        assert_eq!(t.handle_line(":READ:POS? 1"), "OK 37.500000");
+        assert_eq!(t.unread_turn_deg(11.5), 0.0);
+        // 2 s on at 30 deg/s, whatever the wrap.
+        assert!((t.unread_turn_deg(13.5) - 60.0).abs() < 1e-9);
+        assert!((t.unread_turn_deg(23.5) - 360.0).abs() < 1e-9);
+        t.forget_reads();
+        assert_eq!(t.unread_turn_deg(23.5), 0.0);
     }
 
     #[test]

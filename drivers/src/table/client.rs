@@ -350,74 +350,37 @@ impl TableClient {
     }
 }
 
-/// Counts the angle of a one-way turn from wrapped position readings. An
-/// accelerated simulator (or a loaded host) can turn the axis more than
-/// half a revolution between two polls, so each step is taken in the
-/// direction of the turn and whole revolutions are added from the rate seen
-/// (per wall second) times the time since the last poll, when that product
-/// says a revolution may have passed between two polls.
-///
-/// The rate is the slope over the last [`UNWRAP_RATE_WINDOW`] of polls, not
-/// over the last poll alone: an accelerated simulator advances its table in
-/// batches, so one poll's step is quantised, and a delayed poll (dt x a
-/// rate 20 % off) then guessed a revolution wrong: a 1620-deg turn at 200x
-/// ran 1980 deg.
+/// Counts the angle of a one-way turn from wrapped position readings, each
+/// step taken in the direction of the turn. It needs a reading at least
+/// every half revolution: a real table at 50 deg/s read every 5 ms turns
+/// 0.25 deg between two, and the simulator waits for the host's reads
+/// (at most 60 deg between two). An earlier version guessed whole
+/// revolutions from the wall-clock rate when a poll came late; on a loaded
+/// machine the simulated world had waited for its reader too (pty
+/// back-pressure), and the guess added a revolution that never happened: a
+/// 180-deg turn ran 540 deg, a 1620-deg turn 1980 deg. A revolution lost to
+/// a host that stalls for half a revolution's time on a real table is
+/// caught by the executor, which measures every turn from the gyro data.
 struct Unwrapper {
     dir: f64,
     last_deg: f64,
-    last_t: Instant,
     turned_deg: f64,
-    /// (time, angle turned) of the recent polls, oldest first.
-    recent: std::collections::VecDeque<(Instant, f64)>,
 }
-
-/// The window of polls the wall rate of a turn is taken over.
-const UNWRAP_RATE_WINDOW: Duration = Duration::from_millis(250);
 
 impl Unwrapper {
     fn new(from_deg: f64, dir: f64) -> Self {
-        let now = Instant::now();
-        Self {
-            dir: if dir < 0.0 { -1.0 } else { 1.0 },
-            last_deg: from_deg,
-            last_t: now,
-            turned_deg: 0.0,
-            recent: std::collections::VecDeque::from([(now, 0.0)]),
-        }
-    }
-
-    /// The turn's rate per wall second over the recent polls (`None` until
-    /// they span some time).
-    fn wall_rate(&self) -> Option<f64> {
-        let (&(t0, a0), &(t1, a1)) = (self.recent.front()?, self.recent.back()?);
-        let dt = t1.duration_since(t0).as_secs_f64();
-        (dt > 0.0 && self.recent.len() >= 2).then(|| (a1 - a0).abs() / dt)
+        Self { dir: if dir < 0.0 { -1.0 } else { 1.0 }, last_deg: from_deg, turned_deg: 0.0 }
     }
 
     /// The angle turned so far (signed), given the latest position.
     fn push(&mut self, pos_deg: f64) -> f64 {
-        self.push_at(pos_deg, Instant::now())
-    }
-
-    fn push_at(&mut self, pos_deg: f64, now: Instant) -> f64 {
-        let dt = now.duration_since(self.last_t).as_secs_f64();
         // The forward step modulo a revolution; a reading a hair behind is a standstill.
         let mut fwd = (self.dir * (pos_deg - self.last_deg)).rem_euclid(360.0);
         if fwd > 359.0 {
             fwd -= 360.0;
         }
-        // Only when the rate says a revolution may have passed unseen: a
-        // wrong guess there is no worse than none.
-        if let Some(w) = self.wall_rate().filter(|w| w * dt > 300.0) {
-            fwd += 360.0 * ((w * dt - fwd) / 360.0).round().max(0.0);
-        }
         self.turned_deg += self.dir * fwd;
         self.last_deg = pos_deg;
-        self.last_t = now;
-        self.recent.push_back((now, self.turned_deg));
-        while self.recent.len() > 2 && now.duration_since(self.recent[1].0) >= UNWRAP_RATE_WINDOW {
-            self.recent.pop_front();
-        }
         self.turned_deg
     }
 }
@@ -429,27 +392,24 @@ mod tests {
     use super::super::{Acutrol, MockLink};
     use super::*;
 
-    /// A simulated table at 200x: 12000 deg/s of wall time, advanced in
-    /// 15-deg batches (what the simulator's producer does), polled every
-    /// 7 ms with jitter, and some polls late by 40-110 ms (a loaded host):
-    /// the angle turned is counted to the batch, never a revolution off.
+    /// Readings up to 60 deg apart either way, with a reading a hair
+    /// behind (a table settling): counted to the reading, never a
+    /// revolution off.
     #[test]
-    fn unwrapper_counts_a_fast_batched_turn_through_late_polls() {
-        let t0 = Instant::now();
-        let (wall_rate, batch_deg) = (12000.0, 15.0);
-        let true_deg = |t_s: f64| (wall_rate * t_s / batch_deg).floor() * batch_deg;
-        let mut u = Unwrapper::new(0.0, 1.0);
-        u.last_t = t0;
-        u.recent = std::collections::VecDeque::from([(t0, 0.0)]);
-        let mut t_s = 0.0;
-        for i in 0..400u32 {
-            let jitter_s = f64::from((i * 7919) % 5) * 0.001;
-            t_s += if i % 37 == 36 { 0.04 + f64::from(i % 8) * 0.01 } else { 0.005 + jitter_s };
-            let truth = true_deg(t_s);
-            let got = u.push_at(truth.rem_euclid(360.0), t0 + Duration::from_secs_f64(t_s));
-            assert!((got - truth).abs() < 1e-6, "poll {i} at {t_s:.3} s: counted {got} deg, turned {truth}");
+    fn unwrapper_counts_readings_up_to_60_deg_apart() {
+        for dir in [1.0, -1.0] {
+            let mut u = Unwrapper::new(10.0, dir);
+            let mut truth: f64 = 10.0;
+            for i in 0..200u32 {
+                truth += dir * f64::from((i * 7919) % 61);
+                if i % 17 == 16 {
+                    truth -= dir * 0.3;
+                }
+                let got = u.push(truth.rem_euclid(360.0));
+                assert!((got - (truth - 10.0)).abs() < 1e-6, "dir {dir} reading {i}: counted {got}, turned {}", truth - 10.0);
+            }
+            assert!(u.turned_deg.abs() > 10.0 * 360.0);
         }
-        assert!(u.turned_deg > 10.0 * 360.0);
     }
 
     /// A tiny table: every command advances time by `dt`; position moves

@@ -24,6 +24,17 @@ const MAX_LAG_WALL_S: f64 = 0.02;
 /// While an axis moves, the simulation slows to this; the data are the same.
 pub(super) const MAX_TABLE_WALL_DEG_S: f64 = 2000.0;
 
+/// The most a table axis turns between two reads of its position by the
+/// host (see [`crate::sim::SimTable::unread_turn_deg`]): the world waits
+/// for the read rather than let the table run on. Well under half a
+/// revolution, so that a host that decides when to stop a turn from the last
+/// reading overshoots by less than that too.
+pub(super) const MAX_UNREAD_TURN_DEG: f64 = 60.0;
+
+/// How long (wall) the world waits for a host's next position read before
+/// it decides the host has stopped following the table and runs on.
+const UNREAD_WAIT_LIMIT: Duration = Duration::from_secs(5);
+
 /// The speedup now: `speedup`, or slower while a table axis turns fast.
 fn pace_now(speedup: f64, world: &World) -> f64 {
     match &world.mover {
@@ -61,6 +72,8 @@ pub(super) fn imu_loop(
     let mut speedup = pace.speedup;
     let mut buf = Vec::with_capacity(64 * 1024);
     let dt = lock(&world).imu.sample_interval_s();
+    // Since when the world waits for the table's host to read a position.
+    let mut waiting_since: Option<Instant> = None;
     while !stop.load(Ordering::Relaxed) {
         // The device comes back.
         if back_at.is_some_and(|t| Instant::now() >= t) {
@@ -120,10 +133,17 @@ pub(super) fn imu_loop(
         // The wire faults of a batch nobody reads never reach a reader: they are
         // taken back with the batch, so `injected` counts what a reader could see.
         let faults_before = lock(&world).faults.counts;
+        let mut waiting_for_read = false;
         {
             let mut guard = lock(&world);
             let World { imu, mover, faults, knock, sent_samples, lost_while_gone, .. } = &mut *guard;
             for _ in 0..n {
+                if let Mover::Table(t) = mover {
+                    if t.unread_turn_deg(imu.time_s() + dt) > MAX_UNREAD_TURN_DEG {
+                        waiting_for_read = true;
+                        break;
+                    }
+                }
                 let s = match mover {
                     Mover::Table(t) if knock.spans.is_empty() => imu.step(t.as_ref()),
                     Mover::Table(t) => imu.step(&Knocked { table: t.as_ref(), spans: &knock.spans }),
@@ -144,6 +164,13 @@ pub(super) fn imu_loop(
             if let Mover::Table(table) = mover {
                 table.set_time(t);
                 knock.update(t);
+                if !waiting_for_read {
+                    waiting_since = None;
+                } else if waiting_since.get_or_insert_with(Instant::now).elapsed() > UNREAD_WAIT_LIMIT {
+                    tracing::debug!("the table's host has not read its position for {UNREAD_WAIT_LIMIT:?}; running on");
+                    table.forget_reads();
+                    waiting_since = None;
+                }
             }
         }
         if let Some(m) = &dev {
@@ -163,6 +190,9 @@ pub(super) fn imu_loop(
                     Written::Failed => std::thread::sleep(Duration::from_millis(10)),
                 }
             }
+        }
+        if waiting_for_read {
+            std::thread::sleep(Duration::from_micros(500));
         }
         // The device disappears (IMU time), for vanish_for_s of wall time.
         let t_imu = lock(&world).imu.time_s();

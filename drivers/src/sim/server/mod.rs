@@ -7,7 +7,11 @@
 //! clock (the IMU's), shared under a mutex by the IMU thread and the
 //! table's connections. When the reader of the IMU pty falls behind, the
 //! IMU waits for it (back-pressure) instead of losing samples, and the
-//! table's clock waits with it; pacing never bursts to catch up. While
+//! table's clock waits with it; pacing never bursts to catch up. While a
+//! table axis turns, the world also waits for the table's host to read its
+//! position before the axis has turned 60 deg past the last reading (for
+//! at most 5 s of wall time): a host counts revolutions from wrapped
+//! readings, and a real table never outruns its host's polls. While
 //! nobody has the IMU device open, its frames go nowhere (counted as unread)
 //! and time runs on, so the table can be driven before the IMU is read.
 //!
@@ -186,6 +190,14 @@ impl SimServer {
             return Err(ServeError::NoTable("commands"));
         }
         Ok(reply_to(&self.world, line.as_bytes()))
+    }
+
+    /// The table axes' true angles now (inner, outer), unwrapped, deg: the
+    /// simulator's truth, which no host reads over the wire.
+    pub fn table_angles_deg(&self) -> Result<(f64, f64), ServeError> {
+        let mut w = lock(&self.world);
+        let t = w.table().ok_or(ServeError::NoTable("angles"))?;
+        Ok(t.angles_deg(t.now_s()))
     }
 
     /// Operator mode: turn the unit by hand about the vertical, starting
