@@ -406,7 +406,11 @@ mod tests {
                     truth -= dir * 0.3;
                 }
                 let got = u.push(truth.rem_euclid(360.0));
-                assert!((got - (truth - 10.0)).abs() < 1e-6, "dir {dir} reading {i}: counted {got}, turned {}", truth - 10.0);
+                assert!(
+                    (got - (truth - 10.0)).abs() < 1e-6,
+                    "dir {dir} reading {i}: counted {got}, turned {}",
+                    truth - 10.0
+                );
             }
             assert!(u.turned_deg.abs() > 10.0 * 360.0);
         }

@@ -54,9 +54,13 @@ impl Knock {
     }
 
     /// A position demand for axis `i` was accepted at IMU time `t_s`: a
-    /// knock under way stops (at its next zero crossing), and this demand
-    /// may arm the next one.
+    /// knock under way stops (at its next zero crossing), one not yet begun
+    /// is called off, and this demand may arm the next one. So two armed
+    /// demands in a row (a re-measured position: inner, then outer) knock
+    /// once: two knocks a second apart, half a period of the rocking, would
+    /// cancel (the live stage-1 test saw a re-measured position pass).
     pub(super) fn on_demand(&mut self, i: usize, t_s: f64) {
+        self.spans.retain(|&(t0, _)| t0 <= t_s);
         for (t0, t1) in &mut self.spans {
             if *t0 <= t_s && t1.is_infinite() {
                 let half = 0.5 / KNOCK_HZ;
@@ -161,5 +165,28 @@ mod tests {
         assert_eq!(Knocked { table: &t, spans: &k.spans }.pose(42.0).c_m_n, t.pose(42.0).c_m_n);
         k.on_read(0, &t, 41.0);
         assert_eq!(k.spans.len(), 1);
+    }
+
+    /// Every demand armed (`knock_moves`), both zero moves read back in
+    /// position a second apart (half a period of the rocking): one knock,
+    /// from the second read-back, not two that cancel.
+    #[test]
+    fn two_armed_demands_in_a_row_knock_once() {
+        let faults =
+            crate::sim::config::SimFaultConfig { knock_on_move: Some(1), knock_moves: Some(10), ..Default::default() };
+        let mut k = Knock::new(&faults);
+        let mut t = table();
+        t.handle_line(":DEM:POS 1,0");
+        k.on_demand(0, 0.0);
+        k.on_read(0, &t, 0.0);
+        assert_eq!(k.spans, vec![(20.0, f64::INFINITY)]);
+        t.handle_line(":DEM:POS 2,0");
+        k.on_demand(1, 1.0);
+        k.on_read(1, &t, 1.0);
+        assert_eq!(k.spans, vec![(21.0, f64::INFINITY)]);
+        let still = t.pose(30.0).c_m_n;
+        let rocked = Knocked { table: &t, spans: &k.spans }.pose(30.5).c_m_n;
+        let angle_arcsec = (rocked * still.transpose() - Matrix3::identity()).norm() / ARCSEC_RAD / 2f64.sqrt();
+        assert!((angle_arcsec - KNOCK_ARCSEC).abs() < 1.0, "{angle_arcsec}");
     }
 }
