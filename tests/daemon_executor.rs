@@ -8,6 +8,7 @@ use station::config::{Config, TableKind};
 use station::control::{Hub, Message, RunMode};
 use station::path::executor::{ExecError, Executor, ImuState, OperatorHands};
 use station::path::{BodyAxis, Op, PathConfig, Step, Turn, TurnAxis};
+use station_drivers::table::{Acutrol, ClientOptions, MockLink, TableClient};
 use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
 
@@ -166,4 +167,82 @@ async fn a_turn_short_by_a_little_is_corrected_and_the_run_goes_on() {
     assert_eq!(asked.len(), 2, "{asked:?}");
     assert!((asked[1] - 27.0).abs() < 0.5, "{asked:?}");
     r.unwrap();
+}
+
+/// A table that answers every command and is always in position at 0 deg;
+/// every line it was sent is in the returned log.
+fn scripted_table() -> (MockLink, Arc<Mutex<Vec<String>>>) {
+    let link = MockLink::new(|line: &str| {
+        Some(
+            match line.split_whitespace().next().unwrap_or("") {
+                "*IDN?" => "OK Scripted,TABLE-2AX,1,1",
+                ":STAT?" => "OK 7",
+                ":READ:POS?" | ":READ:RATE?" => "OK 0.000000",
+                ":INTERLOCK?" => "OK Closed",
+                _ => "OK",
+            }
+            .to_string(),
+        )
+    });
+    let log = link.log();
+    (link, log)
+}
+
+/// A unit at rest, 0.1 s of IMU time per tick, whose raw capture stops
+/// being written (the writer failed: disk full) at `fail_at_s`.
+fn spawn_still_world(tx: watch::Sender<ImuState>, stop: CancellationToken, fail_at_s: f64, why: &'static str) {
+    tokio::spawn(async move {
+        let mut st = ImuState { connected: true, still: true, last_motion_t_s: -1.0, ..Default::default() };
+        while !stop.is_cancelled() {
+            st.t_s += 0.1;
+            st.samples += 200;
+            st.accel_sum[2] += (9.8 * 0.1 / 1e-5) as i64;
+            if st.t_s >= fail_at_s {
+                st.capture_failed = Some(why.to_string());
+            }
+            tx.send_replace(st.clone());
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+    });
+}
+
+/// The capture writer fails 3 s into the alignment (an injected failing
+/// writer, as the source reports it: `ImuState::capture_failed`): the run
+/// stops there with the writer's reason, the table is stopped
+/// (`:MODE:OFF ALL`) and never commanded to move.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_capture_that_cannot_be_written_stops_the_run_with_the_table_off() {
+    let mut cfg = Config::default();
+    cfg.table.kind = TableKind::Sim;
+    cfg.path = PathConfig {
+        name: "test".into(),
+        align_s: 10.0,
+        steps: vec![Step {
+            name: "1".into(),
+            inner_deg: Some(90.0),
+            outer_deg: Some(0.0),
+            up: None,
+            inner_axis: None,
+            settle_s: 2.0,
+            turns: vec![Turn { axis: TurnAxis::Inner, deg: 360.0, rate_deg_s: 30.0, dwell_s: 3.0 }],
+        }],
+    };
+    assert!(cfg.check().is_empty(), "{:?}", cfg.check());
+    let (link, log) = scripted_table();
+    let mut table = TableClient::connect(Box::new(link), Box::new(Acutrol), ClientOptions::default()).await.unwrap();
+    let (hub, _cmds) = Hub::new();
+    let (tx, rx) = watch::channel(ImuState { connected: true, ..Default::default() });
+    let stop = CancellationToken::new();
+    let why = "capture write failed: var/captures/run.bin: No space left on device (os error 28)";
+    spawn_still_world(tx, stop.clone(), 3.0, why);
+    let exec = Executor::new(&cfg, RunMode::Table, 1, Some(&mut table), rx, hub, stop.clone(), None);
+    let r = tokio::time::timeout(Duration::from_secs(60), exec.run()).await.expect("executor hangs");
+    stop.cancel();
+    match r {
+        Err(ExecError::Capture(reason)) => assert_eq!(reason, why),
+        other => panic!("expected the capture failure, got {other:?}"),
+    }
+    let log = log.lock().unwrap().clone();
+    assert!(log.iter().any(|l| l == ":MODE:OFF ALL"), "the table was not stopped: {log:?}");
+    assert!(!log.iter().any(|l| l.starts_with(":DEM:")), "the table moved after the capture failed: {log:?}");
 }

@@ -369,3 +369,74 @@ async fn pty_master_close_looks_like_an_unplug() {
     let n = tokio::time::timeout(WAIT, slave.read(&mut buf)).await.unwrap();
     assert!(matches!(n, Ok(0)), "expected end-of-file, got {n:?}");
 }
+
+/// A capture file on a disk that fills: the first `room` bytes are kept,
+/// then every write fails as a full disk does (ENOSPC).
+struct FillingDisk {
+    kept: Arc<Mutex<Vec<u8>>>,
+    room: usize,
+    calls_after_full: Arc<Mutex<u32>>,
+}
+
+impl station_drivers::imu::capture::RawSink for FillingDisk {
+    fn write_raw(&mut self, bytes: &[u8]) -> Result<(), station_drivers::imu::capture::CaptureError> {
+        let mut kept = self.kept.lock().unwrap();
+        if kept.len() + bytes.len() > self.room {
+            *self.calls_after_full.lock().unwrap() += 1;
+            return Err(station_drivers::imu::capture::CaptureError::Write {
+                path: PathBuf::from("var/captures/run.bin"),
+                source: std::io::Error::from_raw_os_error(28),
+            });
+        }
+        kept.extend_from_slice(bytes);
+        Ok(())
+    }
+}
+
+/// The capture writer fails part way (an injected failing writer): the
+/// source says so once, with the writer's reason, stops writing to it, and
+/// still delivers every sample (the station decides what a run without its
+/// capture is worth: it stops the run).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_capture_writer_that_fails_is_reported_once_and_no_sample_is_lost() {
+    let dir = tempfile::tempdir().unwrap();
+    let link = link_in(&dir);
+    let mut master = plug(&link);
+    let kept = Arc::new(Mutex::new(Vec::new()));
+    let calls_after_full = Arc::new(Mutex::new(0));
+    let sink = FillingDisk { kept: kept.clone(), room: 40 * 1000, calls_after_full: calls_after_full.clone() };
+    let (stx, mut samples) = mpsc::channel(1024);
+    let (etx, mut events) = mpsc::channel(1024);
+    let cancel = CancellationToken::new();
+    let source = SerialSource::new(&link, 921_600).with_raw_sink(Box::new(sink));
+    let task = tokio::spawn(source.run(stx, etx, cancel.clone()));
+    until(&mut events, |e| matches!(e, SourceEvent::Connected { .. })).await;
+    let n = 5000u32;
+    let bytes = frames(0..n);
+    let writer = tokio::spawn(async move {
+        for chunk in bytes.chunks(4000) {
+            master.write_all(chunk).await.unwrap();
+        }
+        master.flush().await.unwrap();
+        master
+    });
+    let got = take(&mut samples, n as usize).await;
+    let _master = writer.await.unwrap();
+    assert_eq!(got, (0..n).map(sample).collect::<Vec<_>>());
+    cancel.cancel();
+    let stats = tokio::time::timeout(WAIT, task).await.unwrap().unwrap().unwrap();
+    assert_eq!(stats.decode.lost_samples, 0);
+    let mut failures = Vec::new();
+    while let Ok(e) = events.try_recv() {
+        if let SourceEvent::CaptureFailed { reason } = e {
+            failures.push(reason);
+        }
+    }
+    assert_eq!(failures.len(), 1, "{failures:?}");
+    assert!(failures[0].contains("run.bin") && failures[0].contains("No space left on device"), "{failures:?}");
+    assert_eq!(*calls_after_full.lock().unwrap(), 1, "the source kept writing to a failed capture");
+    // What was written before the disk filled is a prefix of the wire bytes, whole frames or not.
+    let kept = kept.lock().unwrap();
+    assert!(!kept.is_empty() && kept.len() <= 40 * 1000);
+    assert_eq!(kept[..], frames(0..n)[..kept.len()]);
+}

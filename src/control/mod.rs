@@ -226,7 +226,9 @@ pub struct Progress {
 pub struct Estimate {
     pub run: i64,
     pub t_s: f64,
-    pub estimate: Box<CalibrationResult>,
+    /// Shared, not copied: the broadcast to every watcher clones the
+    /// message, and an estimate is as large as a result.
+    pub estimate: Arc<CalibrationResult>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

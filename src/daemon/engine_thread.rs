@@ -288,7 +288,7 @@ fn forward_event(hub: &Hub, run_id: i64, e: Event, last_estimate: &mut Option<In
             let now = Instant::now();
             if last_estimate.is_none_or(|t| now.duration_since(t) >= Duration::from_millis(500)) {
                 *last_estimate = Some(now);
-                hub.publish(Message::Estimate(Estimate { run: run_id, t_s, estimate }));
+                hub.publish(Message::Estimate(Estimate { run: run_id, t_s, estimate: estimate.into() }));
             }
         }
         Event::Warning { t_s, message } => {
