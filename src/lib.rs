@@ -1,7 +1,12 @@
 //! The IMU calibration station: library half of the `station` binary.
 //!
 //! The code map: each top-level module, what it owns, and its one rule.
-//! Outermost first.
+//! Outermost first. One rule for them all: no module imports a module that
+//! imports it back, directly or through others (`tests/module_graph.rs`
+//! checks both crates). So a parent `mod.rs` with children holds `mod`
+//! declarations and `pub use` re-exports only; its own items live in a
+//! child its siblings import by name (`engine::calibration`,
+//! `store::types`, `control::protocol`, ...).
 //!
 //! - `cli`: one file per subcommand (its `Args` and `run`); arguments,
 //!   printing, exit codes (`cli::exit`), finding the config (`cli::locate`),
@@ -30,9 +35,13 @@
 //!   and a result out, configured by its own `EngineConfig` (site, `[imu]`,
 //!   `[filter]`, dither stripping; `Config::engine()` builds it). Rule: pure
 //!   and synchronous: no I/O, no clock, no tokio; it imports only its own
-//!   modules, `result`, the drivers' `Sample` and nalgebra. Its
-//!   `engine::check` (a config issue and the checker that names its key) is
-//!   a leaf every config section checks its keys with.
+//!   modules, `result`, the drivers' `Sample` and nalgebra (the full list,
+//!   with why, is `ENGINE_MAY_IMPORT` in `tests/module_graph.rs`). The
+//!   `Engine` and `calibrate` are `engine::calibration`, its events and
+//!   errors `engine::event`, the front end's `FrontEnd` and its increments
+//!   `engine::frontend::{front_end, increment}`. Its `engine::check` (a
+//!   config issue and the checker that names its key) is a leaf every
+//!   config section checks its keys with.
 //! - `stage1`: the multi-position accelerometer calibration and its record
 //!   store (its command-line side is `cli::stage1`). Rule: pure but for the
 //!   record store.
@@ -49,8 +58,10 @@
 //! - `svg`: what the figures share (document, axes, legend, ticks,
 //!   colours). Rule: a leaf: it imports nothing from the crate.
 //! - `store`: the run history (SQLite, or the shared PostgreSQL store with
-//!   its local queue; docs/store.md) and the one-station lock. Rule: the
-//!   schema and its migrations live here alone.
+//!   its local queue; docs/store.md) and the one-station lock; `store::types`
+//!   the rows, errors and traits both back ends share, `store::open` the
+//!   choice between them. Rule: the schema and its migrations live here
+//!   alone.
 //! - `config`: station.toml (docs/icd.md section 4): it assembles the
 //!   sections, whose types live beside their owners in leaf modules
 //!   (`engine::config`, `table`, `path`, `stage1::config`, `report::config`,

@@ -139,9 +139,7 @@ fn lex(src: &str) -> Vec<Tok> {
             }
             out.push(Tok::Ident(c[s..i].iter().collect()));
         } else if ch.is_ascii_digit() {
-            while i < n
-                && (ident_cont(c[i]) || (c[i] == '.' && i + 1 < n && c[i + 1].is_ascii_digit()))
-            {
+            while i < n && (ident_cont(c[i]) || (c[i] == '.' && i + 1 < n && c[i + 1].is_ascii_digit())) {
                 i += 1;
             }
         } else if ch == ':' && i + 1 < n && c[i + 1] == ':' {
@@ -414,11 +412,8 @@ fn parse_crate(files: &BTreeMap<String, String>) -> BTreeMap<ModPath, Module> {
             // Children of inline modules of this file sit in that module's directory.
             let rel = &child[path.len()..];
             let stem = format!("{dir}{}", rel.join("/"));
-            let f = if files.contains_key(&format!("{stem}.rs")) {
-                format!("{stem}.rs")
-            } else {
-                format!("{stem}/mod.rs")
-            };
+            let f =
+                if files.contains_key(&format!("{stem}.rs")) { format!("{stem}.rs") } else { format!("{stem}/mod.rs") };
             todo.push((child, f));
         }
     }
@@ -456,7 +451,7 @@ fn absolute(
         _ if tree.get(m).is_some_and(|x| x.children.contains(first)) => {
             base = m.clone();
         }
-        _ if !n.in_use && aliases.contains_key(first) => {
+        _ if aliases.contains_key(first) => {
             base = aliases[first].clone();
             rest = &segs[1..];
         }
@@ -599,7 +594,7 @@ fn cycles(g: &BTreeMap<ModPath, BTreeSet<ModPath>>) -> Vec<String> {
             let mut cyc: Vec<&ModPath> = vec![u];
             cyc.extend(back);
             cyc.pop(); // u again; the loop is u -> v -> .. -> (u)
-            // Rotate to the smallest module so each cycle is written once.
+                       // Rotate to the smallest module so each cycle is written once.
             let start = (0..cyc.len()).min_by_key(|&i| cyc[i]).unwrap_or(0);
             cyc.rotate_left(start);
             let mut s: Vec<String> = cyc.iter().map(|p| name(p)).collect();
@@ -706,9 +701,7 @@ fn engine_violations(files: &BTreeMap<String, String>, externs: &BTreeSet<String
                 None if !n.in_use => continue,
                 None => format!("(unresolved) {}", n.segs.join("::")),
             };
-            let ok = ENGINE_MAY_IMPORT
-                .iter()
-                .any(|(p, _)| full == *p || full.starts_with(&format!("{p}::")));
+            let ok = ENGINE_MAY_IMPORT.iter().any(|(p, _)| full == *p || full.starts_with(&format!("{p}::")));
             if !ok {
                 bad.insert(format!("{} ({}): {full}", name(m), module.file));
             }
@@ -794,10 +787,7 @@ fn every_kind_of_path_is_an_edge() {
         ("r.rs", "pub struct R;\npub use inner::p;\nmod inner { pub fn p() -> crate::p::P { crate::p::P } }"),
     ]);
     let (_, cyc) = crate_cycles(&files);
-    assert_eq!(
-        cyc,
-        vec!["a -> a::b -> a", "a -> a::b -> a::b::c -> a", "p -> q -> r -> r::inner -> p"],
-    );
+    assert_eq!(cyc, vec!["a -> a::b -> a", "a -> a::b -> a::b::c -> a", "p -> q -> r -> r::inner -> p"],);
 }
 
 #[test]
@@ -817,7 +807,8 @@ fn tests_comments_and_strings_are_not_edges() {
 
 #[test]
 fn the_engine_rule_catches_a_foreign_import() {
-    let externs: BTreeSet<String> = ["std", "nalgebra", "tokio", "station_drivers"].iter().map(|s| s.to_string()).collect();
+    let externs: BTreeSet<String> =
+        ["std", "nalgebra", "tokio", "station_drivers"].iter().map(|s| s.to_string()).collect();
     let files = fixture(&[
         ("lib.rs", "pub mod engine;\npub mod store;\npub mod result;"),
         ("result.rs", ""),

@@ -5,7 +5,9 @@
 //!   section 1) and `can_frame` (CAN, section 2) with no I/O, `capture`
 //!   (capture files and their sidecar, section 3), `source` (what the live
 //!   sources share), `serial` and `can` (the live sources, CAN transports).
-//! - [`table`]: the rate-table client and its dialect (section 6).
+//! - [`table`]: the rate-table client and its dialect (section 6): `axis`
+//!   (axes and their status), `dialect` (commands, replies, the
+//!   [`table::Dialect`] trait), `error`, `transport`, `acutrol`, `client`.
 //! - [`sim`]: the simulated station (truth physics, IMU, table) and its
 //!   live server.
 //! - [`atomic`]: the one way a file is replaced (temporary, sync, rename).

@@ -4,7 +4,7 @@ use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
 use std::path::Path;
 
-use super::{Message, Request, Version, PROTO_MAJOR};
+use super::protocol::{Message, Request, Version, PROTO_MAJOR};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ClientError {

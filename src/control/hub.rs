@@ -6,7 +6,7 @@ use std::sync::{Arc, Mutex};
 use tokio::sync::{broadcast, mpsc, oneshot, watch};
 use tokio_util::sync::CancellationToken;
 
-use super::{Message, Prompt, RunResult, StartRequest, State, Status};
+use super::protocol::{Message, Prompt, RunResult, StartRequest, State, Status};
 
 /// A command for whoever runs the jobs (the daemon's supervisor, or the
 /// foreground `station run`).

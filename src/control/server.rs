@@ -11,7 +11,8 @@ use tokio::sync::broadcast::error::RecvError;
 use tokio_util::sync::CancellationToken;
 
 use super::hub::ControlCommand;
-use super::{parse_request, Hub, Message, Request, Version, MAX_LINE};
+use super::hub::Hub;
+use super::protocol::{parse_request, Message, Request, Version, MAX_LINE};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ControlError {

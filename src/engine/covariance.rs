@@ -4,10 +4,11 @@
 //! data of its own.
 
 use super::config::EngineConfig;
+use super::event::{EngineError, Event};
 use super::filter::model::Cov;
+use super::filter::model::Params;
 use super::nav::{Inc, NavCore};
 use super::result_build::{self, ObservabilityRow, RunInfo};
-use super::{EngineError, Event, Params};
 use crate::result::CalibrationResult;
 
 /// What a path is predicted to give.

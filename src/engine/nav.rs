@@ -7,7 +7,9 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use super::align::CoarseAlign;
 use super::config::EngineConfig;
+use super::config::FilterModel;
 use super::earth::Earth;
+use super::event::Event;
 use super::filter::kalman::{Consider, Kalman};
 use super::filter::model::{
     accel_error_m_s2, consider_accel_matrix, ConsiderAccum, ConsiderVec, Params, PhiC, RateHistory, StateVec,
@@ -15,8 +17,6 @@ use super::filter::model::{
 };
 use super::strapdown::Strapdown;
 use super::units::*;
-use super::Event;
-use super::FilterModel;
 
 /// One navigation increment, as the front-end delivers it.
 pub type Inc = super::frontend::NavIncrement;

@@ -6,7 +6,7 @@
 
 use serde_json::{json, Map, Value};
 
-use super::config::EngineConfig;
+use super::config::{EngineConfig, FilterModel};
 use super::filter::model::{StateVec, ARM, CONSIDER_NAMES, DK, EPS, KA, MA, MIS, NABLA, NN, PHI, STATE_NAMES, TAU};
 use super::nav::NavCore;
 use super::units::*;
@@ -117,7 +117,7 @@ fn blocks(nav: &NavCore, observable: Option<&[bool]>) -> (GyroResult, AccelResul
     }
     g.misalignment_arcsec = Misalignment::from_array(m);
     g.misalignment_sigma_arcsec = Misalignment::from_array(ms);
-    if nav.model() == super::FilterModel::Extended {
+    if nav.model() == FilterModel::Extended {
         let v3 = |r: usize, x: [f64; 3], u: f64| [0, 1, 2].map(|k| val(r + k, x[k] / u));
         let s3 = |r: usize, u: f64| [0, 1, 2].map(|k| sig(r + k) / u);
         a.extended = Some(AccelExtended {
@@ -255,13 +255,13 @@ pub fn final_result(cfg: &EngineConfig, nav: &NavCore, info: &RunInfo) -> Calibr
 /// certificate's line).
 fn accelerometer_status(nav: &NavCore, stage1_applied: bool) -> &'static str {
     match (nav.model(), stage1_applied) {
-        (super::FilterModel::Extended, true) => "calibrated: stage 1, refined in stage 2 (extended model)",
-        (super::FilterModel::Extended, false) => "calibrated in stage 2 (extended model)",
-        (super::FilterModel::Paper21, true) => "calibrated: stage 1",
-        (super::FilterModel::Paper21, false) if nav.consider_from_data_sheet => {
+        (FilterModel::Extended, true) => "calibrated: stage 1, refined in stage 2 (extended model)",
+        (FilterModel::Extended, false) => "calibrated in stage 2 (extended model)",
+        (FilterModel::Paper21, true) => "calibrated: stage 1",
+        (FilterModel::Paper21, false) if nav.consider_from_data_sheet => {
             "UNCALIBRATED: scale factor and misalignment not estimated; the data sheet's uncertainty is in the gyro sigmas"
         }
-        (super::FilterModel::Paper21, false) => {
+        (FilterModel::Paper21, false) => {
             "UNCALIBRATED: scale factor and misalignment not estimated, and no data-sheet uncertainty given (imu.accel_*_sigma_*)"
         }
     }

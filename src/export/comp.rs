@@ -24,7 +24,7 @@ use nalgebra::{Matrix3, Vector3};
 
 use crate::result::{CalibrationResult, Misalignment};
 
-use super::ExportError;
+use super::error::ExportError;
 
 pub const COMP_FORMAT: &str = "station.comp/1";
 /// The format of a file from an extended-model result: /1's keys plus the

@@ -7,7 +7,7 @@
 use crate::report::params::parameters;
 use crate::result::CalibrationResult;
 
-use super::ExportError;
+use super::error::ExportError;
 
 pub const CSV_HEADER: &str = "group,name,key,value,sigma,unit";
 

@@ -61,7 +61,7 @@ impl RunNoise {
         // a few clusters of the averaged angle.
         ncfg.noise.min_stretch_s =
             cfg.noise.min_stretch_s.min(DWELL_MIN_STRETCH_S.max(10.0 * cfg.noise.angle_average_s));
-        let analysis = super::analyse_samples(&ncfg, samples);
+        let analysis = super::analysis::analyse_samples(&ncfg, samples);
         let (ds_arw, ds_vrw) = (cfg.imu.arw_deg_rth, cfg.imu.vrw_ug_rthz);
         let mut n = Self {
             source: NoiseSource::Datasheet,
@@ -94,7 +94,7 @@ impl RunNoise {
             return n;
         }
         let (arw, vrw) = (a.arw_deg_rth().value, a.vrw_ug_rthz().value);
-        let usable = |v: &[f64; 3]| v.iter().all(|x| super::is_positive(*x) && x.is_finite());
+        let usable = |v: &[f64; 3]| v.iter().all(|x| super::fit::is_positive(*x) && x.is_finite());
         if !usable(&arw) || !usable(&vrw) {
             n.unavailable = Some("the dwells did not show the random walk on every axis".into());
             return n;

@@ -26,6 +26,11 @@ use nalgebra::{DMatrix, DVector};
 
 use super::allan::AllanPoint;
 
+/// `x > 0`, false for NaN.
+pub fn is_positive(x: f64) -> bool {
+    x > 0.0
+}
+
 pub const TERMS: usize = 4;
 /// `2 ln 2 / pi`: the flat Allan variance of flicker rate noise per B^2.
 pub const FLICKER_AVAR_PER_B2: f64 = 2.0 * std::f64::consts::LN_2 / std::f64::consts::PI;
@@ -120,7 +125,7 @@ pub fn fit(points: &[AllanPoint], window_s: f64, with_rrw: bool) -> Option<Allan
             pts.iter().zip(&model).map(|(p, m)| m.max(1e-300) * (2.0 / p.independent_clusters).sqrt()).collect();
         let Some(c) = best_subset(&pts, &sigma, window_s, with_rrw) else { break };
         model = pts.iter().map(|p| c.avar(p.tau_s, window_s)).collect();
-        if model.iter().any(|m| !super::is_positive(*m)) {
+        if model.iter().any(|m| !is_positive(*m)) {
             break;
         }
         best = Some(c);

@@ -6,8 +6,8 @@
 
 use plotters::prelude::*;
 
+use super::analysis::TriadNoise;
 use super::fit::AllanTerms;
-use super::TriadNoise;
 use crate::svg;
 
 const AXIS_COLOURS: [RGBColor; 3] = [svg::RED, svg::GREEN, svg::BLUE];

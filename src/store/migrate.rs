@@ -3,7 +3,7 @@
 
 use super::postgres::PgStore;
 use super::sqlite::{Store, RUN_ID_BLOCK};
-use super::{RunRow, Stage1Row, StoreError};
+use super::types::{RunRow, Stage1Row, StoreError};
 
 /// What `station store migrate` did.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]

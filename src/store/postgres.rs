@@ -11,9 +11,10 @@ use std::time::Duration;
 use deadpool_postgres::{Manager, ManagerConfig, Pool, RecyclingMethod, Runtime};
 use tokio_postgres::NoTls;
 
+use super::schema::SCHEMA_VERSION;
 use super::schema::{recorded_operator, OPERATOR_VERSION, PG_MIGRATIONS};
 use super::sqlite::SUMMARY_COLUMNS;
-use super::{Op, RunHistory, RunRecord, RunRow, RunSummary, Stage1Row, StoreError, SCHEMA_VERSION};
+use super::types::{now_rfc3339, Op, RunHistory, RunRecord, RunRow, RunSummary, Stage1Row, StoreError};
 use crate::config::StoreConfig;
 
 /// No single call to the server waits longer than this (a server that went
@@ -165,7 +166,7 @@ impl PgStore {
                 client
                     .execute(
                         "INSERT INTO stations (name, uid, registered) VALUES ($1, $2, $3) ON CONFLICT (name) DO NOTHING",
-                        &[&name, &uid, &super::now_rfc3339()],
+                        &[&name, &uid, &now_rfc3339()],
                     )
                     .await
                     .map_err(|e| pg_err(&target, e))?;

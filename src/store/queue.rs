@@ -14,7 +14,9 @@ use std::time::Duration;
 
 use super::postgres::PgStore;
 use super::sqlite::{Store, RUN_ID_BLOCK};
-use super::{NewRun, Op, RunHistory, RunRecord, RunStatus, RunStore, RunSummary, Stage1Row, StoreError, StoreHealth};
+use super::types::{
+    NewRun, Op, RunHistory, RunRecord, RunStatus, RunStore, RunSummary, Stage1Row, StoreError, StoreHealth,
+};
 use crate::config::Config;
 
 /// Outbox entries per server transaction.

@@ -7,10 +7,11 @@ use std::time::Duration;
 
 use rusqlite::{params, Connection, ErrorCode, OptionalExtension};
 
+use super::schema::SCHEMA_VERSION;
 use super::schema::{recorded_operator, OPERATOR_VERSION, SQLITE_MIGRATIONS};
-use super::{
+use super::types::{
     now_rfc3339, NewRun, RunHistory, RunRecord, RunRow, RunStatus, RunStore, RunSummary, Stage1Row, StoreError,
-    StoreHealth, SCHEMA_VERSION,
+    StoreHealth,
 };
 
 /// SQLite's page cache of a connection: what the store's memory is bounded by.
@@ -187,9 +188,7 @@ impl Store {
             Some(base) => {
                 let last: i64 = self
                     .conn
-                    .query_row("SELECT COALESCE(MAX(id % ?1), 0) FROM runs", [super::sqlite::RUN_ID_BLOCK], |r| {
-                        r.get(0)
-                    })
+                    .query_row("SELECT COALESCE(MAX(id % ?1), 0) FROM runs", [RUN_ID_BLOCK], |r| r.get(0))
                     .map_err(|e| self.err(e))?;
                 Some(base + last + 1)
             }

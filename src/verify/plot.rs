@@ -6,7 +6,8 @@
 
 use plotters::prelude::*;
 
-use super::{Verification, NMI_M};
+use super::metrics::{ErrorPoint, NMI_M};
+use super::verifier::Verification;
 use crate::svg::{self, GREY};
 
 const EAST: RGBColor = svg::RED;
@@ -42,13 +43,13 @@ pub fn position_error_figure(v: &Verification) -> Result<String, svg::DrawError>
         };
         let mut chart = frame.chart(root, 0.0..t_end_min, y_lo..y_hi)?;
         svg::axes(&mut chart, "time since alignment (min)", "position error (m)", 12).draw()?;
-        let line = |f: fn(&super::ErrorPoint) -> f64| -> Vec<(f64, f64)> {
+        let line = |f: fn(&ErrorPoint) -> f64| -> Vec<(f64, f64)> {
             std::iter::once((0.0, 0.0)).chain(v.series.iter().map(|p| (p.t_s / 60.0, f(p)))).collect()
         };
         for (name, colour, width, f) in [
-            ("east", EAST, 2, (|p: &super::ErrorPoint| p.east_m) as fn(&super::ErrorPoint) -> f64),
-            ("north", NORTH, 1, |p: &super::ErrorPoint| p.north_m),
-            ("radial", RADIAL, 2, |p: &super::ErrorPoint| p.radial_m),
+            ("east", EAST, 2, (|p: &ErrorPoint| p.east_m) as fn(&ErrorPoint) -> f64),
+            ("north", NORTH, 1, |p: &ErrorPoint| p.north_m),
+            ("radial", RADIAL, 2, |p: &ErrorPoint| p.radial_m),
         ] {
             chart
                 .draw_series(LineSeries::new(line(f), colour.stroke_width(width)))?

@@ -22,8 +22,9 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
+pub use super::metrics::quantile;
+use super::metrics::{metrics, ErrorPoint, Metrics};
 use super::nav::{static_increments, FreeInertial};
-use super::{metrics, ErrorPoint, Metrics};
 use crate::engine::align::CoarseAlign;
 
 /// What the prediction rests on, SI.
@@ -87,20 +88,4 @@ pub fn monte_carlo(p: &PredictionInput) -> Vec<Metrics> {
         }
     }
     out
-}
-
-/// The `q` quantile of `v` (sorted copy, linear between order statistics).
-pub fn quantile(v: &[f64], q: f64) -> f64 {
-    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
-    if s.is_empty() {
-        return f64::NAN;
-    }
-    s.sort_by(f64::total_cmp);
-    let pos = q.clamp(0.0, 1.0) * (s.len() - 1) as f64;
-    let (i, f) = (pos.floor() as usize, pos.fract());
-    if i + 1 < s.len() {
-        s[i] * (1.0 - f) + s[i + 1] * f
-    } else {
-        s[i]
-    }
 }

@@ -7,7 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::Verification;
+use super::verifier::Verification;
 use crate::noise::dwell::RunNoise;
 use crate::result::CalibrationResult;
 

@@ -17,7 +17,7 @@ use serde::Deserialize;
 use tokio::sync::broadcast::error::RecvError;
 
 use super::auth::{RequestHead, COOKIE};
-use super::WebState;
+use super::state::WebState;
 use crate::control::{Message, Request as ControlRequest, RunMode, Stage, StartRequest, UnitRequest};
 
 type Shared = Arc<WebState>;

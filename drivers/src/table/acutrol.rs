@@ -1,7 +1,9 @@
 //! The ACUTROL3000-style dialect of docs/icd.md section 6: the one place that knows
 //! the command words and the reply format.
 
-use super::{AxisSel, AxisStatus, Command, Dialect, Interlock, Mode, Reply, TableError};
+use super::axis::{AxisSel, AxisStatus, Interlock, Mode};
+use super::dialect::{Command, Dialect, Reply};
+use super::error::TableError;
 
 /// `*IDN?`, `:INTERLOCK:CLOSE 1`, `:DEM:POS 2,90.000000`, ...; replies `OK`,
 /// `OK <data>` or `ERR <code> <text>`.

@@ -6,7 +6,10 @@ use tokio::time::Instant;
 
 use tokio_util::sync::CancellationToken;
 
-use super::{Axis, AxisSel, AxisStatus, Command, Dialect, Interlock, LineTransport, Mode, Reply, TableError};
+use super::axis::{Axis, AxisSel, AxisStatus, Interlock, Mode};
+use super::dialect::{Command, Dialect, Reply};
+use super::error::TableError;
+use super::transport::LineTransport;
 
 /// Limits and timing of the client.
 #[derive(Debug, Clone)]

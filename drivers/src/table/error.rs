@@ -1,6 +1,6 @@
 use std::time::Duration;
 
-use super::{Axis, AxisStatus};
+use super::axis::{Axis, AxisStatus};
 
 /// What went wrong with the table, and what to do about it. Every error that
 /// happens during motion is raised after the driver commanded `:MODE:OFF ALL`.

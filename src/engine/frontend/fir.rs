@@ -7,7 +7,7 @@
 //! (polyphase in effect). Each of the `D` phases of `c` sums to `sum(h)`, so
 //! every input sample contributes exactly `2^shift` to the outputs in total.
 
-use super::FrontEndError;
+use super::increment::FrontEndError;
 
 /// The designed filter.
 #[derive(Debug, Clone)]

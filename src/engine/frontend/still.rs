@@ -15,7 +15,7 @@ use std::collections::VecDeque;
 
 use nalgebra::Vector3;
 
-use super::NavIncrement;
+use super::increment::NavIncrement;
 
 #[derive(Debug, Clone)]
 pub struct StillnessDetector {

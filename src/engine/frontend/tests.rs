@@ -1,4 +1,5 @@
 use super::*;
+use crate::engine::frontend::{min_rejection_db, response};
 use crate::engine::EngineConfig;
 use crate::result::Misalignment;
 use rand::{Rng, SeedableRng};
