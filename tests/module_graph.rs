@@ -98,13 +98,8 @@ fn lex(src: &str) -> Vec<Tok> {
                 || (ch != 'r' && c[i + 1] == 'r' && i + 2 < n && matches!(c[i + 2], '"' | '#')))
         {
             // r"..", r#".."#, b"..", br"..", c"..", cr".."
-            i = if ch == 'r' {
-                skip_string(i)
-            } else if c[i + 1] == 'r' {
-                skip_string(i + 1)
-            } else {
-                skip_string(i + 1)
-            };
+            // a prefix (b, c) before the quote or before r
+            i = if ch == 'r' { skip_string(i) } else { skip_string(i + 1) };
         } else if ch == 'b' && i + 1 < n && c[i + 1] == '\'' {
             i += 1; // a byte literal: lexed as a char below
         } else if ch == 'r' && i + 2 < n && c[i + 1] == '#' && ident_start(c[i + 2]) {
