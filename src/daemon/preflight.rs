@@ -3,7 +3,7 @@
 //! refused at the start, not found out at the end.
 
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use crate::config::{Config, InterfaceKind};
 
@@ -38,10 +38,30 @@ pub fn free_bytes(dir: &Path) -> std::io::Result<u64> {
     Ok(st.f_bavail as u64 * st.f_frsize as u64)
 }
 
+/// A place the run writes that is not writable or has no room: each says
+/// which config key and what to do.
+#[derive(Debug, thiserror::Error)]
+pub enum StorageError {
+    #[error("{key} {}: {what}: {source}; fix its path or permissions before the run", .dir.display())]
+    Directory { key: &'static str, dir: PathBuf, what: &'static str, source: std::io::Error },
+    #[error("store.database {}: cannot write it: {source}; fix its permissions before the run", .path.display())]
+    Database { path: PathBuf, source: std::io::Error },
+    #[error("capture.dir {}: cannot read its free space: {source}", .dir.display())]
+    FreeSpace { dir: PathBuf, source: std::io::Error },
+    #[error(
+        "capture.dir {} has {:.1} MB free, the path's capture needs about {:.1} MB: free some space or set capture.dir to a larger disk",
+        .dir.display(), *.free_bytes as f64 / 1e6, *.needed_bytes as f64 / 1e6
+    )]
+    NoRoom { dir: PathBuf, free_bytes: u64, needed_bytes: u64 },
+}
+
 /// `dir` exists (created if need be) and a file can be written in it.
-fn writable_dir(key: &str, dir: &Path) -> Result<(), String> {
-    let fail = |what: &str, e: std::io::Error| {
-        format!("{key} {}: {what}: {e}; fix its path or permissions before the run", dir.display())
+fn writable_dir(key: &'static str, dir: &Path) -> Result<(), StorageError> {
+    let fail = |what: &'static str, source: std::io::Error| StorageError::Directory {
+        key,
+        dir: dir.to_path_buf(),
+        what,
+        source,
     };
     std::fs::create_dir_all(dir).map_err(|e| fail("cannot create it", e))?;
     let probe = dir.join(format!(".station-write-check-{}", std::process::id()));
@@ -52,27 +72,23 @@ fn writable_dir(key: &str, dir: &Path) -> Result<(), String> {
 
 /// Capture and results directories writable, the database writable, room
 /// for the capture. `cfg` is the run's config (stage 1 has its own path).
-pub fn check_storage(cfg: &Config) -> Result<(), String> {
+pub fn check_storage(cfg: &Config) -> Result<(), StorageError> {
     writable_dir("capture.dir", &cfg.capture.dir)?;
     writable_dir("store.results_dir", &cfg.store.results_dir)?;
     let db = &cfg.store.database;
-    std::fs::OpenOptions::new().append(true).open(db).map_err(|e| {
-        format!("store.database {}: cannot write it: {e}; fix its permissions before the run", db.display())
-    })?;
+    std::fs::OpenOptions::new()
+        .append(true)
+        .open(db)
+        .map_err(|source| StorageError::Database { path: db.clone(), source })?;
     if let Some(dir) = db.parent().filter(|d| !d.as_os_str().is_empty()) {
         // SQLite writes its journal beside the database.
         writable_dir("store.database's directory", dir)?;
     }
-    let needed = capture_bytes_needed(cfg);
-    let free = free_bytes(&cfg.capture.dir)
-        .map_err(|e| format!("capture.dir {}: cannot read its free space: {e}", cfg.capture.dir.display()))?;
-    if free < needed {
-        return Err(format!(
-            "capture.dir {} has {:.1} MB free, the path's capture needs about {:.1} MB: free some space or set capture.dir to a larger disk",
-            cfg.capture.dir.display(),
-            free as f64 / 1e6,
-            needed as f64 / 1e6
-        ));
+    let needed_bytes = capture_bytes_needed(cfg);
+    let dir = &cfg.capture.dir;
+    let free_bytes = free_bytes(dir).map_err(|source| StorageError::FreeSpace { dir: dir.clone(), source })?;
+    if free_bytes < needed_bytes {
+        return Err(StorageError::NoRoom { dir: dir.clone(), free_bytes, needed_bytes });
     }
     Ok(())
 }
@@ -100,7 +116,7 @@ mod tests {
         cfg.store.database = dir.path().join("station.db");
         std::fs::write(&cfg.store.database, b"").unwrap();
         cfg.store.results_dir = blocker.join("results");
-        let e = check_storage(&cfg).unwrap_err();
+        let e = check_storage(&cfg).unwrap_err().to_string();
         assert!(e.contains("store.results_dir") && e.contains("cannot create"), "{e}");
         cfg.store.results_dir = dir.path().join("results");
         check_storage(&cfg).unwrap();

@@ -793,8 +793,8 @@ pub enum RunError {
     #[error("{0}")]
     NothingToVerify(String),
     /// A place the run writes is not writable or has no room (`daemon::preflight`).
-    #[error("{0}")]
-    Storage(String),
+    #[error(transparent)]
+    Storage(#[from] super::preflight::StorageError),
     /// The simulated devices did not start.
     #[error("{0}")]
     Simulator(String),
