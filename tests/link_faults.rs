@@ -19,6 +19,17 @@
 //! sqrt(sigma^2 - sigma_clean^2): about 1 when the sigmas grow as much as
 //! the estimates move. The table the test prints
 //! (`-- --nocapture`) is the one in the issue's note.
+//!
+//! "Every error within 3 sigma" over 150 errors per case is strict: even
+//! normal, honest errors pass 3 sigma somewhere in 150 about one time in
+//! three (fewer here, the families being correlated). With other fault
+//! places for the same seeds (`LINK_FAULT_PLACES=1`, `=2`, 20 seeds,
+//! CRC-corrupted frames) the per-gap errors stay honest
+//! (`examples/gap_errors.rs`: rms(error/sigma) 0.96-1.04, no bias along a
+//! turn, no correlation between gaps in one turn), and the estimates'
+//! shifts have rms 0.81-1.13 lost sigmas, but place set 2 has errors of
+//! 3.4 and 3.5 sigma: six gaps in one 50 deg/s turn whose errors sum to
+//! -3.4 of their joint sigma, a chance of about 1 in 1500 per turn.
 
 mod seeds_support;
 
@@ -37,6 +48,11 @@ use seeds_support::{over_seeds, realistic};
 /// Ten seeds; `LINK_FAULT_SEEDS=N` runs more (a study, not the test).
 fn seeds() -> u64 {
     std::env::var("LINK_FAULT_SEEDS").ok().and_then(|s| s.parse().ok()).unwrap_or(10)
+}
+/// Other fault places for the same seeds (`LINK_FAULT_PLACES=K`, a study:
+/// K = 0 is the test's).
+fn places() -> u64 {
+    std::env::var("LINK_FAULT_PLACES").ok().and_then(|s| s.parse().ok()).unwrap_or(0)
 }
 const FAMILIES: [&str; 4] = ["gyro bias", "gyro scale factor", "gyro misalignment", "accel bias"];
 
@@ -89,7 +105,9 @@ impl Fault {
 /// The samples a reader would have got through the damaged link, and how
 /// many were lost on the way.
 fn damage(samples: &[Sample], fault: Fault, seed: u64, fs_hz: f64) -> (Vec<Sample>, u64) {
-    let faults = |f: SimFaultConfig| FaultInjector::new(&f, fs_hz, seed.wrapping_mul(7919));
+    let faults = |f: SimFaultConfig| {
+        FaultInjector::new(&f, fs_hz, seed.wrapping_mul(7919) ^ places().wrapping_mul(0x9e37_79b9_7f4a_7c15))
+    };
     let drop_with = |f: SimFaultConfig| {
         let mut inj = faults(f);
         let v: Vec<Sample> = samples.iter().filter(|_| !inj.drop_sample()).copied().collect();
@@ -159,6 +177,7 @@ fn can_unit(seed: u64) -> Config {
 type Outcome = Vec<(u64, u64, Vec<(usize, f64, f64, f64)>)>;
 
 fn run(make: &(dyn Fn(u64) -> Config + Sync), cases: &[Fault]) -> Vec<Outcome> {
+    assert!(matches!(cases[0], Fault::Clean), "the clean capture first: the others are judged against it");
     let per_seed = over_seeds(seeds(), |seed| {
         let cfg = make(seed);
         let mut samples = Vec::new();
@@ -168,7 +187,7 @@ fn run(make: &(dyn Fn(u64) -> Config + Sync), cases: &[Fault]) -> Vec<Outcome> {
             let (got, lost) = damage(&samples, *f, seed, cfg.imu.sample_rate_hz);
             let r = calibrate(&cfg.engine(), None, 2, |_| Ok::<_, String>(got.iter().copied()), &mut |_, _| {});
             let est = r.unwrap_or_else(|e| panic!("seed {seed}, {}: {e}", f.label()));
-            check_link_record(&est, lost, seed, *f);
+            check_link_record(&est, lost, short_runs(&got), seed, *f);
             per_case.push((seed, lost, rows(&est, &sim.truth)));
         }
         per_case
@@ -177,14 +196,26 @@ fn run(make: &(dyn Fn(u64) -> Config + Sync), cases: &[Fault]) -> Vec<Outcome> {
     (0..cases.len()).map(|i| per_seed.iter().map(|s| s[i].clone()).collect()).collect()
 }
 
+/// Received samples between two gaps closer than 12 samples (a `seq` jump
+/// on each side): the engine gives them up with the gaps
+/// (docs/lost-data.md).
+fn short_runs(got: &[Sample]) -> u64 {
+    let gap_after: Vec<usize> = (1..got.len()).filter(|&i| got[i].seq != got[i - 1].seq.wrapping_add(1)).collect();
+    gap_after.windows(2).map(|w| (w[1] - w[0]) as u64).filter(|&run| run < 12).sum()
+}
+
 /// The result says what the link lost, and what was bridged. The engine's
-/// count adds the few received samples it gives up between two gaps closer
-/// than 12 samples (docs/lost-data.md).
-fn check_link_record(est: &CalibrationResult, lost: u64, seed: u64, f: Fault) {
+/// count adds at most the few received samples it gives up between two
+/// gaps closer than 12 samples.
+fn check_link_record(est: &CalibrationResult, lost: u64, short_runs: u64, seed: u64, f: Fault) {
     let link = &est.run["link"];
     let engine_lost = link["lost_samples"].as_u64().unwrap();
     let bridged = link["bridged_samples"].as_u64().unwrap();
-    assert!(engine_lost >= lost && engine_lost <= lost + lost / 10, "seed {seed}, {}: {link}", f.label());
+    assert!(
+        engine_lost >= lost && engine_lost <= lost + short_runs,
+        "seed {seed}, {}: {lost} lost on the link, {short_runs} received between gaps closer than 12, {link}",
+        f.label()
+    );
     assert!(bridged <= engine_lost && (lost == 0 || bridged > 0), "seed {seed}, {}: {link}", f.label());
     assert_eq!(lost > 0, link["injected_attitude_var_arcsec2"].as_f64().unwrap() > 0.0);
 }
@@ -216,7 +247,16 @@ fn judge(cases: &[Fault], outcomes: &[Outcome]) -> Vec<String> {
                     n += 1;
                     growth = growth.max(row.2 / clean_row.2);
                     if z.is_nan() || z.abs() > 3.0 {
-                        bad.push(format!("{}, seed {}: a {fam_name} error is {z:.2} sigma", c.label(), run.0));
+                        let z_clean = (clean_row.1 - clean_row.3) / clean_row.2;
+                        let lost_sigma = (row.2 * row.2 - clean_row.2 * clean_row.2).max(0.0).sqrt();
+                        bad.push(format!(
+                            "{}, seed {}: a {fam_name} error is {z:.2} sigma (clean capture {z_clean:.2}; \
+                             moved by {:.2} of the {:.2} sigma the losses cost)",
+                            c.label(),
+                            run.0,
+                            (row.1 - clean_row.1) / row.2,
+                            lost_sigma / row.2
+                        ));
                     }
                 }
             }
@@ -259,32 +299,24 @@ fn serial_link_faults_cost_information_never_correctness() {
         Fault::Clean,
         Fault::Drop(1e-5),
         Fault::Drop(1e-4),
+        Fault::Drop(1e-3),
         Fault::Burst(2),
         Fault::Burst(10),
         Fault::Burst(100),
         Fault::Bytes,
     ];
+    let cases = selected(&cases);
     let outcomes = run(&realistic, &cases);
     let bad = judge(&cases, &outcomes);
     assert!(bad.is_empty(), "{}", bad.join("\n"));
 }
 
-/// Known open failure (issue "Honest calibration on a real link"): at 1e-3
-/// every family's Monte Carlo rms(error/sigma) is 0.88-1.11, but one of the
-/// 150 errors (seed 1, a gyro bias) is 3.14 sigma (with the cubic bridge it
-/// was seed 7, a misalignment, at 3.15). The sigmas there grow 2.1-3.0x
-/// over the clean capture's and the estimates move by what that growth
-/// allows (shift over sqrt(sigma^2 - sigma_clean^2): rms 1.05 per gyro
-/// family), so the 3.14 is mostly a fresh draw; one of 150 honest errors
-/// passes 3.14 sigma about one time in five. Run it with
-/// `cargo test --release --test link_faults -- --ignored --nocapture`.
-#[test]
-#[ignore = "open: one error of 150 at 3.14 sigma at a 1e-3 drop rate (see the issue's note)"]
-fn serial_link_drops_at_1e_3() {
-    let cases = [Fault::Clean, Fault::Drop(1e-3)];
-    let outcomes = run(&realistic, &cases);
-    let bad = judge(&cases, &outcomes);
-    assert!(bad.is_empty(), "{}", bad.join("\n"));
+/// The clean capture and the cases whose label contains
+/// `LINK_FAULT_ONLY` (a study; unset: all of them).
+fn selected(cases: &[Fault]) -> Vec<Fault> {
+    let only = std::env::var("LINK_FAULT_ONLY").ok();
+    let keep = |f: &Fault| matches!(f, Fault::Clean) || only.as_deref().is_none_or(|o| f.label().contains(o));
+    cases.iter().copied().filter(keep).collect()
 }
 
 #[test]

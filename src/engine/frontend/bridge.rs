@@ -54,6 +54,10 @@ pub struct ChannelBridge {
     pub counts: Vec<i64>,
     /// Variance of the missing total, counts^2.
     pub var_counts2: f64,
+    /// The prediction's total less the whole counts' sum (within half a
+    /// count): the front-end adds it to the next increment, so the total
+    /// carried on is the unrounded prediction.
+    pub fraction: f64,
 }
 
 /// The dither frequency of one gyro from a long stretch of its counts
@@ -253,7 +257,7 @@ fn poly_bridge(
         basis(t, scale, POLY, None, &mut row[2..]);
         best.beta[0] + (2..best.p).map(|i| row[i] * best.beta[i]).sum::<f64>() + sine(t)
     });
-    Some(ChannelBridge { counts, var_counts2: var })
+    Some(ChannelBridge { counts, var_counts2: var, fraction: total - total.round() })
 }
 
 /// A dithered gyro: the sinusoid from the long window (where it is well
@@ -408,7 +412,7 @@ pub fn stationary_bridge(
         })
         .collect();
     let counts = distribute_index(&cum_at, total);
-    Some(ChannelBridge { counts, var_counts2: var })
+    Some(ChannelBridge { counts, var_counts2: var, fraction: total - total.round() })
 }
 
 /// [`stationary_bridge`] needs at least this many samples of history.

@@ -59,6 +59,16 @@ struct Prev {
     gyro_valid: bool,
 }
 
+/// One gap bridged, per channel (gyro x y z, accel x y z).
+struct GapBridge {
+    /// Whole counts of each missing sample.
+    counts: Vec<[i64; 6]>,
+    /// Variance of the missing total, rad^2 or (m/s)^2.
+    var: [f64; 6],
+    /// The prediction's fraction of a count beyond the whole counts.
+    fraction: [f64; 6],
+}
+
 #[derive(Clone)]
 pub struct FrontEnd {
     nominal_us: f64,
@@ -100,6 +110,8 @@ pub struct FrontEnd {
     /// Per-sample count limits (plausibility).
     max_counts: [i64; 6],
     pending_var: [f64; 6],
+    /// The bridges' fractions of a count (counts), for the next increment.
+    pending_fraction: [f64; 6],
     pending_lost: u32,
     pending_gap: bool,
     last_t_s: Option<f64>,
@@ -188,6 +200,7 @@ impl FrontEnd {
                 ]
             },
             pending_var: [0.0; 6],
+            pending_fraction: [0.0; 6],
             pending_lost: 0,
             pending_gap: false,
             last_t_s: None,
@@ -344,8 +357,11 @@ impl FrontEnd {
         let Some(g) = self.open_gap.take() else { return };
         let gyro_valid = g.post.first().is_none_or(|p| p.2);
         match self.bridge(&g) {
-            Some((counts, var)) => {
+            Some(GapBridge { counts, var, fraction }) => {
                 self.counters.bridged_samples += g.missing as u64;
+                for (acc, f) in self.pending_fraction.iter_mut().zip(fraction) {
+                    *acc += f;
+                }
                 self.pending_lost = self.pending_lost.saturating_add(u32::try_from(g.missing).unwrap_or(u32::MAX));
                 for (acc, v) in self.pending_var.iter_mut().zip(var) {
                     *acc += v;
@@ -369,9 +385,10 @@ impl FrontEnd {
         }
     }
 
-    /// The missing samples' counts and, per channel, the variance of their
-    /// total in physical units (rad^2, (m/s)^2).
-    fn bridge(&mut self, g: &OpenGap) -> Option<(Vec<[i64; 6]>, [f64; 6])> {
+    /// The missing samples' whole counts and, per channel, the variance of
+    /// their total in physical units (rad^2, (m/s)^2) and the prediction's
+    /// fraction of a count beyond the whole counts.
+    fn bridge(&mut self, g: &OpenGap) -> Option<GapBridge> {
         use bridge::{bridge_channel, dither_frequency_hz, Side};
         let first_post = g.post.first()?;
         let (t_before, t_after) = (g.t_before_us, first_post.1);
@@ -383,6 +400,7 @@ impl FrontEnd {
         let gap_t: Vec<f64> = (0..m).map(|i| rel(t_before + (t_after - t_before) * (i + 1) / (m + 1))).collect();
         let mut counts = vec![[0i64; 6]; g.missing];
         let mut var = [0.0; 6];
+        let mut fraction = [0.0; 6];
         for ch in 0..6 {
             let mut pre = Side::default();
             let mut acc = 0i64;
@@ -431,13 +449,22 @@ impl FrontEnd {
                 Some(b) => b,
                 None => bridge_channel(&pre, &post, &gap_t, dither_hz)?,
             };
+            let mut clamped = false;
             for (k, c) in b.counts.iter().enumerate() {
                 counts[k][ch] = (*c).clamp(-self.max_counts[ch], self.max_counts[ch]);
+                clamped |= counts[k][ch] != *c;
+            }
+            // A whole count rounded away is still angle (or velocity) the
+            // prediction holds: rounding a third-of-a-count prediction to
+            // whole counts errs by a count one time in eight
+            // (examples/gap_errors.rs), a long tail its variance does not show.
+            if !clamped && b.fraction.is_finite() {
+                fraction[ch] = b.fraction;
             }
             let w = if ch < 3 { self.gyro_w_rad[ch] } else { self.accel_w_m_s[ch - 3] };
             var[ch] = b.var_counts2 * w * w;
         }
-        Some((counts, var))
+        Some(GapBridge { counts, var, fraction })
     }
 
     #[inline]
@@ -500,16 +527,11 @@ impl FrontEnd {
         };
         self.last_t_s = Some(t_s);
         let s = self.inv_scale;
-        let dtheta = Vector3::new(
-            acc[0] as f64 * s * self.gyro_w_rad[0],
-            acc[1] as f64 * s * self.gyro_w_rad[1],
-            acc[2] as f64 * s * self.gyro_w_rad[2],
-        );
-        let mut dv = Vector3::new(
-            acc[3] as f64 * s * self.accel_w_m_s[0],
-            acc[4] as f64 * s * self.accel_w_m_s[1],
-            acc[5] as f64 * s * self.accel_w_m_s[2],
-        );
+        // Counts (the filtered whole counts and any bridge's fraction).
+        let f = std::mem::take(&mut self.pending_fraction);
+        let n = |ch: usize| acc[ch] as f64 * s + f[ch];
+        let dtheta = Vector3::new(n(0) * self.gyro_w_rad[0], n(1) * self.gyro_w_rad[1], n(2) * self.gyro_w_rad[2]);
+        let mut dv = Vector3::new(n(3) * self.accel_w_m_s[0], n(4) * self.accel_w_m_s[1], n(5) * self.accel_w_m_s[2]);
         if let Some((inv, bias)) = &self.accel_comp {
             dv = inv * (dv - bias * dt_s);
         }

@@ -19,7 +19,9 @@
 //! `filter.max_bridge_samples` is bridged from the data ([`bridge`]): the
 //! gap is held open until the samples after it arrive, a local model of the
 //! motion (and of each gyro's dither) is fitted to both sides, and the
-//! missing counts are its prediction, in whole counts. The bridge's own
+//! missing counts are its prediction, in whole counts through the FIR and
+//! the fraction of a count beyond them added to the next increment (so the
+//! total carried on is the unrounded prediction). The bridge's own
 //! uncertainty (from the fit's residual scatter) leaves with the increment
 //! that carries the gap (`lost_dtheta_var_rad2`, `lost_dv_var_m2_s2`): the
 //! filter adds it to its attitude and velocity error, so a lost frame costs
