@@ -47,7 +47,11 @@ fn main() {
         println!("{name}: amplitude {amp:?} arcsec at {hz:?} Hz, {gaps} gaps per length");
         println!("  gap  | angle rms err (arcsec) | reported sigma | rms(err/sigma) | velocity rms err (mm/s) | sigma | rms(err/sigma) | angle |err| > 3 sigma");
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        for m in [1usize, 2, 10, 30, 100, 200] {
+        let lengths: Vec<usize> = std::env::var("GAP_LENGTHS")
+            .ok()
+            .map(|v| v.split(',').filter_map(|s| s.parse().ok()).collect())
+            .unwrap_or_else(|| vec![1, 2, 10, 30, 100, 200]);
+        for m in lengths {
             let (mut e2, mut s2, mut z2, mut ve2, mut vs2, mut vz2, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0);
             let mut over_3 = 0;
             for _ in 0..gaps {
@@ -81,12 +85,24 @@ fn main() {
                     s2 += lossy.2[k];
                     z2 += e * e / lossy.2[k];
                     over_3 += usize::from(e * e > 9.0 * lossy.2[k]);
+                    if std::env::var("VERBOSE").is_ok() && e * e > 9.0 * lossy.2[k] {
+                        let rate = slice[HISTORY].gyro_counts[k] as f64 * cfg.imu.sample_rate_hz * 0.9 / 3600.0;
+                        println!(
+                            "    gap {m} at {at} axis {k}: error {:.2} arcsec, sigma {:.2}, raw rate {rate:.1} deg/s",
+                            e / ARCSEC,
+                            lossy.2[k].sqrt() / ARCSEC
+                        );
+                    }
                     let v = lossy.1[k] - clean.1[k];
                     ve2 += v * v;
                     vs2 += lossy.3[k];
                     vz2 += v * v / lossy.3[k];
                     n += 1;
                 }
+            }
+            if n == 0 {
+                println!("  {m:4} | not bridged: the navigation restarts");
+                continue;
             }
             let nf = n as f64;
             println!(

@@ -40,11 +40,13 @@ const BRIDGE_MAX_SIDE: usize = 1024;
 /// ([`bridge::stationary_bridge`]; at least [`BRIDGE_MAX_SIDE`] samples).
 const STATIONARY_HISTORY_S: f64 = 2.0;
 const STATIONARY_MAX_HISTORY: usize = 8192;
-/// The longest window (samples before, gap, samples after) the stationary
-/// bridge is used over. Its drift is a quadratic rate: over 0.15 s (a
-/// 100-sample gap at 2000 Hz) its sigma holds through the table's turns
-/// (rms error/sigma 1.01); over 0.3 s (200 samples) it is too small
-/// (1.8, where the cubic gives 1.3).
+/// The longest window (samples before, gap, samples after) a dithered
+/// gyro's gap is bridged over (by the stationary bridge). Its drift is a
+/// quadratic rate: over 0.15 s (a 100-sample gap at 2000 Hz) its sigma
+/// holds through the table's turns (rms error/sigma 1.01-1.07); over 0.3 s
+/// (200 samples) it is too small (1.8), and so is the dither's cubic
+/// bridge's (1.15-1.54 at 150-200 samples): a longer gap restarts the
+/// navigation.
 const KRIGING_MAX_WINDOW_S: f64 = 0.2;
 /// The dither frequency is measured on at least this many samples before a
 /// gap, and again after this long (it drifts with temperature).
@@ -440,6 +442,13 @@ impl FrontEnd {
             // Kriging only over a window its quadratic rate can follow
             // through a turn's start or stop (examples/bridge_study.rs).
             let window_s = (k_pre + g.missing + g.post.len()) as f64 / self.fs_hz;
+            // Longer, the dither's cubic bridge reports a sigma too small
+            // (rms error/sigma 1.15-1.54 at 150-200 samples at 2 kHz, up to
+            // 22 of 300 errors beyond 3 sigma): not bridged, the navigation
+            // restarts.
+            if dither_hz.is_some() && window_s > KRIGING_MAX_WINDOW_S {
+                return None;
+            }
             let stationary = dither_hz.filter(|_| window_s <= KRIGING_MAX_WINDOW_S).and_then(|f| {
                 let history: Vec<f64> = self.recent.iter().map(|(c, _)| c[ch] as f64).collect();
                 let after: Vec<f64> = g.post.iter().map(|(c, _, _)| c[ch] as f64).collect();

@@ -431,6 +431,23 @@ fn a_long_gap_ends_the_segment_and_flags_the_next_increment() {
 }
 
 #[test]
+fn a_dithered_gap_longer_than_its_bridge_can_take_restarts_the_navigation() {
+    // 150 samples at 2 kHz: within filter.max_bridge_samples (200), but the
+    // window with its sides spans 0.225 s, where the dither bridges report
+    // sigmas too small (docs/lost-data.md). 130 samples (0.195 s) bridge.
+    let full = constant_rate_samples(20_000, 150.0);
+    for (missing, bridged, restarts) in [(130u64, 130u64, 0u64), (150, 0, 1)] {
+        let mut lossy = full.clone();
+        lossy.drain(10_000..10_000 + missing as usize);
+        let mut fe = default_fe();
+        let out = run(&mut fe, &lossy);
+        let c = fe.counters();
+        assert_eq!((c.lost_samples, c.bridged_samples, c.gaps), (missing, bridged, restarts), "{missing} lost");
+        assert_eq!(out.iter().filter(|o| o.gap).count() as u64, restarts);
+    }
+}
+
+#[test]
 fn seq_and_clock_wraps_are_not_gaps() {
     let mut syn = Synth::quiet(2);
     syn.t0_us = u32::MAX - 3_000_000;
