@@ -16,21 +16,12 @@ use station_drivers::imu::Sample;
 use station_drivers::sim::faults::FaultInjector;
 use station_drivers::sim::SimFaultConfig;
 
-const ARCSEC: f64 = std::f64::consts::PI / 648_000.0;
+// The link-fault test's unit (`realistic`), the same file.
+#[path = "../tests/seeds_support/mod.rs"]
+mod seeds_support;
+use seeds_support::realistic;
 
-fn realistic(seed: u64) -> Config {
-    let mut cfg = Config::default();
-    cfg.sim.seed = seed;
-    cfg.sim.gyro.arw_deg_rth = 0.002;
-    cfg.sim.accel.vrw_ug_rthz = 10.0;
-    cfg.sim.dither.amplitude_arcsec = [150.0; 3];
-    cfg.sim.dither.frequency_hz = [380.0, 420.0, 460.0];
-    cfg.sim.absorber.deflection_arcsec_per_g = 60.0;
-    cfg.sim.absorber.vibration_rms_arcsec = 2.0;
-    cfg.imu.arw_deg_rth = 0.002;
-    cfg.imu.vrw_ug_rthz = 10.0;
-    cfg
-}
+const ARCSEC: f64 = std::f64::consts::PI / 648_000.0;
 
 fn front_end(cfg: &Config, samples: &[Sample]) -> Vec<NavIncrement> {
     let mut fe = FrontEnd::new(&cfg.engine(), None).unwrap();
