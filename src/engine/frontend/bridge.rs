@@ -16,10 +16,11 @@
 //! - [`poly_bridge`]: `S(t) = a_side + b1 t + b2 t^2 + b3 t^3` on 12 samples
 //!   (at least the gap's length) each side: slow motion and absorber sway
 //!   are locally cubic. Accelerometers, and gyros whose dither the unit
-//!   strips itself (CAN).
-//! - a dithered gyro with at least [`STATIONARY_MIN_HISTORY`] samples
-//!   before the gap: [`stationary_bridge`], universal kriging on the
-//!   increments (drift: a quadratic rate and the dither sinusoid; the rest
+//!   strips itself (CAN) with too little history or too long a gap.
+//! - a gyro with at least [`STATIONARY_MIN_HISTORY`] samples before the
+//!   gap (and a window of at most 0.2 s, the front-end decides):
+//!   [`stationary_bridge`], universal kriging on the increments (drift: a
+//!   quadratic rate and, on a dithered gyro, the dither sinusoid; the rest
 //!   a stationary process whose autocovariance is measured on the history
 //!   before the gap), so the absorber sway and the counter's quantisation
 //!   are predicted across the gap from both sides rather than smoothed;

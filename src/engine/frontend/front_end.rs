@@ -449,11 +449,16 @@ impl FrontEnd {
             if dither_hz.is_some() && window_s > KRIGING_MAX_WINDOW_S {
                 return None;
             }
-            let stationary = dither_hz.filter(|_| window_s <= KRIGING_MAX_WINDOW_S).and_then(|f| {
-                let history: Vec<f64> = self.recent.iter().map(|(c, _)| c[ch] as f64).collect();
-                let after: Vec<f64> = g.post.iter().map(|(c, _, _)| c[ch] as f64).collect();
-                bridge::stationary_bridge(&history, k_pre, &after, g.missing, self.fs_hz, Some(f))
-            });
+            // A gyro whose dither the unit strips (CAN) is a stationary
+            // process too, without the sinusoid.
+            let undithered_gyro = ch < 3 && self.dither_band_hz.is_none();
+            let stationary = (window_s <= KRIGING_MAX_WINDOW_S && (dither_hz.is_some() || undithered_gyro))
+                .then(|| {
+                    let history: Vec<f64> = self.recent.iter().map(|(c, _)| c[ch] as f64).collect();
+                    let after: Vec<f64> = g.post.iter().map(|(c, _, _)| c[ch] as f64).collect();
+                    bridge::stationary_bridge(&history, k_pre, &after, g.missing, self.fs_hz, dither_hz)
+                })
+                .flatten();
             let b = match stationary {
                 Some(b) => b,
                 None => bridge_channel(&pre, &post, &gap_t, dither_hz)?,
