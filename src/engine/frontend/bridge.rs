@@ -511,11 +511,11 @@ mod tests {
         assert!((z2 / n as f64).sqrt() < 3.0, "error/sigma rms {}", (z2 / n as f64).sqrt());
     }
 
-    /// A dithered gyro on a swaying mount: 150 counts of dither at 420 Hz,
-    /// a 35 Hz resonance (damping 0.1, about 2 counts rms) driven by white
-    /// noise, on a slow turn; 0.9 arcsec pulses quantised by the counter.
-    fn swaying_counter(n: usize, seed: u64, sway_drive: f64) -> Vec<i64> {
-        let fs = 2000.0;
+    /// A gyro on a swaying mount sampled at `fs`: `dither` counts of dither
+    /// at 420 Hz, a 35 Hz resonance (damping 0.1) driven by white noise
+    /// (`sway_drive` per sample), on a slow turn; 0.9 arcsec pulses
+    /// quantised by the counter.
+    fn swaying_counter(n: usize, seed: u64, sway_drive: f64, fs: f64, dither: f64) -> Vec<i64> {
         let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
         let mut uniform = || {
             state ^= state << 13;
@@ -534,7 +534,7 @@ mod tests {
                 let v = a1 * x[1] + a2 * x[0] + sway_drive * g;
                 x = [x[1], v];
                 let t = (k + 1) as f64 / fs;
-                let theta = 4000.0 * t + 3000.0 * t * t + 150.0 * (std::f64::consts::TAU * 420.0 * t + 0.3).sin() + v;
+                let theta = 4000.0 * t + 3000.0 * t * t + dither * (std::f64::consts::TAU * 420.0 * t + 0.3).sin() + v;
                 let c = theta.round() as i64;
                 let d = c - prev;
                 prev = c;
@@ -546,21 +546,25 @@ mod tests {
 
     /// Over 6 seeds x 14 gaps of 1 or 2 samples: (rms error of the
     /// stationary bridge, of the cubic, counts; rms error/sigma of the
-    /// stationary bridge).
-    fn bridge_errors(sway_drive: f64) -> (f64, f64, f64) {
-        let fs = 2000.0;
+    /// stationary bridge). A 2 kHz gyro with 150 counts of dither at
+    /// 420 Hz, or (`dithered` false) a 500 Hz one whose dither the unit
+    /// strips, as on CAN; 2 s of history, 24 ms (at least 12 samples) after.
+    fn bridge_errors(sway_drive: f64, dithered: bool) -> (f64, f64, f64) {
+        let (fs, dither, dither_hz) = if dithered { (2000.0, 150.0, Some(420.0)) } else { (500.0, 0.0, None) };
+        let side = ((0.024 * fs) as usize).max(12);
+        let (history_len, step) = (2 * fs as usize, fs as usize / 4);
         let (mut e2_krig, mut e2_cubic, mut z2, mut n) = (0.0, 0.0, 0.0, 0);
         for seed in 1..=6u64 {
-            let c = swaying_counter(12_000, seed, sway_drive);
-            for (k, start) in (4500..11_500).step_by(500).enumerate() {
+            let c = swaying_counter(6 * fs as usize, seed, sway_drive, fs, dither);
+            for (k, start) in (9 * step..23 * step).step_by(step).enumerate() {
                 let m = 1 + k % 2;
                 let truth: i64 = c[start..start + m].iter().sum();
-                let history: Vec<f64> = c[start - 4000..start].iter().map(|&v| v as f64).collect();
-                let post: Vec<f64> = c[start + m..start + m + 48].iter().map(|&v| v as f64).collect();
-                let b = stationary_bridge(&history, 48, &post, m, fs, Some(420.0)).unwrap();
+                let history: Vec<f64> = c[start - history_len..start].iter().map(|&v| v as f64).collect();
+                let post: Vec<f64> = c[start + m..start + m + side].iter().map(|&v| v as f64).collect();
+                let b = stationary_bridge(&history, side, &post, m, fs, dither_hz).unwrap();
                 assert_eq!(b.counts.len(), m);
-                let (pre, post_side, gap_t, _) = sides(&c, start..start + m, 48, fs);
-                let cubic = bridge_channel(&pre, &post_side, &gap_t, Some(420.0)).unwrap();
+                let (pre, post_side, gap_t, _) = sides(&c, start..start + m, side, fs);
+                let cubic = bridge_channel(&pre, &post_side, &gap_t, dither_hz).unwrap();
                 let e = (b.counts.iter().sum::<i64>() - truth) as f64;
                 e2_krig += e * e;
                 e2_cubic += ((cubic.counts.iter().sum::<i64>() - truth) as f64).powi(2);
@@ -575,8 +579,18 @@ mod tests {
     #[test]
     fn the_stationary_bridge_is_no_worse_than_the_cubic_and_knows_its_error() {
         // Sway of about 2 counts rms at 35 Hz.
-        let (krig, cubic, z_rms) = bridge_errors(0.045);
+        let (krig, cubic, z_rms) = bridge_errors(0.045, true);
         assert!(krig <= cubic, "stationary {krig:.3} vs cubic {cubic:.3} counts rms");
+        assert!((1.0 / 1.5..=1.5).contains(&z_rms), "rms(error/sigma) {z_rms:.2}");
+    }
+
+    #[test]
+    fn at_500_hz_without_dither_the_stationary_bridge_sees_the_sway_the_cubic_misses() {
+        // The same sway (about 2 counts rms at 35 Hz) at 500 Hz, where 12
+        // samples each side see it coarsely (a CAN unit).
+        let (krig, cubic, z_rms) = bridge_errors(0.37, false);
+        // Measured: 0.90 against 4.70 counts rms, rms(error/sigma) 1.10.
+        assert!(krig < 0.5 * cubic, "stationary {krig:.3} vs cubic {cubic:.3} counts rms");
         assert!((1.0 / 1.5..=1.5).contains(&z_rms), "rms(error/sigma) {z_rms:.2}");
     }
 
@@ -585,13 +599,13 @@ mod tests {
         // Dither, turn and quantisation only: the cubic's 12 samples each
         // side leave the quantisation; the stationary bridge's model of it
         // (a first difference of white noise) recovers the lost counts.
-        let (krig, cubic, _) = bridge_errors(0.0);
+        let (krig, cubic, _) = bridge_errors(0.0, true);
         assert!(krig < 0.5 * cubic, "stationary {krig:.3} vs cubic {cubic:.3} counts rms");
     }
 
     #[test]
     fn a_short_history_is_not_bridged_as_a_stationary_process() {
-        let c: Vec<f64> = swaying_counter(400, 1, 0.045).iter().map(|&v| v as f64).collect();
+        let c: Vec<f64> = swaying_counter(400, 1, 0.045, 2000.0, 150.0).iter().map(|&v| v as f64).collect();
         assert!(stationary_bridge(&c[..200], 48, &c[201..249], 1, 2000.0, Some(420.0)).is_none());
     }
 
