@@ -86,9 +86,8 @@ fn main() {
                     z2 += e * e / lossy.2[k];
                     over_3 += usize::from(e * e > 9.0 * lossy.2[k]);
                     if std::env::var("VERBOSE").is_ok() && e * e > 9.0 * lossy.2[k] {
-                        let rate = slice[HISTORY].gyro_counts[k] as f64 * cfg.imu.sample_rate_hz * 0.9 / 3600.0;
                         println!(
-                            "    gap {m} at {at} axis {k}: error {:.2} arcsec, sigma {:.2}, raw rate {rate:.1} deg/s",
+                            "    gap {m} at sample {at} axis {k}: error {:.2} arcsec, sigma {:.2}",
                             e / ARCSEC,
                             lossy.2[k].sqrt() / ARCSEC
                         );
