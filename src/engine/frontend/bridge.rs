@@ -315,15 +315,22 @@ pub fn stationary_bridge(
         return None;
     }
     let w = dither_hz.map(|f| std::f64::consts::TAU * f / fs_hz);
+    // cos and sin of `w i` at the whole sample indices `i` from the
+    // history's first to the window's last: each sample's increment of the
+    // sinusoid is the difference of two neighbours, so each is computed once.
+    let (i_lo, i_hi) = (-(n_hist as i64), (m + qp) as i64);
+    let trig: Vec<(f64, f64)> = match w {
+        Some(w) => (i_lo..=i_hi).map(|i| (w * i as f64).sin_cos()).map(|(s, c)| (c, s)).collect(),
+        None => Vec::new(),
+    };
     // The sinusoid's increment over sample `i` (index in samples, gap at 0..m).
     let sine_cols = |i: f64| -> [f64; 2] {
-        match w {
-            Some(w) => {
-                let (a, b) = (w * (i + 1.0), w * i);
-                [a.cos() - b.cos(), a.sin() - b.sin()]
-            }
-            None => [0.0; 2],
+        if trig.is_empty() {
+            return [0.0; 2];
         }
+        let k = (i as i64 - i_lo) as usize;
+        let ((ca, sa), (cb, sb)) = (trig[k + 1], trig[k]);
+        [ca - cb, sa - sb]
     };
     let n_sine = if w.is_some() { 2 } else { 0 };
     // 1. The rest of the history: least squares on a cubic rate and the sinusoid.
@@ -332,14 +339,12 @@ pub fn stationary_bridge(
     let q_h = 4 + n_sine;
     let mut ata = DMatrix::<f64>::zeros(q_h, q_h);
     let mut atb = DVector::<f64>::zeros(q_h);
-    let mut rows = Vec::with_capacity(n_hist);
+    let mut rows: Vec<[f64; 6]> = Vec::with_capacity(n_hist);
     for (k, &y) in history.iter().enumerate() {
         let i = hist_first + k as f64;
         let x = (i + half) / half;
-        let mut row = vec![1.0, x, x * x, x * x * x];
-        if n_sine > 0 {
-            row.extend_from_slice(&sine_cols(i));
-        }
+        let [s0, s1] = sine_cols(i);
+        let row = [1.0, x, x * x, x * x * x, s0, s1];
         for a in 0..q_h {
             atb[a] += row[a] * y;
             for b in 0..q_h {
@@ -352,12 +357,10 @@ pub fn stationary_bridge(
     let resid: Vec<f64> = history
         .iter()
         .zip(&rows)
-        .map(|(y, row)| y - row.iter().zip(beta.iter()).map(|(a, b)| a * b).sum::<f64>())
+        .map(|(y, row)| y - row[..q_h].iter().zip(beta.iter()).map(|(a, b)| a * b).sum::<f64>())
         .collect();
     // 2. Its autocovariance (biased, so positive semi-definite).
-    let gamma: Vec<f64> = (0..lag_max)
-        .map(|h| resid[..n_hist - h].iter().zip(&resid[h..]).map(|(a, b)| a * b).sum::<f64>() / n_hist as f64)
-        .collect();
+    let gamma = autocovariance(&resid, lag_max);
     let g = |a: f64, b: f64| gamma[(a - b).abs() as usize];
     // 3. Kriging: observations at -pp..-1 and m..m+qp-1, targets 0..m-1.
     let obs_i: Vec<f64> = (0..pp).map(|k| -((pp - k) as f64)).chain((0..qp).map(|k| (m + k) as f64)).collect();
@@ -414,6 +417,42 @@ pub fn stationary_bridge(
         .collect();
     let counts = distribute_index(&cum_at, total);
     Some(ChannelBridge { counts, var_counts2: var, fraction: total - total.round() })
+}
+
+/// `gamma[h] = sum_k r[k] r[k + h] / n` for `h < lags` (the biased
+/// estimate). Four lags per pass over `r`, each summed in the order of
+/// `k` on its own accumulator: the sums are the plain loop's, bit for bit,
+/// without its one-add-at-a-time latency.
+fn autocovariance(r: &[f64], lags: usize) -> Vec<f64> {
+    let n = r.len();
+    let lags = lags.min(n);
+    let mut gamma = vec![0.0; lags];
+    let mut h = 0;
+    while h + 4 <= lags {
+        let mut acc = [-0.0f64; 4];
+        // Every lag of the four has terms for k < n - h - 3.
+        let common = n.saturating_sub(h + 3);
+        let (r0, r1, r2, r3) = (&r[h..h + common], &r[h + 1..h + 1 + common], &r[h + 2..h + 2 + common], &r[h + 3..]);
+        for ((((a, b0), b1), b2), b3) in r[..common].iter().zip(r0).zip(r1).zip(r2).zip(r3) {
+            acc[0] += a * b0;
+            acc[1] += a * b1;
+            acc[2] += a * b2;
+            acc[3] += a * b3;
+        }
+        for (j, acc_j) in acc.iter_mut().enumerate() {
+            for k in common..n.saturating_sub(h + j) {
+                *acc_j += r[k] * r[k + h + j];
+            }
+        }
+        for j in 0..4 {
+            gamma[h + j] = acc[j] / n as f64;
+        }
+        h += 4;
+    }
+    for (hh, g) in gamma.iter_mut().enumerate().skip(h) {
+        *g = r[..n - hh].iter().zip(&r[hh..]).map(|(a, b)| a * b).sum::<f64>() / n as f64;
+    }
+    gamma
 }
 
 /// [`stationary_bridge`] needs at least this many samples of history.
