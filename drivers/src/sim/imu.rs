@@ -286,7 +286,10 @@ impl SimImu {
     /// The dither angle of gyro `i` at time `t_s`, rad.
     pub fn dither_angle(&self, i: usize, t_s: f64) -> f64 {
         // Phase from the fractional cycle count keeps precision over hours.
-        let cycles = (self.dither_hz[i] * t_s).rem_euclid(1.0);
+        // (`x - floor(x)` is `rem_euclid(1.0)` bit for bit, without the
+        // software `fmod`.)
+        let x = self.dither_hz[i] * t_s;
+        let cycles = x - x.floor();
         self.dither_amp_rad[i] * (std::f64::consts::TAU * cycles + self.dither_phase[i]).sin()
     }
 
@@ -296,16 +299,22 @@ impl SimImu {
     }
 
     /// Acceleration and velocity (n, relative to the Earth) of the point
-    /// `lever` (fixed in the mount, from its rotation centre) at `t_s`.
-    fn point_motion<M: Motion>(m: &M, p: &Pose, t_s: f64, lever: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    /// `lever` (fixed in the mount, from its rotation centre), from the
+    /// mount's pose `p` and its attitudes `side` at `t_s -+ LEVER_H_S`
+    /// (given whenever a lever is not zero).
+    fn point_motion(
+        p: &Pose,
+        side: Option<&(Matrix3<f64>, Matrix3<f64>)>,
+        lever: &Vector3<f64>,
+    ) -> (Vector3<f64>, Vector3<f64>) {
         let mut accel_n = p.accel_n_m_s2;
         let mut vel_n = p.vel_n_m_s;
-        if *lever != Vector3::zeros() {
+        if let (true, Some((c_before, c_after))) = (*lever != Vector3::zeros(), side) {
             // Differentiate its position numerically.
             let h = LEVER_H_S;
-            let r0 = m.pose(t_s - h).c_m_n * lever;
+            let r0 = c_before * lever;
             let r1 = p.c_m_n * lever;
-            let r2 = m.pose(t_s + h).c_m_n * lever;
+            let r2 = c_after * lever;
             accel_n += (r2 - 2.0 * r1 + r0) / (h * h);
             vel_n += (r2 - r0) / (2.0 * h);
         }
@@ -319,7 +328,11 @@ impl SimImu {
     /// below the noise).
     fn body_state<M: Motion>(&self, m: &M, t_s: f64, vib: Vector3<f64>) -> (Matrix3<f64>, Vector3<f64>) {
         let p = m.pose(t_s);
-        let (accel_n, vel_n) = Self::point_motion(m, &p, t_s, &self.lever_m);
+        // The attitudes either side, once for every lever (the mount's and
+        // each accelerometer's).
+        let levered = self.lever_m != Vector3::zeros() || self.accel_arm_m.iter().any(|a| *a != Vector3::zeros());
+        let side = levered.then(|| (m.pose(t_s - LEVER_H_S).c_m_n, m.pose(t_s + LEVER_H_S).c_m_n));
+        let (accel_n, vel_n) = Self::point_motion(&p, side.as_ref(), &self.lever_m);
         let c_b_n = if self.rigid {
             p.c_m_n
         } else {
@@ -333,7 +346,7 @@ impl SimImu {
         let mut f_b = c_b_n.transpose() * f_n;
         for (k, arm) in self.accel_arm_m.iter().enumerate() {
             if *arm != Vector3::zeros() {
-                let (a_n, v_n) = Self::point_motion(m, &p, t_s, &(self.lever_m + arm));
+                let (a_n, v_n) = Self::point_motion(&p, side.as_ref(), &(self.lever_m + arm));
                 let f_n_i = a_n + 2.0 * self.w_ie_n.cross(&v_n) - self.g_n;
                 f_b[k + 1] = (c_b_n.transpose() * f_n_i)[k + 1];
             }
