@@ -12,7 +12,7 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
 
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use station::config::{Config, TableKind};
 use station::engine::{calibrate, FilterModel};
 use station::simrun::simulate;
@@ -21,8 +21,8 @@ use station_drivers::sim::{LowerMisalignmentArcsec, SimAccelConfig};
 fn accel_unit(seed: u64) -> SimAccelConfig {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_acce);
     let mut signed = |lo: f64, hi: f64| {
-        let v = rng.gen_range(lo..hi);
-        if rng.gen_bool(0.5) {
+        let v = rng.random_range(lo..hi);
+        if rng.random_bool(0.5) {
             v
         } else {
             -v

@@ -33,7 +33,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use live::*;
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 
 #[derive(Default)]
 struct ClientCounts {
@@ -63,7 +63,7 @@ fn client(i: usize, socket: std::path::PathBuf, stop: Arc<AtomicBool>, counts: A
             continue;
         }
         c.set_timeout(Some(Duration::from_millis(500)));
-        let stay = Duration::from_secs_f64(rng.gen_range(2.0..20.0));
+        let stay = Duration::from_secs_f64(rng.random_range(2.0..20.0));
         let t0 = Instant::now();
         while t0.elapsed() < stay && !stop.load(Ordering::Relaxed) {
             match c.next_line() {
@@ -80,7 +80,7 @@ fn client(i: usize, socket: std::path::PathBuf, stop: Arc<AtomicBool>, counts: A
         }
         c.shutdown();
         drop(c);
-        std::thread::sleep(Duration::from_secs_f64(rng.gen_range(0.1..2.0)));
+        std::thread::sleep(Duration::from_secs_f64(rng.random_range(0.1..2.0)));
     }
 }
 

@@ -31,11 +31,11 @@ fn seeds() -> u64 {
 /// The unit, different every seed: scale factors 100-300 ppm of
 /// either sign, misalignments 20-60 arcsec, arms 1-2 cm, delay 0.2 ms.
 fn accel_unit(seed: u64) -> SimAccelConfig {
-    use rand::{Rng, SeedableRng};
+    use rand::{RngExt, SeedableRng};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_acce);
     let mut signed = |lo: f64, hi: f64| {
-        let v = rng.gen_range(lo..hi);
-        if rng.gen_bool(0.5) {
+        let v = rng.random_range(lo..hi);
+        if rng.random_bool(0.5) {
             v
         } else {
             -v

@@ -29,7 +29,7 @@
 mod seeds_support;
 
 use nalgebra::{Matrix3, Vector3};
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use station::config::{Config, TableKind};
@@ -51,8 +51,8 @@ const S1_BIAS_SIGMA_M_S2: f64 = 5e-6;
 fn accel_unit(seed: u64) -> SimAccelConfig {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_acce);
     let mut signed = |lo: f64, hi: f64| {
-        let v = rng.gen_range(lo..hi);
-        if rng.gen_bool(0.5) {
+        let v = rng.random_range(lo..hi);
+        if rng.random_bool(0.5) {
             v
         } else {
             -v

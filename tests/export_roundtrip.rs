@@ -5,7 +5,7 @@
 mod report_support;
 
 use nalgebra::{Matrix3, Vector3};
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use station::export::{export, parse_csv, Compensation, Format, COMP_FORMAT, COMP_FORMAT_2};
 use station::report::params::parameters;
@@ -122,7 +122,7 @@ fn comp_file_removes_injected_errors_to_within_the_sigmas() {
     let (mut raw_ss, mut corr_ss) = (0.0, 0.0);
     for _ in 0..2000 {
         // Rates up to the table's 50 deg/s on any axis.
-        let w = Vector3::from_fn(|_, _| (rng.gen::<f64>() - 0.5) * 100.0_f64.to_radians());
+        let w = Vector3::from_fn(|_, _| (rng.random::<f64>() - 0.5) * 100.0_f64.to_radians());
         let corrected = gyro.apply(&raw_gyro(&truth, &w));
         let uncorrected_err = raw_gyro(&truth, &w) - w;
         for i in 0..3 {
@@ -147,7 +147,7 @@ fn comp_file_removes_injected_errors_to_within_the_sigmas() {
     // Accelerometer: f_meas = f + nabla (stage 2 only).
     let nabla = Vector3::from(truth.accel.as_ref().unwrap().bias_m_s2);
     for _ in 0..100 {
-        let f = Vector3::from_fn(|_, _| (rng.gen::<f64>() - 0.5) * 20.0);
+        let f = Vector3::from_fn(|_, _| (rng.random::<f64>() - 0.5) * 20.0);
         let err = accel.apply(&(f + nabla)) - f;
         assert!(err.amax() <= 3.0 * s[3], "{err:?}");
     }
@@ -177,7 +177,7 @@ fn comp_file_combines_stage1_and_stage2_accelerometer() {
     let nabla = Vector3::from(truth.accel.as_ref().unwrap().bias_m_s2);
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     for _ in 0..100 {
-        let f = Vector3::from_fn(|_, _| (rng.gen::<f64>() - 0.5) * 20.0);
+        let f = Vector3::from_fn(|_, _| (rng.random::<f64>() - 0.5) * 20.0);
         // Stage-1 model, then the stage-2 bias on the stage-1 corrected output:
         // f_s1 = (I + K1)^-1 (f_meas - b1) = f + nabla.
         let f_meas = Vector3::from(s1.bias_m_s2) + (Matrix3::identity() + k1) * (f + nabla);
@@ -293,7 +293,7 @@ fn comp2_carries_an_extended_result_and_reads_back_values_and_sigmas() {
     let a2 = accel_a2(&r);
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     for _ in 0..100 {
-        let f = Vector3::from_fn(|_, _| (rng.gen::<f64>() - 0.5) * 20.0);
+        let f = Vector3::from_fn(|_, _| (rng.random::<f64>() - 0.5) * 20.0);
         let err = accel.apply(&(a2 * (f + nabla))) - f;
         assert!(err.amax() < 1e-12, "{err:?}");
     }
@@ -347,7 +347,7 @@ fn comp2_combines_stage1_and_the_extended_stage2() {
     let nabla = Vector3::from(r.accel.as_ref().unwrap().bias_m_s2);
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     for _ in 0..100 {
-        let f = Vector3::from_fn(|_, _| (rng.gen::<f64>() - 0.5) * 20.0);
+        let f = Vector3::from_fn(|_, _| (rng.random::<f64>() - 0.5) * 20.0);
         // Stage 1 (the front-end) first, then stage 2 extended on its output.
         let f_meas = Vector3::from(s1.bias_m_s2) + a1 * (a2 * (f + nabla));
         let err = accel.apply(&f_meas) - f;
@@ -383,7 +383,7 @@ fn comp_of_a_result_on_stage1_output_says_to_load_the_stage1_file_first() {
     let (a2, nabla) = (accel_a2(&r), Vector3::from(r.accel.as_ref().unwrap().bias_m_s2));
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     for _ in 0..100 {
-        let f = Vector3::from_fn(|_, _| (rng.gen::<f64>() - 0.5) * 20.0);
+        let f = Vector3::from_fn(|_, _| (rng.random::<f64>() - 0.5) * 20.0);
         let f_meas = Vector3::from(s1.bias_m_s2) + a1 * (a2 * (f + nabla));
         let err = c2.apply(&c1.apply(&f_meas)) - f;
         assert!(err.amax() < 1e-12, "{err:?}");

@@ -125,7 +125,7 @@ fn the_can_golden_capture_decodes_and_calibrates_as_checked_in() {
 /// The CAN input: the simulated unit of `can_short.toml`, each frame lost
 /// with probability 1e-3 (seeded), as `candump -l` writes it.
 fn write_can_capture() {
-    use rand::{Rng, SeedableRng};
+    use rand::{RngExt, SeedableRng};
     use station_drivers::imu::can_frame::{carries_time, encode_can_sample};
     use station_drivers::imu::capture::format_candump;
     use std::io::Write;
@@ -140,7 +140,7 @@ fn write_can_capture() {
     for (k, s) in samples.iter().enumerate() {
         let frames = encode_can_sample(s, cfg.interface.can.id_base, carries_time(k as u64)).unwrap();
         for f in frames.rx(1_700_000_000_000_000 + k as i64 * dt_us) {
-            if rng.gen_bool(1e-3) {
+            if rng.random_bool(1e-3) {
                 continue;
             }
             line.clear();

@@ -1,7 +1,7 @@
 //! Stage 1 end to end on the simulator: rigid mount, gyros off, the
 //! table's own attitude error (2 arcsec rms), realistic accelerometer noise.
 
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use station::config::Config;
 use station::result::Misalignment;
@@ -15,9 +15,9 @@ fn stage1_cfg(seed: u64) -> Config {
     // A different unit every seed.
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xacce1);
     let a = &mut cfg.sim.accel;
-    a.bias_m_s2 = [0; 3].map(|_| rng.gen_range(-1e-3..1e-3));
-    a.scale_factor_ppm = [0; 3].map(|_| rng.gen_range(-200.0..200.0));
-    let mut m = || rng.gen_range(-60.0..60.0);
+    a.bias_m_s2 = [0; 3].map(|_| rng.random_range(-1e-3..1e-3));
+    a.scale_factor_ppm = [0; 3].map(|_| rng.random_range(-200.0..200.0));
+    let mut m = || rng.random_range(-60.0..60.0);
     // Lower-triangular: the accelerometers define the body frame.
     a.misalignment_arcsec.yx = m();
     a.misalignment_arcsec.zx = m();

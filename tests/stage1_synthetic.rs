@@ -2,7 +2,7 @@
 //! accelerometer errors moved through the configured positions.
 
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use station::config::Config;
 use station::drivers::imu::{status, Sample};
@@ -12,8 +12,8 @@ use station::stage1::{self, Stage1Error, Stage1Position};
 const ARCSEC: f64 = std::f64::consts::PI / 648_000.0;
 
 fn gauss(rng: &mut ChaCha8Rng) -> f64 {
-    let u1: f64 = rng.gen_range(f64::MIN_POSITIVE..1.0);
-    let u2: f64 = rng.gen();
+    let u1: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);
+    let u2: f64 = rng.random();
     (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
 }
 

@@ -368,14 +368,14 @@ proptest! {
         drop_p in 0.0f64..0.3,
         seed in any::<u64>(),
     ) {
-        use rand::{Rng, SeedableRng};
+        use rand::{RngExt, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let mut frames = Vec::new();
         let mut parts_present = Vec::new();
         for k in 0..n {
-            let mut f: Vec<RxFrame> = sample_frames(k, seq0).into_iter().filter(|_| !rng.gen_bool(drop_p)).collect();
+            let mut f: Vec<RxFrame> = sample_frames(k, seq0).into_iter().filter(|_| !rng.random_bool(drop_p)).collect();
             let n_f = f.len().max(1);
-            f.rotate_left(rng.gen_range(0..n_f));
+            f.rotate_left(rng.random_range(0..n_f));
             parts_present.push(f.iter().filter(|x| x.id < u32::from(BASE) + 3).count());
             frames.extend(f);
         }

@@ -78,12 +78,12 @@ pub fn overlapping_avar(stretches: &[&[f64]], tau0_s: f64, sizes: &[usize]) -> V
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::{Rng, SeedableRng};
+    use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
     fn gauss(rng: &mut ChaCha8Rng) -> f64 {
         // Box-Muller: no extra dependency in the library's dev tree.
-        let (u1, u2): (f64, f64) = (rng.gen_range(1e-300..1.0), rng.gen());
+        let (u1, u2): (f64, f64) = (rng.random_range(1e-300..1.0), rng.random());
         (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
     }
 

@@ -14,7 +14,7 @@
 //!
 //! Deterministic: a fixed seed per triad and replica.
 
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use station_drivers::sim::flicker::FlickerBias;

@@ -3,7 +3,7 @@
 //! the steps excite the states), for tests that do not need the engine.
 #![allow(dead_code)]
 
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use station::report::ConvergenceRecorder;
 use station::result::{AccelResult, CalibrationResult, GyroResult, Misalignment, UnitIdent};
@@ -27,7 +27,7 @@ pub fn paper_truth() -> CalibrationResult {
 /// by `frac` (0..1) of its sigma with a random sign.
 pub fn estimate_of(truth: &CalibrationResult, sig: [f64; 4], frac: f64, rng: &mut ChaCha8Rng) -> CalibrationResult {
     let mut r = truth.clone();
-    let mut off = |s: f64| s * frac * if rng.gen::<bool>() { 1.0 } else { -1.0 };
+    let mut off = |s: f64| s * frac * if rng.random::<bool>() { 1.0 } else { -1.0 };
     let g = r.gyro.as_mut().unwrap();
     for i in 0..3 {
         g.bias_deg_h[i] += off(sig[0]);
@@ -68,14 +68,14 @@ pub fn synthetic_run(seed: u64) -> CalibrationResult {
         let t = t0 + s as f64;
         let shrink = (dur / s as f64).sqrt() * 3.0;
         let sig = FINAL_SIGMAS.map(|x| x * shrink);
-        let e = estimate_of(&truth, sig, 0.5 * rng.gen::<f64>(), &mut rng);
+        let e = estimate_of(&truth, sig, 0.5 * rng.random::<f64>(), &mut rng);
         rec.observe_estimate(t, &e);
         last = Some(e);
     }
     for i in 0..(dur as usize * 10) {
         let t = t0 + i as f64 * 0.1;
         if (t - t0) % 300.0 > 30.0 {
-            let n = |r: &mut ChaCha8Rng| (r.gen::<f64>() - 0.5) * 2e-4;
+            let n = |r: &mut ChaCha8Rng| (r.random::<f64>() - 0.5) * 2e-4;
             rec.observe_residual(t, [n(&mut rng), n(&mut rng), n(&mut rng)]);
         }
     }

@@ -2,7 +2,7 @@
 //! bursts. All off by default; every injected fault is counted so a test
 //! can compare what the decoder saw with what was injected.
 
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
@@ -48,13 +48,13 @@ impl FaultInjector {
         }
         // No draw when bursts are off: seeded runs without them are unchanged.
         let per_sample = self.cfg.drop_bursts_per_min / 60.0 / self.sample_rate_hz;
-        if per_sample > 0.0 && self.cfg.drop_burst_samples > 0 && self.rng.gen::<f64>() < per_sample {
+        if per_sample > 0.0 && self.cfg.drop_burst_samples > 0 && self.rng.random::<f64>() < per_sample {
             self.burst_left = self.cfg.drop_burst_samples - 1;
             self.counts.dropped_samples += 1;
             return true;
         }
         let p = self.cfg.drop_probability;
-        if p > 0.0 && self.rng.gen::<f64>() < p {
+        if p > 0.0 && self.rng.random::<f64>() < p {
             self.counts.dropped_samples += 1;
             true
         } else {
@@ -70,10 +70,10 @@ impl FaultInjector {
     /// 0xAA, so it cannot fake or hide a frame.
     pub fn emit_frame(&mut self, frame: &[u8], out: &mut Vec<u8>) {
         let per_sample = self.cfg.garbage_bursts_per_min / 60.0 / self.sample_rate_hz;
-        if per_sample > 0.0 && self.cfg.garbage_burst_bytes > 0 && self.rng.gen::<f64>() < per_sample {
+        if per_sample > 0.0 && self.cfg.garbage_burst_bytes > 0 && self.rng.random::<f64>() < per_sample {
             let n = self.cfg.garbage_burst_bytes;
             for _ in 0..n {
-                let b = self.rng.gen::<u8>();
+                let b = self.rng.random::<u8>();
                 out.push(if b == 0xAA { 0x5A } else { b });
             }
             self.counts.garbage_bursts += 1;
@@ -82,11 +82,11 @@ impl FaultInjector {
         let start = out.len();
         out.extend_from_slice(frame);
         let p = self.cfg.corrupt_probability;
-        if p > 0.0 && frame.len() > 4 && self.rng.gen::<f64>() < p {
+        if p > 0.0 && frame.len() > 4 && self.rng.random::<f64>() < p {
             // Past sync, type and len: a payload or CRC byte.
-            let i = self.rng.gen_range(4..frame.len());
+            let i = self.rng.random_range(4..frame.len());
             // Never write a sync byte: a fake sync could add a second CRC error.
-            let mut v = out[start + i] ^ self.rng.gen_range(1..=255u8);
+            let mut v = out[start + i] ^ self.rng.random_range(1..=255u8);
             while v == 0xAA || v == 0x55 || v == out[start + i] {
                 v = v.wrapping_add(1);
             }

@@ -16,7 +16,7 @@
 //! own generator, so turning it on changes no other random draw of the unit.
 
 use nalgebra::Vector3;
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 

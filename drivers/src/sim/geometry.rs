@@ -5,7 +5,7 @@
 //! The simulated table adds its own repeatable attitude error on top.
 
 use nalgebra::{Matrix3, Vector3};
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::world::{exp_so3, rot_north, rot_up, ARCSEC_RAD, DEG_RAD};
@@ -102,7 +102,7 @@ impl TableError {
         // axis; sine terms have mean square a^2/2.
         let a = rms_arcsec * ARCSEC_RAD / (1.0 + 4.0 * 0.5f64).sqrt();
         let mut draw = || {
-            let (amp, p) = (a * rng.gen_range(0.5..1.5), rng.gen_range(0.0..std::f64::consts::TAU));
+            let (amp, p) = (a * rng.random_range(0.5..1.5), rng.random_range(0.0..std::f64::consts::TAU));
             (amp * p.cos(), amp * p.sin())
         };
         let mut outer = [[(0.0, 0.0); 2]; 3];

@@ -19,7 +19,7 @@
 //!   (exact for a linearly varying specific force).
 
 use nalgebra::{Matrix3, Vector3};
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
@@ -191,7 +191,7 @@ impl SimImu {
         } else {
             Vector3::zeros()
         };
-        let dither_phase = [0; 3].map(|_| rng.gen_range(0.0..std::f64::consts::TAU));
+        let dither_phase = [0; 3].map(|_| rng.random_range(0.0..std::f64::consts::TAU));
         let dither_amp_rad = cfg.dither.amplitude_arcsec.map(|a| a * ARCSEC_RAD);
         let b = &cfg.absorber;
         let mut vibration = (!cfg.rigid_mount && b.vibration_rms_arcsec > 0.0)

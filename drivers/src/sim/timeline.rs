@@ -2,7 +2,7 @@
 //! operator's hands, built op by op and then followed by the IMU.
 
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
@@ -238,7 +238,7 @@ impl TableTimelineBuilder {
         let t0 = self.t_s;
         let c_before = self.tl.pose(t0).c_m_n;
         let c0 = self.tl.kin.geometry.remounted(up_b, inner_b).c0();
-        let t1 = t0 + self.reorient_s * self.rng.gen_range(0.8..1.2);
+        let t1 = t0 + self.reorient_s * self.rng.random_range(0.8..1.2);
         let c_after = self.tl.kin.attitude(&c0, self.inner_deg, self.outer_deg);
         self.tl.remounts.push(Remount {
             t0_s: t0,
@@ -336,11 +336,11 @@ pub struct OperatorTimelineBuilder {
 impl OperatorTimelineBuilder {
     pub fn new(cfg: &SimConfig) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x0be7_a70e_0000_0003);
-        let dir: f64 = rng.gen_range(0.0..std::f64::consts::TAU);
+        let dir: f64 = rng.random_range(0.0..std::f64::consts::TAU);
         let tilt = cfg.operator.level_error_deg * DEG_RAD;
         let base = exp_so3(&Vector3::new(dir.cos() * tilt, dir.sin() * tilt, 0.0));
         let up_b = [0.0, 0.0, 1.0];
-        let psi = rng.gen_range(0.0..std::f64::consts::TAU);
+        let psi = rng.random_range(0.0..std::f64::consts::TAU);
         let face = face_up_attitude(up_b);
         let c = base * rot_up(psi) * face;
         Self {
@@ -384,13 +384,13 @@ impl OperatorTimelineBuilder {
     /// A hand turn about the vertical by about `deg` at about `rate_deg_s`.
     pub fn turn_vertical(&mut self, deg: f64, rate_deg_s: f64) {
         let spread = self.cfg.rate_spread;
-        let factor = if spread > 0.0 { self.rng.gen_range(1.0 - spread..1.0 + spread) } else { 1.0 };
+        let factor = if spread > 0.0 { self.rng.random_range(1.0 - spread..1.0 + spread) } else { 1.0 };
         // Minimum-jerk turn: mean rate is the asked rate, peak 1.875x.
         let dur = (deg.abs() / rate_deg_s.abs().max(1e-3) * factor).max(0.5);
         let err: f64 = self.rng.sample::<f64, _>(StandardNormal) * self.cfg.angle_error_deg;
         let dpsi = (deg + err) * DEG_RAD;
-        let dir: f64 = self.rng.gen_range(0.0..std::f64::consts::TAU);
-        let amp = self.cfg.tilt_deg * DEG_RAD * self.rng.gen_range(0.3..1.0);
+        let dir: f64 = self.rng.random_range(0.0..std::f64::consts::TAU);
+        let amp = self.cfg.tilt_deg * DEG_RAD * self.rng.random_range(0.3..1.0);
         let wobble = Vector3::new(dir.cos(), dir.sin(), 0.0) * amp;
         let t0 = self.t_s;
         self.segs.push((t0, t0 + dur, OpSeg::Turn { psi0: self.psi, dpsi, face: self.face, wobble }));
@@ -402,10 +402,10 @@ impl OperatorTimelineBuilder {
     /// Pick the unit up and put it down with body face `up_b` up, at a new heading.
     pub fn reorient(&mut self, up_b: [f64; 3]) {
         let c_before = self.current();
-        let dur = self.cfg.reorient_s * self.rng.gen_range(0.8..1.2);
+        let dur = self.cfg.reorient_s * self.rng.random_range(0.8..1.2);
         self.up_b = up_b;
         self.face = face_up_attitude(up_b);
-        self.psi = self.rng.gen_range(0.0..std::f64::consts::TAU);
+        self.psi = self.rng.random_range(0.0..std::f64::consts::TAU);
         let c_after = self.current();
         let t0 = self.t_s;
         let r = Remount {

@@ -2,15 +2,15 @@ use super::*;
 use crate::engine::frontend::{min_rejection_db, response};
 use crate::engine::EngineConfig;
 use crate::result::Misalignment;
-use rand::{Rng, SeedableRng};
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 const G: f64 = 9.79;
 
 fn gauss(rng: &mut ChaCha8Rng) -> f64 {
     // Box-Muller: rand_distr is not a dev-dependency of this crate.
-    let u1: f64 = rng.gen_range(f64::MIN_POSITIVE..1.0);
-    let u2: f64 = rng.gen();
+    let u1: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);
+    let u2: f64 = rng.random();
     (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
 }
 
@@ -173,7 +173,7 @@ fn angle_and_velocity_are_conserved_over_a_long_run() {
     let mut w = [0.0; 3];
     for k in 0..400_000 {
         if k % 4000 == 0 {
-            w = [rng.gen_range(-0.5..0.5), rng.gen_range(-0.5..0.5), rng.gen_range(-0.5..0.5)];
+            w = [rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5)];
         }
         samples.push(syn.step(w, [0.3, -1.0, G]));
     }
@@ -474,7 +474,7 @@ fn output_does_not_depend_on_how_it_is_drained() {
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let mut i = 0;
     while i < samples.len() {
-        let k = rng.gen_range(1..700).min(samples.len() - i);
+        let k = rng.random_range(1..700).min(samples.len() - i);
         for s in &samples[i..i + k] {
             fe.push(s, &mut buf);
         }
@@ -497,8 +497,8 @@ fn can_input_is_summed_without_stripping() {
         .map(|k| Sample {
             seq: k as u16,
             t_us: 2500 * (k + 1),
-            gyro_counts: [rng.gen_range(-50..50), 3, -4],
-            accel_counts: [1, rng.gen_range(0..900), 2],
+            gyro_counts: [rng.random_range(-50..50), 3, -4],
+            accel_counts: [1, rng.random_range(0..900), 2],
             status: status::NOMINAL,
             ..Sample::default()
         })
@@ -545,23 +545,23 @@ fn hostile_run(seed: u64, big: bool) -> (FrontEnd, Vec<NavIncrement>, i128) {
     let mut sum_in = 0i128;
     for k in 0..200_000 {
         // Mostly a sane stream, with every kind of fault mixed in.
-        match rng.gen_range(0..100) {
-            0 => seq = rng.gen(),
-            1 => t = rng.gen(),
+        match rng.random_range(0..100) {
+            0 => seq = rng.random(),
+            1 => t = rng.random(),
             2 => {} // duplicate seq
-            3 => seq = seq.wrapping_add(rng.gen_range(2..8)),
+            3 => seq = seq.wrapping_add(rng.random_range(2..8)),
             _ => seq = seq.wrapping_add(1),
         }
         t = t.wrapping_add(500);
         let huge = big && k % 1000 == 0;
-        let c = |rng: &mut ChaCha8Rng| if huge { rng.gen::<i32>() } else { rng.gen_range(-700..700) };
+        let c = |rng: &mut ChaCha8Rng| if huge { rng.random::<i32>() } else { rng.random_range(-700..700) };
         let s = Sample {
             seq,
             t_us: t,
             gyro_counts: [c(&mut rng), c(&mut rng), c(&mut rng)],
             accel_counts: [c(&mut rng), c(&mut rng), c(&mut rng)],
             temp_centi_c: 0,
-            status: if rng.gen_range(0..100) == 0 { rng.gen() } else { status::NOMINAL },
+            status: if rng.random_range(0..100) == 0 { rng.random() } else { status::NOMINAL },
         };
         let before = fe.counters().samples;
         fe.push(&s, &mut out);
