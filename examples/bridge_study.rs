@@ -8,7 +8,7 @@
 //!
 //! `cargo run --release --example bridge_study [GAPS_PER_CASE]`
 
-use rand::{RngExt, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use station::config::Config;
 use station::engine::frontend::FrontEnd;
@@ -55,7 +55,7 @@ fn main() {
             let (mut e2, mut s2, mut z2, mut ve2, mut vs2, mut vz2, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0);
             let mut over_3 = 0;
             for _ in 0..gaps {
-                let at = rng.random_range(200_000..samples.len() - 2000);
+                let at = station_drivers::sim::draw::index_in(&mut rng, 200_000, samples.len() - 2000);
                 // 2 s before the gap: the history the stationary bridge measures.
                 let slice = &samples[at - HISTORY..at + 1000];
                 let run = |skip: Option<usize>| {

@@ -7,6 +7,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use super::config::SimFaultConfig;
+use super::draw;
 
 /// What was injected so far.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
@@ -84,9 +85,9 @@ impl FaultInjector {
         let p = self.cfg.corrupt_probability;
         if p > 0.0 && frame.len() > 4 && self.rng.random::<f64>() < p {
             // Past sync, type and len: a payload or CRC byte.
-            let i = self.rng.random_range(4..frame.len());
+            let i = draw::index_in(&mut self.rng, 4, frame.len());
             // Never write a sync byte: a fake sync could add a second CRC error.
-            let mut v = out[start + i] ^ self.rng.random_range(1..=255u8);
+            let mut v = out[start + i] ^ draw::byte_in(&mut self.rng, 1, 255);
             while v == 0xAA || v == 0x55 || v == out[start + i] {
                 v = v.wrapping_add(1);
             }

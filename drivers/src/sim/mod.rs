@@ -34,6 +34,7 @@
 //! drift, the lever arm's share of absorber sway.
 
 mod config;
+pub mod draw;
 pub mod faults;
 pub mod flicker;
 pub mod geometry;
