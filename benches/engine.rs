@@ -9,7 +9,7 @@
 
 use std::time::Duration;
 
-use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::Vector3;
 use station::config::Config;
 use station::drivers::imu::Sample;
@@ -18,6 +18,7 @@ use station::engine::filter::model::{ConsiderAccum, ConsiderVec, Cov, StateVec, 
 use station::engine::{Engine, Params};
 use station::result::{AccelStage1Result, Misalignment};
 use station::simrun::simulate;
+use std::hint::black_box;
 
 fn filter(c: &mut Criterion) {
     let p0 = StateVec::from_fn(|i, _| 1e-6 * (i + 1) as f64);

@@ -3,9 +3,10 @@
 //!
 //! `cargo bench -p station-drivers --bench sim`
 
-use criterion::{black_box, criterion_group, criterion_main, Criterion, Throughput};
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use station_drivers::sim::timeline::TableTimeline;
 use station_drivers::sim::{ImuNominal, SimConfig, SimImu, Site, TableAxis, TableGeometry, TableTimelineBuilder};
+use std::hint::black_box;
 
 /// 60 s of a lab path: dwells, a 180 deg outer turn, a 360 deg inner turn.
 fn path(cfg: &SimConfig) -> TableTimeline {
