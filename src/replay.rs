@@ -265,7 +265,26 @@ pub fn stage2(
     let cfg = capture.config_for(cfg);
     let error = Cell::new(None);
     let open = |_pass: u32| capture.samples(&cfg).map(|s| until_error(s, &error, alive));
-    let result = crate::report::calibrate_recorded(&cfg, stage1, passes, open, events);
+    let result = if cfg.filter.noise == crate::engine::NoiseSource::Datasheet {
+        // The run's noise is only recorded (the filter keeps the data
+        // sheet's): measured from a stream of its own on another thread,
+        // beside the passes, where it was a whole extra pass before them.
+        // The same samples and the same code: the same result to the bit.
+        // (No thread to be had: the passes after the measurement, as before.)
+        let stream = capture.samples(&cfg)?;
+        std::thread::scope(|scope| {
+            let measure = || crate::noise::dwell::RunNoise::measure(&cfg, stream.map_while(Result::ok));
+            match std::thread::Builder::new().name("dwell-noise".into()).spawn_scoped(scope, measure) {
+                Ok(measuring) => {
+                    let joined = || measuring.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+                    crate::report::calibrate_with_noise(&cfg, stage1, passes, open, events, joined)
+                }
+                Err(_) => crate::report::calibrate_recorded(&cfg, stage1, passes, open, events),
+            }
+        })
+    } else {
+        crate::report::calibrate_recorded(&cfg, stage1, passes, open, events)
+    };
     if let Some(source) = error.take() {
         return Err(ReplayError::Read { path: capture.path.clone(), source });
     }

@@ -214,13 +214,33 @@ where
     I: Iterator<Item = station_drivers::imu::Sample>,
     E: std::fmt::Display,
 {
-    let last = passes.max(1);
     // The run's own dwell noise first (filter.noise): recorded either way,
     // the filter's when "measured" (src/noise/dwell.rs).
     let mut open = open;
     let samples = open(1).map_err(|e| crate::engine::EngineError::Source { pass: 1, message: e.to_string() })?;
     let noise = crate::noise::dwell::RunNoise::measure(cfg, samples);
-    let cfg = &noise.apply(cfg);
+    calibrate_with_noise(&noise.apply(cfg), stage1, passes, open, events, || noise)
+}
+
+/// [`calibrate_recorded`]'s passes with the run's noise given by `noise`,
+/// called once they are done. With `filter.noise = "datasheet"` the noise
+/// is only recorded, so it can be measured beside the passes (on another
+/// thread, from a stream of its own: `crate::replay::stage2`); `cfg` is then
+/// the filter's config as it is.
+pub fn calibrate_with_noise<I, E, F>(
+    cfg: &crate::config::Config,
+    stage1: Option<&crate::result::AccelStage1Result>,
+    passes: u32,
+    open: F,
+    events: &mut dyn FnMut(u32, &Event),
+    noise: impl FnOnce() -> crate::noise::dwell::RunNoise,
+) -> Result<CalibrationResult, crate::engine::EngineError>
+where
+    F: FnMut(u32) -> Result<I, E>,
+    I: Iterator<Item = station_drivers::imu::Sample>,
+    E: std::fmt::Display,
+{
+    let last = passes.max(1);
     let mut rec = ConvergenceRecorder::default();
     let mut result = crate::engine::calibrate(&cfg.engine(), stage1, passes, open, &mut |pass, e| {
         if pass == last {
@@ -229,7 +249,7 @@ where
         events(pass, e);
     })?;
     rec.write_into(&mut result);
-    result.run.insert("noise".into(), serde_json::to_value(&noise).unwrap_or_default());
+    result.run.insert("noise".into(), serde_json::to_value(noise()).unwrap_or_default());
     Ok(result)
 }
 
