@@ -90,9 +90,9 @@ fn stage2_then_verify_on_the_simulated_station_stores_the_verification_and_the_c
     // run's compensation is one draw of its residual errors, and the
     // prediction's own 95 % range allows a measured ratio below 5 (CI saw
     // 0.055 against 0.259 nmi/h, 4.7x, with 0.055 inside 0.010-0.068). So the
-    // measured drift must lie in the prediction (the verdict below), the
-    // predicted median must be 5x under the uncompensated drift, and the
-    // uncompensated drift must stand above everything the prediction allows.
+    // measured drift must pass the station's verdict (below), the predicted
+    // median must be 5x under the uncompensated drift, and the uncompensated
+    // drift must stand above everything the prediction allows.
     let p = v.with_comp.prediction.as_ref().expect("a prediction from the result's sigmas");
     assert!(w.drift_nmi_h > 0.0 && w.drift_nmi_h < wo.drift_nmi_h, "{} vs {}", w.drift_nmi_h, wo.drift_nmi_h);
     assert!(5.0 * p.drift_nmi_h_median <= wo.drift_nmi_h, "predicted {} vs {}", p.drift_nmi_h_median, wo.drift_nmi_h);
@@ -102,7 +102,15 @@ fn stage2_then_verify_on_the_simulated_station_stores_the_verification_and_the_c
         wo.drift_nmi_h,
         p.drift_nmi_h_interval
     );
-    assert!(v.passed() && v.with_comp.within_prediction == Some(true), "{}", v.rule_text());
+    // The verdict is one-sided, as the station's rule is: a drift below the
+    // 2.5 % bound passes ("the sigmas are pessimistic"). A live run is one
+    // draw, timed by the scheduler, so one run falls below that bound one
+    // time in 40 (CI saw 0.0088 nmi/h under a 0.0090 bound). Whether the sigmas
+    // are pessimistic is checked on both sides over fixed seeds, in
+    // tests/verify_nav.rs; here the flag must only agree with the interval.
+    assert!(v.passed(), "{}", v.rule_text());
+    let [lo, hi] = p.drift_nmi_h_interval;
+    assert_eq!(v.with_comp.within_prediction, Some(lo <= w.drift_nmi_h && w.drift_nmi_h <= hi));
     assert!(verify.spec_failures.is_empty(), "a verification that passes is in spec: {:?}", verify.spec_failures);
     let arw = v.noise.measured_arw_deg_rth.expect("the capture's ARW");
     assert!(arw.iter().all(|a| (a / cfg.sim.gyro.arw_deg_rth - 1.0).abs() < 0.5), "ARW {arw:?}");
