@@ -19,7 +19,8 @@ use station_drivers::imu::Sample;
 
 use crate::config::{Config, InterfaceKind};
 
-use crate::engine::{EngineError, Event};
+use crate::engine::frontend::FrontEnd;
+use crate::engine::{EngineError, Event, FrontEndBlock};
 use crate::result::{AccelStage1Result, CalibrationResult};
 use crate::stage1::{Stage1Error, Stage1Outcome};
 
@@ -81,8 +82,24 @@ impl Capture {
     /// A fresh pass over the samples (CAN ones assembled per docs/icd.md section 2
     /// with `cfg`'s id base and rate).
     pub fn samples(&self, cfg: &Config) -> Result<Samples, ReplayError> {
+        let decoder = self.decoder(cfg)?;
+        Samples::read_ahead(decoder).map_err(|e| self.spawn_error(e))
+    }
+
+    /// One pass of `front` over the capture's samples, run on the thread
+    /// that decodes them: the engine's side gets the increments only.
+    pub fn increments(&self, cfg: &Config, front: FrontEnd) -> Result<Increments, ReplayError> {
+        let decoder = self.decoder(cfg)?;
+        Increments::read_ahead(decoder, front).map_err(|e| self.spawn_error(e))
+    }
+
+    fn spawn_error(&self, e: std::io::Error) -> ReplayError {
+        ReplayError::Open { path: self.path.clone(), source: CaptureError::Read { path: self.path.clone(), source: e } }
+    }
+
+    fn decoder(&self, cfg: &Config) -> Result<Decoder, ReplayError> {
         let open = |source| ReplayError::Open { path: self.path.clone(), source };
-        let decoder = Decoder(Box::new(match self.format {
+        Ok(Decoder(Box::new(match self.format {
             CaptureFormat::Serial => Inner::Serial(SerialCaptureReader::open(&self.path).map_err(open)?),
             CaptureFormat::Candump => Inner::Can {
                 reader: CandumpReader::open(&self.path).map_err(open)?,
@@ -90,8 +107,7 @@ impl Capture {
                 ready: std::collections::VecDeque::new(),
                 finished: false,
             },
-        }));
-        Samples::read_ahead(decoder).map_err(|e| open(CaptureError::Read { path: self.path.clone(), source: e }))
+        })))
     }
 
     /// `cfg` as this capture needs it: a candump capture came over CAN
@@ -186,6 +202,53 @@ impl Iterator for Samples {
     }
 }
 
+/// One pass of the front-end over a capture: [`FrontEndBlock`]s of
+/// [`READ_AHEAD_BLOCK`] samples, decoded and filtered on a thread of their
+/// own a few blocks ahead of the engine. A read error is an `Err` item
+/// (the block it cut is dropped), after which the stream ends.
+pub struct Increments {
+    blocks: std::sync::mpsc::Receiver<Result<FrontEndBlock, CaptureError>>,
+    done: bool,
+}
+
+impl Increments {
+    fn read_ahead(decoder: Decoder, front: FrontEnd) -> std::io::Result<Self> {
+        let (tx, blocks) = std::sync::mpsc::sync_channel(READ_AHEAD_BLOCKS);
+        std::thread::Builder::new().name("capture-front-end".into()).spawn(move || {
+            let error = Cell::new(None);
+            let samples = decoder.map_while(|s| match s {
+                Ok(s) => Some(s),
+                Err(e) => {
+                    error.set(Some(e));
+                    None
+                }
+            });
+            // The engine stopped reading (its pass ended early): so do we.
+            crate::engine::run_front_end(front, samples, READ_AHEAD_BLOCK, &mut |block| {
+                let item = match error.take() {
+                    Some(e) => Err(e),
+                    None => Ok(block),
+                };
+                let last = item.is_err();
+                tx.send(item).is_ok() && !last
+            });
+        })?;
+        Ok(Self { blocks, done: false })
+    }
+}
+
+impl Iterator for Increments {
+    type Item = Result<FrontEndBlock, CaptureError>;
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.done {
+            return None;
+        }
+        let item = self.blocks.recv().ok()?;
+        self.done = item.is_err();
+        Some(item)
+    }
+}
+
 /// The decoding itself, on the read-ahead thread.
 struct Decoder(Box<Inner>);
 
@@ -246,6 +309,23 @@ fn until_error<'a>(
         })
 }
 
+/// [`until_error`] for front-end blocks; `alive` is called for each.
+fn blocks_until_error<'a>(
+    blocks: Increments,
+    error: &'a Cell<Option<CaptureError>>,
+    alive: &'a dyn Fn(),
+) -> impl Iterator<Item = FrontEndBlock> + 'a {
+    blocks
+        .map_while(move |b| match b {
+            Ok(b) => Some(b),
+            Err(e) => {
+                error.set(Some(e));
+                None
+            }
+        })
+        .inspect(move |_| alive())
+}
+
 /// Samples between two calls of a long computation's `alive`.
 pub const ALIVE_EVERY_SAMPLES: u64 = 1 << 16;
 
@@ -264,7 +344,24 @@ pub fn stage2(
 ) -> Result<CalibrationResult, ReplayError> {
     let cfg = capture.config_for(cfg);
     let error = Cell::new(None);
-    let open = |_pass: u32| capture.samples(&cfg).map(|s| until_error(s, &error, alive));
+    // The front-end runs on each pass's decoding thread, the filter here.
+    let passes_over = |cfg: &Config, events: &mut dyn FnMut(u32, &Event)| {
+        let engine_cfg = cfg.engine();
+        let open = |_pass: u32| -> Result<_, ReplayError> {
+            let front = FrontEnd::new(&engine_cfg, stage1)
+                .map_err(|e| ReplayError::Engine { path: capture.path.clone(), source: e.into() })?;
+            Ok(blocks_until_error(capture.increments(cfg, front)?, &error, alive))
+        };
+        crate::engine::calibrate_increments(&engine_cfg, stage1, passes, open, events)
+    };
+    // The run's own dwell noise first (filter.noise): recorded either way,
+    // the filter's when "measured" (src/noise/dwell.rs).
+    let recorded = |cfg: &Config, events: &mut dyn FnMut(u32, &Event)| -> Result<CalibrationResult, EngineError> {
+        let samples = capture.samples(cfg).map_err(|e| EngineError::Source { pass: 1, message: e.to_string() })?;
+        let noise = crate::noise::dwell::RunNoise::measure(cfg, until_error(samples, &error, alive));
+        let cfg = noise.apply(cfg);
+        crate::report::with_noise(passes, |events| passes_over(&cfg, events), events, || noise)
+    };
     let result = if cfg.filter.noise == crate::engine::NoiseSource::Datasheet {
         // The run's noise is only recorded (the filter keeps the data
         // sheet's): measured from a stream of its own on another thread,
@@ -277,13 +374,13 @@ pub fn stage2(
             match std::thread::Builder::new().name("dwell-noise".into()).spawn_scoped(scope, measure) {
                 Ok(measuring) => {
                     let joined = || measuring.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic));
-                    crate::report::calibrate_with_noise(&cfg, stage1, passes, open, events, joined)
+                    crate::report::with_noise(passes, |events| passes_over(&cfg, events), events, joined)
                 }
-                Err(_) => crate::report::calibrate_recorded(&cfg, stage1, passes, open, events),
+                Err(_) => recorded(&cfg, events),
             }
         })
     } else {
-        crate::report::calibrate_recorded(&cfg, stage1, passes, open, events)
+        recorded(&cfg, events)
     };
     if let Some(source) = error.take() {
         return Err(ReplayError::Read { path: capture.path.clone(), source });

@@ -99,3 +99,55 @@ fn replay_refuses_a_capture_without_samples() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("no samples"), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(!out.exists());
 }
+
+/// The replay runs the front-end on the thread that decodes the capture and
+/// the filter on its own (`engine::calibrate_increments`); the daemon and
+/// `engine::calibrate` run both in line (`Engine::push`). Same increments,
+/// same result to the bit, on a lossy link and with a stage-1 record (the
+/// front-end's accelerometer compensation and the consider analysis).
+#[test]
+fn the_front_end_on_the_decoding_thread_gives_the_in_line_engines_result_to_the_bit() {
+    use station::result::{AccelStage1Result, Misalignment};
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = Config { path: short_path(), ..Config::default() };
+    cfg.sim.seed = 11;
+    cfg.sim.faults.drop_probability = 1e-3;
+    cfg.sim.faults.drop_bursts_per_min = 2.0;
+    let cap = dir.path().join("lossy.bin");
+    let mut samples = Vec::new();
+    let mut f = std::io::BufWriter::new(std::fs::File::create(&cap).unwrap());
+    simulate(&cfg, &mut |s| {
+        f.write_all(&encode_sample(s)).unwrap();
+        samples.push(*s);
+    })
+    .unwrap();
+    f.flush().unwrap();
+    drop(f);
+    let record = AccelStage1Result {
+        bias_m_s2: [2e-5, -1e-5, 3e-5],
+        scale_factor_ppm: [40.0, -25.0, 10.0],
+        scale_factor_sigma_ppm: [0.5; 3],
+        misalignment_sigma_arcsec: Misalignment::from_array([0.8; 6]),
+        ..AccelStage1Result::default()
+    };
+    let capture = station::replay::Capture::open(&cap, false).unwrap();
+    for stage1 in [None, Some(&record)] {
+        let replayed = station::replay::stage2(&cfg, &capture, stage1, 2, &mut |_, _| {}, &|| {}).unwrap();
+        let in_line = station::engine::calibrate(
+            &cfg.engine(),
+            stage1,
+            2,
+            |_| Ok::<_, String>(samples.iter().copied()),
+            &mut |_, _| {},
+        )
+        .unwrap();
+        let link = &in_line.run["link"];
+        assert!(link["lost_samples"].as_u64().unwrap() > 50 && link["bridged_samples"].as_u64().unwrap() > 0, "{link}");
+        for key in ["link", "samples", "observability", "steps"] {
+            assert!(!in_line.run[key].is_null(), "run.{key}");
+            assert_eq!(replayed.run[key], in_line.run[key], "run.{key}, stage 1 {}", stage1.is_some());
+        }
+        let json = |r: &CalibrationResult| serde_json::to_string(&(&r.gyro, &r.accel)).unwrap();
+        assert_eq!(json(&replayed), json(&in_line), "stage 1 {}", stage1.is_some());
+    }
+}

@@ -59,18 +59,15 @@ pub fn data_sheet_consider_var(cfg: &EngineConfig) -> Option<ConsiderVec> {
     Some(ConsiderVec::from_column_slice(&[sf, sf, sf, 0.0, 0.0, ma, 0.0, ma, ma]))
 }
 
-/// One pass of the engine over a stream of samples.
+/// One pass of the engine over a stream of samples: the [`FrontEnd`]
+/// (samples in, navigation increments out) and the [`EngineCore`] after it.
+///
+/// [`FrontEnd`]: frontend::FrontEnd
 pub struct Engine {
-    cfg: EngineConfig,
     front: frontend::FrontEnd,
     incs: Vec<Inc>,
-    nav: NavCore,
     samples: u64,
-    pass: u32,
-    passes: u32,
-    stage1_applied: bool,
-    still: bool,
-    next_progress_t_s: f64,
+    core: EngineCore,
 }
 
 impl Engine {
@@ -87,6 +84,108 @@ impl Engine {
         pass: u32,
         passes: u32,
     ) -> Result<Engine, EngineError> {
+        let core = EngineCore::new(cfg, stage1, comp, pass, passes)?;
+        Ok(Engine { front: frontend::FrontEnd::new(cfg, stage1)?, incs: Vec::with_capacity(64), samples: 0, core })
+    }
+
+    pub fn push(&mut self, sample: &Sample, events: &mut Vec<Event>) {
+        self.samples += 1;
+        self.incs.clear();
+        self.front.push(sample, &mut self.incs);
+        self.core.consume(self.samples, &self.incs, events);
+    }
+
+    /// The latest stillness verdict (the path executor waits for it).
+    pub fn is_still(&self) -> bool {
+        self.front.is_still()
+    }
+
+    /// The compensation (= estimate) in use now.
+    pub fn params(&self) -> Params {
+        self.core.nav.comp
+    }
+
+    /// End of data: flush the front-end and build this pass's result.
+    pub fn finish(mut self, events: &mut Vec<Event>) -> Result<CalibrationResult, EngineError> {
+        let (result, _) = self.finish_with_params(events)?;
+        Ok(result)
+    }
+
+    fn finish_with_params(&mut self, events: &mut Vec<Event>) -> Result<(CalibrationResult, Params), EngineError> {
+        self.incs.clear();
+        self.front.flush(&mut self.incs);
+        self.core.consume(self.samples, &self.incs, events);
+        self.core.finish(FrontEndEnd { samples: self.samples, link: self.front.counters() })
+    }
+}
+
+/// The engine after the front-end, for one pass: navigation increments in,
+/// events out, the pass's result at the end. [`Engine`] feeds it in line; a
+/// replay runs the front-end on the thread that decodes the capture
+/// ([`run_front_end`]) and hands it [`FrontEndBlock`]s. The front-end does
+/// not depend on the pass (its stage-1 compensation is fixed, the filter's
+/// estimate is applied after it), so both give the same increments, and the
+/// same result to the bit.
+pub struct EngineCore {
+    cfg: EngineConfig,
+    nav: NavCore,
+    pass: u32,
+    passes: u32,
+    stage1_applied: bool,
+    next_progress_t_s: f64,
+}
+
+/// Increments from the front-end, each with the number of samples pushed
+/// when it came out (for the engine's progress events); the last block of a
+/// pass carries the front-end's end.
+#[derive(Debug, Clone, Default)]
+pub struct FrontEndBlock {
+    pub increments: Vec<(u64, Inc)>,
+    pub end: Option<FrontEndEnd>,
+}
+
+/// What the front-end saw over a whole pass.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct FrontEndEnd {
+    /// Samples pushed into it.
+    pub samples: u64,
+    pub link: frontend::FrontEndCounters,
+}
+
+/// `front` over `samples` in blocks of `block_samples` samples, each handed
+/// to `send` (the flush's increments and the end in the last); it stops
+/// early when `send` returns false (the consumer went away).
+pub fn run_front_end(
+    mut front: frontend::FrontEnd,
+    samples: impl Iterator<Item = Sample>,
+    block_samples: usize,
+    send: &mut dyn FnMut(FrontEndBlock) -> bool,
+) {
+    let mut n = 0u64;
+    let mut incs = Vec::with_capacity(64);
+    let mut block = FrontEndBlock::default();
+    for s in samples {
+        n += 1;
+        front.push(&s, &mut incs);
+        block.increments.extend(incs.drain(..).map(|inc| (n, inc)));
+        if n.is_multiple_of(block_samples as u64) && !send(std::mem::take(&mut block)) {
+            return;
+        }
+    }
+    front.flush(&mut incs);
+    block.increments.extend(incs.drain(..).map(|inc| (n, inc)));
+    block.end = Some(FrontEndEnd { samples: n, link: front.counters() });
+    send(block);
+}
+
+impl EngineCore {
+    pub fn new(
+        cfg: &EngineConfig,
+        stage1: Option<&AccelStage1Result>,
+        comp: Params,
+        pass: u32,
+        passes: u32,
+    ) -> Result<EngineCore, EngineError> {
         let issues = cfg.check();
         if !issues.is_empty() {
             return Err(EngineError::Config(issues));
@@ -106,78 +205,48 @@ impl Engine {
             }
             (None, FilterModel::Extended) => {}
         }
-        Ok(Engine {
+        Ok(EngineCore {
             cfg: cfg.clone(),
-            front: frontend::FrontEnd::new(cfg, stage1)?,
-            incs: Vec::with_capacity(64),
             nav,
-            samples: 0,
             pass,
             passes,
             stage1_applied: stage1.is_some(),
-            still: false,
             next_progress_t_s: f64::NAN,
         })
     }
 
-    pub fn push(&mut self, sample: &Sample, events: &mut Vec<Event>) {
-        self.samples += 1;
-        self.incs.clear();
-        self.front.push(sample, &mut self.incs);
-        let incs = std::mem::take(&mut self.incs);
-        self.consume(&incs, events);
-        self.incs = incs;
+    /// Increments that came out of the front-end when it had taken `samples`.
+    pub fn consume(&mut self, samples: u64, incs: &[Inc], events: &mut Vec<Event>) {
+        for inc in incs {
+            self.consume_one(samples, inc, events);
+        }
     }
 
-    fn consume(&mut self, incs: &[Inc], events: &mut Vec<Event>) {
-        for inc in incs {
-            self.still = inc.still;
-            self.nav.push(inc, events);
-            if let Some((t_s, index)) = self.nav.take_boundary() {
-                events.push(Event::StepBoundary { t_s, index });
-            }
-            if self.next_progress_t_s.is_nan() {
-                self.next_progress_t_s = inc.t_s;
-            }
-            if inc.t_s >= self.next_progress_t_s {
-                self.next_progress_t_s = inc.t_s + 1.0;
-                events.push(Event::Progress {
-                    t_s: inc.t_s,
-                    samples: self.samples,
-                    lost_samples: self.nav.lost_samples,
-                });
-            }
-            if self.nav.estimate_due {
-                self.nav.estimate_due = false;
-                if self.nav.is_aligned() {
-                    let estimate = Box::new(result_build::estimate(&self.cfg, &self.nav));
-                    events.push(Event::Estimate { t_s: inc.t_s, estimate });
-                }
+    pub fn consume_one(&mut self, samples: u64, inc: &Inc, events: &mut Vec<Event>) {
+        self.nav.push(inc, events);
+        if let Some((t_s, index)) = self.nav.take_boundary() {
+            events.push(Event::StepBoundary { t_s, index });
+        }
+        if self.next_progress_t_s.is_nan() {
+            self.next_progress_t_s = inc.t_s;
+        }
+        if inc.t_s >= self.next_progress_t_s {
+            self.next_progress_t_s = inc.t_s + 1.0;
+            events.push(Event::Progress { t_s: inc.t_s, samples, lost_samples: self.nav.lost_samples });
+        }
+        if self.nav.estimate_due {
+            self.nav.estimate_due = false;
+            if self.nav.is_aligned() {
+                let estimate = Box::new(result_build::estimate(&self.cfg, &self.nav));
+                events.push(Event::Estimate { t_s: inc.t_s, estimate });
             }
         }
     }
 
-    /// The latest stillness verdict (the path executor waits for it).
-    pub fn is_still(&self) -> bool {
-        self.front.is_still()
-    }
-
-    /// The compensation (= estimate) in use now.
-    pub fn params(&self) -> Params {
-        self.nav.comp
-    }
-
-    /// End of data: flush the front-end and build this pass's result.
-    pub fn finish(mut self, events: &mut Vec<Event>) -> Result<CalibrationResult, EngineError> {
-        let (result, _) = self.finish_with_params(events)?;
-        Ok(result)
-    }
-
-    fn finish_with_params(&mut self, events: &mut Vec<Event>) -> Result<(CalibrationResult, Params), EngineError> {
-        let mut incs = Vec::new();
-        self.front.flush(&mut incs);
-        self.consume(&incs, events);
-        if self.samples == 0 {
+    /// End of data (every increment consumed, the flush's too): this pass's
+    /// result and the compensation it estimated.
+    pub fn finish(&mut self, end: FrontEndEnd) -> Result<(CalibrationResult, Params), EngineError> {
+        if end.samples == 0 {
             return Err(EngineError::NoData);
         }
         if !self.nav.is_aligned() && self.nav.alignments == 0 {
@@ -185,11 +254,11 @@ impl Engine {
         }
         self.nav.finish();
         let info = result_build::RunInfo {
-            samples: self.samples,
+            samples: end.samples,
             pass: self.pass,
             passes: self.passes,
             stage1_applied: self.stage1_applied,
-            link: self.front.counters(),
+            link: end.link,
         };
         Ok((result_build::final_result(&self.cfg, &self.nav, &info), self.nav.comp))
     }
@@ -228,6 +297,50 @@ where
         for e in buf.drain(..) {
             events(pass, &e);
         }
+        comp = p;
+        result = Some(r);
+    }
+    result.ok_or(EngineError::NoData)
+}
+
+/// [`calibrate`] with the front-end run elsewhere: `open(pass)` returns the
+/// pass's [`FrontEndBlock`]s (from [`run_front_end`], e.g. on the thread
+/// that decodes the capture). A stream that stops before its end block is
+/// a source error.
+pub fn calibrate_increments<I, E, F>(
+    cfg: &EngineConfig,
+    stage1: Option<&AccelStage1Result>,
+    passes: u32,
+    mut open: F,
+    events: &mut dyn FnMut(u32, &Event),
+) -> Result<CalibrationResult, EngineError>
+where
+    F: FnMut(u32) -> Result<I, E>,
+    I: Iterator<Item = FrontEndBlock>,
+    E: std::fmt::Display,
+{
+    let passes = passes.max(1);
+    let mut comp = Params::default();
+    let mut result = None;
+    let mut buf = Vec::new();
+    for pass in 1..=passes {
+        let mut core = EngineCore::new(cfg, stage1, comp, pass, passes)?;
+        let blocks = open(pass).map_err(|e| EngineError::Source { pass, message: e.to_string() })?;
+        let mut end = None;
+        for block in blocks {
+            for (samples, inc) in &block.increments {
+                core.consume_one(*samples, inc, &mut buf);
+                for e in buf.drain(..) {
+                    events(pass, &e);
+                }
+            }
+            end = block.end;
+        }
+        let end = end.ok_or_else(|| EngineError::Source {
+            pass,
+            message: "the front-end's stream ended before the end of the data".into(),
+        })?;
+        let (r, p) = core.finish(end)?;
         comp = p;
         result = Some(r);
     }

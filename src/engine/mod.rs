@@ -20,7 +20,10 @@ mod result_build;
 pub mod strapdown;
 pub mod units;
 
-pub use calibration::{calibrate, data_sheet_consider_var, stage1_consider_sigmas, stage1_to_extended_var, Engine};
+pub use calibration::{
+    calibrate, calibrate_increments, data_sheet_consider_var, run_front_end, stage1_consider_sigmas,
+    stage1_to_extended_var, Engine, EngineCore, FrontEndBlock, FrontEndEnd,
+};
 pub use config::{EngineConfig, FilterConfig, FilterModel, ImuConfig, NoiseSource, SiteConfig};
 pub use covariance::{CovariancePass, Prediction};
 pub use event::{EngineError, Event};

@@ -199,50 +199,22 @@ impl ConvergenceRecorder {
     }
 }
 
-/// [`crate::engine::calibrate`] with the convergence history of its last
-/// pass recorded into the result's `run.convergence`: a drop-in for it (same
-/// arguments, `events` still sees every event of every pass).
-pub fn calibrate_recorded<I, E, F>(
-    cfg: &crate::config::Config,
-    stage1: Option<&crate::result::AccelStage1Result>,
-    passes: u32,
-    open: F,
-    events: &mut dyn FnMut(u32, &Event),
-) -> Result<CalibrationResult, crate::engine::EngineError>
-where
-    F: FnMut(u32) -> Result<I, E>,
-    I: Iterator<Item = station_drivers::imu::Sample>,
-    E: std::fmt::Display,
-{
-    // The run's own dwell noise first (filter.noise): recorded either way,
-    // the filter's when "measured" (src/noise/dwell.rs).
-    let mut open = open;
-    let samples = open(1).map_err(|e| crate::engine::EngineError::Source { pass: 1, message: e.to_string() })?;
-    let noise = crate::noise::dwell::RunNoise::measure(cfg, samples);
-    calibrate_with_noise(&noise.apply(cfg), stage1, passes, open, events, || noise)
-}
-
-/// [`calibrate_recorded`]'s passes with the run's noise given by `noise`,
-/// called once they are done. With `filter.noise = "datasheet"` the noise
+/// A calibration's passes with the convergence history of the last pass
+/// recorded into the result's `run.convergence` and the run's noise into
+/// `run.noise`. `run` runs the passes, handing every event to the sink it
+/// is given (`events` still sees every event of every pass); `noise` is
+/// called once they are done: with `filter.noise = "datasheet"` the noise
 /// is only recorded, so it can be measured beside the passes (on another
-/// thread, from a stream of its own: `crate::replay::stage2`); `cfg` is then
-/// the filter's config as it is.
-pub fn calibrate_with_noise<I, E, F>(
-    cfg: &crate::config::Config,
-    stage1: Option<&crate::result::AccelStage1Result>,
+/// thread, from a stream of its own: `crate::replay::stage2`).
+pub fn with_noise(
     passes: u32,
-    open: F,
+    run: impl FnOnce(&mut dyn FnMut(u32, &Event)) -> Result<CalibrationResult, crate::engine::EngineError>,
     events: &mut dyn FnMut(u32, &Event),
     noise: impl FnOnce() -> crate::noise::dwell::RunNoise,
-) -> Result<CalibrationResult, crate::engine::EngineError>
-where
-    F: FnMut(u32) -> Result<I, E>,
-    I: Iterator<Item = station_drivers::imu::Sample>,
-    E: std::fmt::Display,
-{
+) -> Result<CalibrationResult, crate::engine::EngineError> {
     let last = passes.max(1);
     let mut rec = ConvergenceRecorder::default();
-    let mut result = crate::engine::calibrate(&cfg.engine(), stage1, passes, open, &mut |pass, e| {
+    let mut result = run(&mut |pass, e| {
         if pass == last {
             rec.observe(e);
         }

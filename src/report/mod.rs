@@ -11,7 +11,7 @@ pub mod params;
 pub mod plots;
 
 pub use config::{Limit, SpecConfig, Verdict};
-pub use convergence::{calibrate_recorded, calibrate_with_noise, Convergence, ConvergenceRecorder};
+pub use convergence::{with_noise, Convergence, ConvergenceRecorder};
 pub use document::{
     assess, compensation_objections, decimals_for, render, render_with, spec_failures, Figure, ParamRow, Report,
     ReportError, RunMeta,
