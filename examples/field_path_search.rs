@@ -4,12 +4,14 @@
 //! `paper21` and perfect accelerometers, at realistic noise (ARW 0.002
 //! deg/sqrt(h), VRW 10 ug/sqrt(Hz)).
 //!
-//! `cargo run --release --example field_path_search -- [--sim N] [VARIANT...]`
+//! `cargo run --release --example field_path_search -- [--sim N] [--marks] [VARIANT...]`
 //!
 //! A variant is a name (`preset`, `flips` = `operator-18-face`,
 //! `opposite`, ...) or a spec `FACES@SETTLE_S@DWELL_S[@ALIGN_S]`, faces
 //! in order with their vertical turns, e.g.
-//! `"Z:180 -Z:180 X:180 -X Y -Y:180 Z -Z X -X Y -Y@25@40"`.
+//! `"Z:180 -Z:180 X:180 -X Y -Y:180 Z -Z X -X Y -Y@25@40"`; `FACE/MARK`
+//! puts body axis MARK at the base's mark (`Y/X`), `--marks` gives every
+//! other face the prediction's rule (x -> y -> z -> x).
 //!
 //! For each variant: duration, gyro `M_yx M_zx M_zy` 1-sigma (extended,
 //! perfect accelerometers, ratio), the other gyro misalignments, the gyro
@@ -39,8 +41,28 @@ fn vturn(deg: f64, dwell_s: f64) -> Turn {
     Turn { axis: TurnAxis::Vertical, deg, rate_deg_s: 30.0, dwell_s }
 }
 
+/// `--marks`: each face put down with the next body axis at the base's
+/// mark (as `operator-18-face` does), else at the simulated operator's
+/// random heading.
+static MARKS: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
 fn step(up: BodyAxis, settle_s: f64, turns: Vec<Turn>) -> Step {
-    Step { name: up.name().into(), inner_deg: None, outer_deg: None, up: Some(up), inner_axis: None, settle_s, turns }
+    use BodyAxis::*;
+    let mark = MARKS.load(std::sync::atomic::Ordering::Relaxed).then_some(match up {
+        PlusZ | MinusZ => PlusX,
+        PlusX | MinusX => PlusY,
+        PlusY | MinusY => PlusZ,
+    });
+    Step {
+        name: up.name().into(),
+        inner_deg: None,
+        outer_deg: None,
+        up: Some(up),
+        inner_axis: None,
+        mark_axis: mark,
+        settle_s,
+        turns,
+    }
 }
 
 fn parse_face(s: &str) -> BodyAxis {
@@ -67,7 +89,13 @@ fn spec_path(spec: &str, settle_s: f64, dwell_s: f64, align_s: f64) -> PathConfi
             .map(|tok| {
                 let (face, turns) = tok.split_once(':').unwrap_or((tok, ""));
                 let turns = turns.split(',').filter(|t| !t.is_empty()).map(|t| vturn(t.parse().unwrap(), dwell_s));
-                step(parse_face(face), settle_s, turns.collect())
+                // `FACE/MARK`: this body axis at the base's mark.
+                let (face, mark) = face.split_once('/').map_or((face, None), |(f, m)| (f, Some(parse_face(m))));
+                let mut s = step(parse_face(face), settle_s, turns.collect());
+                if mark.is_some() {
+                    s.mark_axis = mark;
+                }
+                s
             })
             .collect(),
     }
@@ -134,6 +162,7 @@ fn simulated(path: &PathConfig, seeds: u64) {
         v
     };
     let mut ratios: Vec<Vec<f64>> = vec![Vec::new(); 12];
+    let (mut ext, mut reference): (Vec<Vec<f64>>, Vec<Vec<f64>>) = (vec![Vec::new(); 12], vec![Vec::new(); 12]);
     for seed in 1..=seeds {
         let (e, r) = std::thread::scope(|sc| {
             let e = sc.spawn(|| run(seed, FilterModel::Extended));
@@ -142,8 +171,17 @@ fn simulated(path: &PathConfig, seeds: u64) {
         });
         for k in 0..12 {
             ratios[k].push(e[k] / r[k]);
+            ext[k].push(e[k]);
+            reference[k].push(r[k]);
         }
     }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let sig: Vec<String> =
+        (0..12).map(|k| format!("{:.3}/{:.3}", median(&mut ext[k]), median(&mut reference[k]))).collect();
+    println!("   simulated median 1-sigma extended/paper21 (bias deg/h, dk ppm, M arcsec): {}", sig.join(" "));
     let names = ["eps_x", "eps_y", "eps_z", "dk_x", "dk_y", "dk_z", "M_xy", "M_xz", "M_yx", "M_yz", "M_zx", "M_zy"];
     let cells: Vec<String> = ratios
         .iter_mut()
@@ -163,6 +201,10 @@ fn main() {
         args.drain(i..(i + 2).min(args.len()));
         n
     });
+    if let Some(i) = args.iter().position(|a| a == "--marks") {
+        args.remove(i);
+        MARKS.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
     let f = |v: &[f64], d: usize| v.iter().map(|x| format!("{x:.d$}")).collect::<Vec<_>>().join(" ");
     for (name, path) in variants(&args) {
         let ext = match predict_sigmas(&cfg(&path, FilterModel::Extended)) {

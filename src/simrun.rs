@@ -126,7 +126,7 @@ pub fn lay_out(cfg: &Config) -> Result<(PathMotion, Vec<StillDwell>, Vec<StepMar
             match op {
                 Op::StepStart { index, name } => b.step_start(*index, name),
                 Op::Dwell { seconds } => b.dwell(*seconds),
-                Op::Reorient { up, .. } => b.reorient(up.vector()),
+                Op::Reorient { up, mark_axis, .. } => b.reorient(up.vector(), mark_axis.map(BodyAxis::vector)),
                 Op::Turn { axis: TurnAxis::Vertical | TurnAxis::Outer, deg, rate_deg_s } => {
                     b.turn_vertical(*deg, *rate_deg_s)
                 }
@@ -152,7 +152,7 @@ pub fn lay_out(cfg: &Config) -> Result<(PathMotion, Vec<StillDwell>, Vec<StepMar
             match op {
                 Op::StepStart { index, name } => b.step_start(*index, name),
                 Op::Dwell { seconds } => b.dwell(*seconds),
-                Op::Reorient { up, inner_axis } => b.remount(up.vector(), inner_axis.map(BodyAxis::vector)),
+                Op::Reorient { up, inner_axis, .. } => b.remount(up.vector(), inner_axis.map(BodyAxis::vector)),
                 Op::Turn { axis, deg, rate_deg_s } => b.turn(axis_of(index, *axis)?, *deg, *rate_deg_s),
                 Op::MoveTo { axis, deg, rate_deg_s } => b.move_to(axis_of(index, *axis)?, *deg, *rate_deg_s),
             }

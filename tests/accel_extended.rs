@@ -2,9 +2,11 @@
 //! realistic accelerometer errors (scale factor 100-300 ppm, misalignment
 //! 20-60 arcsec, accelerometers 1-2 cm apart, 0.2 ms late), realistic
 //! noise, dither and absorbers, ten seeds, no stage 1:
-//! (a) field path, `filter.model = "extended"`: every parameter within 3
-//!     sigma, Monte Carlo rms(error / sigma) per family within 1/1.5 to 1.5,
-//!     unobservable size-effect components reported as null;
+//! (a) field path (`operator-18-face`), `filter.model = "extended"`: every
+//!     parameter within 3 sigma, Monte Carlo rms(error / sigma) per family
+//!     within 1/1.5 to 1.5, unobservable size-effect components reported as
+//!     null, and every gyro 1-sigma within 1.3x of the same path's `paper21`
+//!     figure for a unit with perfect accelerometers;
 //! (b) the default lab path (two-axis table), extended model: the same
 //!     consistency, every parameter within 3 sigma;
 //! (c) the same unit with `paper21` and the data sheet's accelerometer
@@ -60,12 +62,24 @@ fn accel_unit(seed: u64) -> SimAccelConfig {
     }
 }
 
+/// The field path: `operator-18-face`, an operator on a leveled base.
 fn field(seed: u64, model: FilterModel) -> Config {
     let mut cfg = realistic(seed);
     cfg.table.kind = TableKind::None;
-    cfg.path = station::path::PathPreset::Field.path();
+    cfg.path = station::path::PathPreset::FieldFlips.path();
     cfg.sim.accel = accel_unit(seed);
     cfg.filter.model = model;
+    cfg
+}
+
+/// The same seed and path with `paper21`, on a unit whose accelerometers
+/// have no scale-factor, misalignment, size-effect or delay error (the
+/// data sheet says so: no consider analysis): the gyro figures the
+/// extended model is held to.
+fn field_perfect_accelerometers(seed: u64) -> Config {
+    let mut cfg = field(seed, FilterModel::Paper21);
+    cfg.sim.accel = SimAccelConfig { vrw_ug_rthz: cfg.sim.accel.vrw_ug_rthz, ..SimAccelConfig::default() };
+    assert_eq!((cfg.imu.accel_scale_factor_sigma_ppm, cfg.imu.accel_misalignment_sigma_arcsec), (0.0, 0.0));
     cfg
 }
 
@@ -232,6 +246,27 @@ fn a_field_path_extended_model_calibrates_the_whole_unit() {
         }
         assert_eq!(r.result.run["filter_model"], "extended");
     }
+    // The gyro figures within 1.3x of what the path gives a unit with
+    // perfect accelerometers, seed by seed (the same operator's motion).
+    let perfect = run_seeds(&field_perfect_accelerometers);
+    let mut worst = (0.0f64, String::new());
+    for ((seed, e), (_, p)) in runs.iter().zip(&perfect) {
+        for row in e.rows.iter().filter(|r| r.family.starts_with("gyro")) {
+            let reference = p.rows.iter().find(|x| x.name == row.name).expect("the same gyro parameter");
+            let ratio = row.sigma / reference.sigma;
+            if ratio > worst.0 {
+                worst = (ratio, format!("seed {seed} {}", row.name));
+            }
+            assert!(
+                ratio <= 1.3,
+                "seed {seed}: {} 1-sigma {} is {ratio:.2}x the perfect-accelerometer unit's {}",
+                row.name,
+                row.sigma,
+                reference.sigma
+            );
+        }
+    }
+    eprintln!("worst gyro 1-sigma ratio to the perfect-accelerometer unit: {:.3} ({})", worst.0, worst.1);
 }
 
 fn lab(seed: u64) -> Config {

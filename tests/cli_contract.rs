@@ -127,6 +127,19 @@ fn path_check_prints_every_sigma_with_significant_digits() {
     assert_eq!(sigmas.len(), 15, "{printed}");
     // The accelerometer biases (about 4e-6 m/s^2) are not printed as 0.
     assert!(sigmas.iter().all(|(_, s)| *s > 0.0), "{sigmas:?}");
+    // Nor in the observability table's prior sigma and sigma columns.
+    let table: Vec<(f64, f64)> = printed
+        .lines()
+        .skip_while(|l| !l.starts_with("state "))
+        .skip(1)
+        .take_while(|l| !l.starts_with("steps found"))
+        .map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            (f[2].parse::<f64>().unwrap(), f[3].parse::<f64>().unwrap())
+        })
+        .collect();
+    assert_eq!(table.len(), 15, "{printed}");
+    assert!(table.iter().all(|(prior, sigma)| *prior > 0.0 && *sigma > 0.0), "{table:?}\n{printed}");
 }
 
 /// `-v` / `-q` on any command, shell completions and man pages from the

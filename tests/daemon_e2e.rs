@@ -185,6 +185,7 @@ fn an_operator_run_driven_over_the_control_socket_completes() {
             outer_deg: None,
             up: Some(BodyAxis::PlusX),
             inner_axis: None,
+            mark_axis: None,
             settle_s: 10.0,
             turns: vec![Turn { axis: TurnAxis::Vertical, deg: 180.0, rate_deg_s: 30.0, dwell_s: 10.0 }],
         }],

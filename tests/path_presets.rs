@@ -27,7 +27,7 @@ fn the_paper_preset_is_six_steps_with_four_remounts_and_observes_every_state() {
     let remounts: Vec<_> = ops
         .iter()
         .filter_map(|op| match op {
-            Op::Reorient { up, inner_axis } => Some((up.name(), inner_axis.map(|a| a.name()))),
+            Op::Reorient { up, inner_axis, .. } => Some((up.name(), inner_axis.map(|a| a.name()))),
             _ => None,
         })
         .collect();

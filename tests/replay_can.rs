@@ -24,6 +24,7 @@ fn short_path() -> PathConfig {
             outer_deg: Some(0.0),
             up: None,
             inner_axis: None,
+            mark_axis: None,
             settle_s: 10.0,
             turns: vec![
                 t(TurnAxis::Outer, 180.0),

@@ -251,6 +251,7 @@ fn verification(sim: &Simulated) -> station::verify::station::StoredVerification
             outer_deg: None,
             up: None,
             inner_axis: None,
+            mark_axis: None,
             settle_s: 340.0,
             turns: Vec::new(),
         }],

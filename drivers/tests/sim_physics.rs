@@ -388,3 +388,47 @@ fn lever_arm_adds_centripetal_and_tangential_acceleration() {
     }
     assert!(checked.0 > 3000 && checked.1 > 20000, "{checked:?}");
 }
+
+/// The simulated operator puts a face down with the named body axis at the
+/// base's mark (north) within its heading error; without a mark, at any
+/// heading.
+#[test]
+fn an_operator_told_a_mark_puts_that_axis_at_it() {
+    use station_drivers::sim::OperatorTimelineBuilder;
+    let cfg = SimConfig { seed: 5, ..SimConfig::default() };
+    let sigma_deg = cfg.operator.heading_error_deg;
+    let heading_off_north_deg = |c: &Matrix3<f64>, axis_b: [f64; 3]| {
+        let v = c * Vector3::from(axis_b);
+        v[0].atan2(v[1]).to_degrees().abs()
+    };
+    let faces: [([f64; 3], [f64; 3]); 6] = [
+        ([0.0, 0.0, 1.0], [0.0, 1.0, 0.0]),
+        ([0.0, 0.0, -1.0], [0.0, 1.0, 0.0]),
+        ([1.0, 0.0, 0.0], [0.0, 1.0, 0.0]),
+        ([-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]),
+        ([0.0, 1.0, 0.0], [1.0, 0.0, 0.0]),
+        ([0.0, -1.0, 0.0], [1.0, 0.0, 0.0]),
+    ];
+    for marked in [true, false] {
+        let mut b = OperatorTimelineBuilder::new(&cfg);
+        let mut ends = Vec::new();
+        for (up, mark) in faces.iter().cycle().take(30) {
+            b.reorient(*up, marked.then_some(*mark));
+            b.dwell(10.0);
+            ends.push((b.now_s() - 1.0, *up, *mark));
+        }
+        let (timeline, _, _) = b.finish();
+        let mut worst: f64 = 0.0;
+        for (t, up, mark) in ends {
+            let c = timeline.pose(t).c_m_n;
+            // The face is up (within the base's level error and no wobble at rest).
+            assert!((c * Vector3::from(up))[2] > 0.999, "t {t}: {up:?} not up");
+            worst = worst.max(heading_off_north_deg(&c, mark));
+        }
+        if marked {
+            assert!(worst < 4.0 * sigma_deg, "marked: worst heading {worst:.1} deg off the mark");
+        } else {
+            assert!(worst > 30.0, "unmarked: every heading within {worst:.1} deg of north");
+        }
+    }
+}

@@ -37,10 +37,12 @@ impl OperatorHands for SimHands {
         let on_table = self.1;
         let r = match op {
             Op::Turn { deg, rate_deg_s, .. } if !on_table => self.0.operator_turn(*deg, *rate_deg_s),
-            Op::Reorient { up, inner_axis } if on_table => {
+            Op::Reorient { up, inner_axis, .. } if on_table => {
                 self.0.table_remount(up.vector(), inner_axis.map(BodyAxis::vector))
             }
-            Op::Reorient { up, .. } => self.0.operator_reorient(up.vector()),
+            Op::Reorient { up, mark_axis, .. } => {
+                self.0.operator_reorient(up.vector(), mark_axis.map(BodyAxis::vector))
+            }
             _ => return,
         };
         if let Err(e) = r {

@@ -126,6 +126,7 @@ pub fn static_path(cfg: &Config) -> PathConfig {
             outer_deg: None,
             up: None,
             inner_axis: None,
+            mark_axis: None,
             settle_s: (v.duration_s - v.align_s).max(0.0),
             turns: Vec::new(),
         }],

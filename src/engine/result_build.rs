@@ -347,13 +347,15 @@ pub fn observability_of(r: &CalibrationResult) -> String {
         let Some(o) = obs.get(*name) else { continue };
         let f = |k: &str| o[k].as_f64().unwrap_or(f64::NAN);
         let verdict = if o["observable"].as_bool().unwrap_or(false) { "observable" } else { "UNOBSERVABLE" };
+        // Two significant digits whatever the unit (an accel bias is ~4e-6 m/s^2).
+        let sig2 = |x: f64| format!("{x:.d$}", d = super::units::decimals_for(x));
         let _ = write!(
             s,
-            "{:<8} {:>7} {:>12.5} {:>11.5} {:<13}",
+            "{:<8} {:>7} {:>12} {:>11} {:<13}",
             name,
             o["unit"].as_str().unwrap_or(""),
-            f("prior_sigma"),
-            f("sigma"),
+            sig2(f("prior_sigma")),
+            sig2(f("sigma")),
             verdict
         );
         for st in &steps {

@@ -8,3 +8,11 @@ pub const PPM: f64 = 1e-6;
 /// Standard gravity, for ug.
 pub const G0_M_S2: f64 = 9.806_65;
 pub const UG_M_S2: f64 = 1e-6 * G0_M_S2;
+
+/// Decimals that show the sigma with two significant digits.
+pub fn decimals_for(sigma: f64) -> usize {
+    if !(sigma.is_finite() && sigma > 0.0) {
+        return 6;
+    }
+    (1 - sigma.log10().floor() as i32).clamp(0, 10) as usize
+}

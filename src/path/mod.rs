@@ -107,6 +107,11 @@ pub struct Step {
     /// next body axis after `up` (x -> y -> z -> x).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub inner_axis: Option<BodyAxis>,
+    /// Operator (with `up`): the body axis to point at the leveled base's
+    /// reference mark, so that the face changes are the rotations planned
+    /// (the prediction takes the mark as north). Default: any heading.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mark_axis: Option<BodyAxis>,
     /// Still time once the orientation is reached, before the first turn.
     #[serde(default = "default_dwell_s")]
     pub settle_s: f64,
@@ -139,10 +144,11 @@ pub enum PathPreset {
     /// re-mounts a two-axis table needs for it.
     Paper,
     /// `operator-18-face`: an operator on a leveled base, every face up
-    /// three times, most face changes a half turn about a horizontal axis,
-    /// about 22 minutes: the extended model's gyro 1-sigma predicted within
-    /// 1.23x of a unit with perfect accelerometers (simulated: median up to
-    /// 1.39x, worst 1.55x; issue 13, docs/method.md section 5).
+    /// three times with a body axis at the base's mark, most face changes a
+    /// half turn about a horizontal axis, about 22 minutes: the extended
+    /// model's gyro 1-sigma within 1.23x of a unit with perfect
+    /// accelerometers (predicted, and simulated on 10 seeds; issue 13,
+    /// docs/method.md section 5).
     FieldFlips,
 }
 
@@ -316,6 +322,9 @@ pub enum Op {
         up: BodyAxis,
         #[serde(default, skip_serializing_if = "Option::is_none")]
         inner_axis: Option<BodyAxis>,
+        /// Operator: the body axis to point at the base's reference mark.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        mark_axis: Option<BodyAxis>,
     },
     /// Keep the unit still.
     Dwell { seconds: f64 },
@@ -328,7 +337,7 @@ pub fn compile(path: &PathConfig, table: &TableConfig) -> Vec<Op> {
     for (index, step) in path.steps.iter().enumerate() {
         ops.push(Op::StepStart { index, name: step.name.clone() });
         if let Some(up) = step.up {
-            ops.push(Op::Reorient { up, inner_axis: step.inner_axis });
+            ops.push(Op::Reorient { up, inner_axis: step.inner_axis, mark_axis: step.mark_axis });
         }
         if let Some(deg) = step.inner_deg {
             ops.push(Op::MoveTo { axis: TurnAxis::Inner, deg, rate_deg_s: move_rate });
@@ -390,6 +399,24 @@ impl PathConfig {
                         Some(_) => {}
                     }
                 }
+                if let Some(mark) = step.mark_axis {
+                    match step.up {
+                        _ if !operator => c.fail(
+                            "mark_axis",
+                            "a mark axis is for an operator on a leveled base (table.kind = \"none\"): on a table use inner_axis",
+                        ),
+                        None => c.fail("mark_axis", "a mark axis is for putting a face up: give the face `up` too"),
+                        Some(up) if dot(up.vector(), mark.vector()) != 0.0 => c.fail(
+                            "mark_axis",
+                            format!(
+                                "{} is not horizontal with {} up: the axis pointed at the mark must be perpendicular to `up`",
+                                mark.name(),
+                                up.name()
+                            ),
+                        ),
+                        Some(_) => {}
+                    }
+                }
                 if table.axes < 2 && step.inner_deg.is_some() {
                     c.fail("inner_deg", "the table has one axis (table.axes = 1)");
                 }
@@ -440,6 +467,7 @@ fn table_step(name: &str, inner_deg: f64, outer_deg: f64, settle_s: f64, turns: 
         outer_deg: Some(outer_deg),
         up: None,
         inner_axis: None,
+        mark_axis: None,
         settle_s,
         turns,
     }
@@ -452,6 +480,7 @@ fn remount_step(name: &str, up: BodyAxis, inner_axis: BodyAxis, settle_s: f64, t
         outer_deg: Some(0.0),
         up: Some(up),
         inner_axis: Some(inner_axis),
+        mark_axis: None,
         settle_s,
         turns,
     }
@@ -623,7 +652,16 @@ pub fn paper_table_path() -> PathConfig {
 }
 
 fn operator_step(name: &str, up: BodyAxis, turns: Vec<Turn>) -> Step {
-    Step { name: name.into(), inner_deg: None, outer_deg: None, up: Some(up), inner_axis: None, settle_s: 40.0, turns }
+    Step {
+        name: name.into(),
+        inner_deg: None,
+        outer_deg: None,
+        up: Some(up),
+        inner_axis: None,
+        mark_axis: None,
+        settle_s: 40.0,
+        turns,
+    }
 }
 
 /// The field variant: an operator turns the unit by hand on a leveled base,
@@ -655,33 +693,43 @@ pub fn default_operator_path() -> PathConfig {
 
 /// The field path for the extended model (issue 13): an operator on a
 /// leveled base puts every face up three times, 18 faces in about 22
-/// minutes. Why this shape (docs/method.md, "Why the field path's gyro
-/// `M_yx`, `M_zx`, `M_zy` are wider"): a half turn about the vertical only
-/// sees each gyro misalignment relative to the accelerometer misalignment
-/// of the same pair (`M_yx - Ma_yx`, ...), which is all a perfect-
+/// minutes, each with a named body axis at the base's reference mark.
+/// Why this shape (docs/method.md, "Why the field path's gyro `M_yx`,
+/// `M_zx`, `M_zy` are wider"): a half turn about the vertical only sees
+/// each gyro misalignment relative to the accelerometer misalignment of
+/// the same pair (`M_yx - Ma_yx`, ...), which is all a perfect-
 /// accelerometer unit needs but leaves the extended model their sum; the
 /// sum shows only in rotations about a horizontal axis, here the face
-/// changes. So: few vertical turns (one half turn on each face of the
-/// first six except -X and Y, enough for the misalignments without an
-/// accelerometer partner, `M_xy M_xz M_yz`), then each face followed by
-/// its opposite, twice round: a half turn about body x, y, z in turn.
-/// Predicted 1-sigma (`station path check`, realistic noise, extended
-/// model): gyro misalignment 0.23-0.35 arcsec, scale factor 1.1-1.2 ppm,
-/// delay 9 us; every gyro figure within 1.23x of the same path's
-/// `paper21` figure for a unit with perfect accelerometers. The simulated
-/// operator puts each face down at a random heading, which the prediction
-/// does not: there the ratio is 1.01-1.39 (median of 10 seeds per figure),
-/// worst `M_xy` 1.55.
+/// changes. So: a half turn about the vertical on five of the first six
+/// faces (not -X), enough for the misalignments without an accelerometer
+/// partner (`M_xy M_xz M_yz`), then each face followed by its opposite,
+/// twice round. The marks make each face change the rotation planned:
+/// Z faces with body y at the mark, X faces y, Y faces x, so that a flip
+/// is a half turn about body y (Z, X faces) or x (Y faces). Without marks
+/// the operator's heading is random and the face changes are rotations
+/// about random axes: there the worst gyro ratio over 10 seeds was 1.55.
+/// Simulated (`cargo run --release --example field_path_search -- --sim 10
+/// flips`, realistic noise, the issue's unit): every gyro 1-sigma within
+/// 1.23x of the same path's `paper21` figure for a unit with perfect
+/// accelerometers, on every seed; predicted (`station path check`) 1.23x.
 pub fn operator_flip_path() -> PathConfig {
     use BodyAxis::{MinusX, MinusY, MinusZ, PlusX, PlusY, PlusZ};
     let half = || vec![turn(TurnAxis::Vertical, 180.0, 30.0, 40.0)];
-    let face = |name: String, up, turns| Step { settle_s: 25.0, ..operator_step(&name, up, turns) };
+    let mark = |up: BodyAxis| match up {
+        PlusZ | MinusZ | PlusX | MinusX => PlusY,
+        PlusY | MinusY => PlusX,
+    };
+    let face = |name: String, up: BodyAxis, turns| Step {
+        settle_s: 25.0,
+        mark_axis: Some(mark(up)),
+        ..operator_step(&format!("{name}, {} axis at the mark", mark(up).name()), up, turns)
+    };
     let mut steps = vec![
         face("1: Z up, a half turn about the vertical".into(), PlusZ, half()),
         face("2: Z down, a half turn about the vertical".into(), MinusZ, half()),
         face("3: X up, a half turn about the vertical".into(), PlusX, half()),
         face("4: X down".into(), MinusX, vec![]),
-        face("5: Y up".into(), PlusY, vec![]),
+        face("5: Y up, a half turn about the vertical".into(), PlusY, half()),
         face("6: Y down, a half turn about the vertical".into(), MinusY, half()),
     ];
     for round in 0..2 {
@@ -729,6 +777,27 @@ mod tests {
         let long = long_table_path();
         let text = toml::to_string(&long).unwrap();
         assert_eq!(toml::from_str::<PathConfig>(&text).unwrap(), long);
+    }
+
+    #[test]
+    fn a_mark_axis_is_horizontal_on_an_operator_face() {
+        let operator = TableConfig { kind: TableKind::None, ..TableConfig::default() };
+        let issues = |path: &PathConfig, table: &TableConfig| {
+            let mut c = Checker::new();
+            path.check(&mut c, table);
+            c.issues.iter().map(|i| i.to_string()).collect::<Vec<_>>()
+        };
+        let flips = operator_flip_path();
+        assert!(issues(&flips, &operator).is_empty(), "{:?}", issues(&flips, &operator));
+        assert!(flips.steps.iter().all(|s| s.mark_axis.is_some()));
+        let mut vertical = flips.clone();
+        vertical.steps[0].mark_axis = vertical.steps[0].up;
+        assert!(issues(&vertical, &operator).iter().any(|i| i.contains("mark_axis") && i.contains("not horizontal")));
+        let mut on_table = default_table_path();
+        on_table.steps[0].mark_axis = Some(BodyAxis::PlusX);
+        on_table.steps[0].up = Some(BodyAxis::PlusZ);
+        let e = issues(&on_table, &TableConfig::default());
+        assert!(e.iter().any(|i| i.contains("mark_axis") && i.contains("inner_axis")), "{e:?}");
     }
 
     #[test]

@@ -36,9 +36,14 @@ impl Motion {
 }
 
 /// The table mount `C_0` (rows: body directions of East, North, Up at zero angles).
-fn operator_attitude(up: BodyAxis) -> Matrix3<f64> {
-    // The named face up, the next body axis (x -> y -> z -> x) north: the simulated operator's rule.
-    station_drivers::sim::timeline::face_up_attitude(up.vector())
+fn operator_attitude(up: BodyAxis, mark: Option<BodyAxis>) -> Matrix3<f64> {
+    // The named face up and the mark axis north; without one, the next body
+    // axis (x -> y -> z -> x) north (the simulated operator's heading is
+    // then random: the prediction's is one of them).
+    match mark {
+        Some(m) => station_drivers::sim::timeline::face_up_toward(up.vector(), m.vector()),
+        None => station_drivers::sim::timeline::face_up_attitude(up.vector()),
+    }
 }
 
 /// Run the filter's covariance over the ideal motion of `cfg.path`.
@@ -80,7 +85,7 @@ pub fn ideal_increments(cfg: &Config, sink: &mut dyn FnMut(&Inc)) -> f64 {
         c0: geometry.c0(),
         outer: 0.0,
         inner: 0.0,
-        c_op: operator_attitude(BodyAxis::PlusZ),
+        c_op: operator_attitude(BodyAxis::PlusZ, None),
         table: cfg.table.kind != TableKind::None,
     };
     let mut time_s = 0.0;
@@ -154,7 +159,7 @@ pub fn ideal_increments(cfg: &Config, sink: &mut dyn FnMut(&Inc)) -> f64 {
                 }
                 motion_s += n as f64 * dt;
             }
-            Op::Reorient { up, inner_axis } => {
+            Op::Reorient { up, inner_axis, mark_axis } => {
                 // A hand re-mount: a smooth turn taking the current attitude
                 // to the new one over the nominal 30 s. On a table the unit
                 // is re-mounted with `up` along the table's up at zero and
@@ -164,7 +169,7 @@ pub fn ideal_increments(cfg: &Config, sink: &mut dyn FnMut(&Inc)) -> f64 {
                     m.c0 = geometry.remounted(up.vector(), inner_axis.map(BodyAxis::vector)).c0();
                     m.c_bn()
                 } else {
-                    operator_attitude(*up)
+                    operator_attitude(*up, *mark_axis)
                 };
                 let rel =
                     UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(target * start.transpose()))

@@ -6,6 +6,7 @@ use std::fmt::Write as _;
 
 use serde_json::Value;
 
+pub use crate::engine::units::decimals_for;
 use crate::result::CalibrationResult;
 use crate::verify::station::StoredVerification;
 
@@ -102,14 +103,6 @@ pub fn compensation_objections(result: &CalibrationResult, spec: &SpecConfig) ->
         why.push(format!("steps {} are degraded by lost data", steps.join(", ")));
     }
     why
-}
-
-/// Decimals that show the sigma with two significant digits.
-pub fn decimals_for(sigma: f64) -> usize {
-    if !(sigma.is_finite() && sigma > 0.0) {
-        return 6;
-    }
-    (1 - sigma.log10().floor() as i32).clamp(0, 10) as usize
 }
 
 fn fmt_num(x: f64, decimals: usize) -> String {

@@ -122,6 +122,7 @@ impl Stage1Config {
                 outer_deg: Some(p.outer_deg),
                 up: p.up,
                 inner_axis: None,
+                mark_axis: None,
                 settle_s: self.dwell_s,
                 turns: Vec::new(),
             })

@@ -86,6 +86,7 @@ pub fn short_table_path() -> PathConfig {
             outer_deg: Some(0.0),
             up: None,
             inner_axis: None,
+            mark_axis: None,
             settle_s: 5.0,
             turns: vec![turn(TurnAxis::Outer, 180.0), turn(TurnAxis::Outer, -180.0), turn(TurnAxis::Inner, 360.0)],
         }],

@@ -310,6 +310,9 @@ pub struct SimOperatorConfig {
     pub reorient_s: f64,
     /// How high the unit is lifted during a re-mount, m.
     pub lift_m: f64,
+    /// 1-sigma of the heading a re-mount puts the unit down at, when the
+    /// prompt names the body axis to point at the base's mark, deg.
+    pub heading_error_deg: f64,
 }
 
 impl Default for SimOperatorConfig {
@@ -321,6 +324,7 @@ impl Default for SimOperatorConfig {
             level_error_deg: 0.05,
             reorient_s: 15.0,
             lift_m: 0.1,
+            heading_error_deg: 5.0,
         }
     }
 }
@@ -426,6 +430,7 @@ impl SimConfig {
         c.range("operator.level_error_deg", o.level_error_deg, 0.0, 2.0, "deg");
         c.range("operator.reorient_s", o.reorient_s, 1.0, 600.0, "s");
         c.range("operator.lift_m", o.lift_m, 0.0, 1.0, "m");
+        c.range("operator.heading_error_deg", o.heading_error_deg, 0.0, 180.0, "deg");
         let t = &self.temperature;
         c.range("temperature.start_c", t.start_c, -40.0, 85.0, "degC");
         c.range("temperature.rise_c", t.rise_c, -50.0, 50.0, "degC");

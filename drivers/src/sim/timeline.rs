@@ -56,7 +56,15 @@ fn to_rows(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
 /// (cyclically) points North.
 pub fn face_up_attitude(up_b: [f64; 3]) -> Matrix3<f64> {
     let u = Vector3::from(up_b).normalize();
-    let n = super::geometry::next_body_axis(&u);
+    face_up_toward(up_b, super::geometry::next_body_axis(&u).into())
+}
+
+/// Body face `up_b` up and the horizontal body direction `north_b` north
+/// (rows: body directions of East, North, Up); `north_b` is made
+/// perpendicular to `up_b` first.
+pub fn face_up_toward(up_b: [f64; 3], north_b: [f64; 3]) -> Matrix3<f64> {
+    let u = Vector3::from(up_b).normalize();
+    let n = Vector3::from(north_b);
     let n = (n - u * u.dot(&n)).normalize();
     let e = n.cross(&u);
     Matrix3::from_rows(&[e.transpose(), n.transpose(), u.transpose()])
@@ -399,13 +407,23 @@ impl OperatorTimelineBuilder {
         self.hold();
     }
 
-    /// Pick the unit up and put it down with body face `up_b` up, at a new heading.
-    pub fn reorient(&mut self, up_b: [f64; 3]) {
+    /// Pick the unit up and put it down with body face `up_b` up: at a
+    /// heading of its own, or with the horizontal body axis `mark_b` toward
+    /// the base's reference mark (north) as told, within the operator's
+    /// heading error.
+    pub fn reorient(&mut self, up_b: [f64; 3], mark_b: Option<[f64; 3]>) {
         let c_before = self.current();
         let dur = self.cfg.reorient_s * self.rng.random_range(0.8..1.2);
         self.up_b = up_b;
-        self.face = face_up_attitude(up_b);
+        // Drawn either way: a path without marks keeps its random stream.
         self.psi = self.rng.random_range(0.0..std::f64::consts::TAU);
+        match mark_b {
+            Some(m) => {
+                self.face = face_up_toward(up_b, m);
+                self.psi = self.rng.sample::<f64, _>(StandardNormal) * self.cfg.heading_error_deg * DEG_RAD;
+            }
+            None => self.face = face_up_attitude(up_b),
+        }
         let c_after = self.current();
         let t0 = self.t_s;
         let r = Remount {

@@ -329,7 +329,7 @@ impl<'a> Executor<'a> {
                 self.operator_turn(*deg, *rate_deg_s).await
             }
             Op::Turn { axis, deg, rate_deg_s } => self.table_turn(*axis, *deg, *rate_deg_s).await,
-            Op::Reorient { up, inner_axis } => self.reorient(*up, *inner_axis).await,
+            Op::Reorient { up, inner_axis, mark_axis } => self.reorient(*up, *inner_axis, *mark_axis).await,
         }
     }
 

@@ -54,7 +54,12 @@ impl Executor<'_> {
         }
     }
 
-    pub(super) async fn reorient(&mut self, up: BodyAxis, inner_axis: Option<BodyAxis>) -> Result<(), ExecError> {
+    pub(super) async fn reorient(
+        &mut self,
+        up: BodyAxis,
+        inner_axis: Option<BodyAxis>,
+        mark_axis: Option<BodyAxis>,
+    ) -> Result<(), ExecError> {
         // Mixed mode: the table goes to its mount position, then servo off
         // and interlocks open before anyone touches it.
         let on_table = self.table.is_some();
@@ -72,7 +77,7 @@ impl Executor<'_> {
                 t.shutdown().await;
             }
         }
-        let r = self.reorient_prompted(up, inner_axis, on_table).await;
+        let r = self.reorient_prompted(up, inner_axis, mark_axis, on_table).await;
         if on_table {
             let axes = self.table_axes();
             if let Some(t) = self.table.as_deref_mut() {
@@ -88,6 +93,7 @@ impl Executor<'_> {
         &mut self,
         up: BodyAxis,
         inner_axis: Option<BodyAxis>,
+        mark_axis: Option<BodyAxis>,
         on_table: bool,
     ) -> Result<(), ExecError> {
         for attempt in 1..=2 {
@@ -100,14 +106,18 @@ impl Executor<'_> {
                     up.name()
                 )
             } else {
+                let mark = mark_axis
+                    .map(|a| format!(" and its {} axis pointing at the base's reference mark", a.name()))
+                    .unwrap_or_default();
                 format!(
-                    "step {}: put the unit on the leveled base with its {} face up, then hold it still and confirm",
+                    "step {}: put the unit on the leveled base with its {} face up{mark}, then hold it still and confirm",
                     self.step + 1,
                     up.name()
                 )
             };
             self.activity = format!("operator: {} face up", up.name());
-            self.prompt(text, &Op::Reorient { up, inner_axis }, Some(up.name().to_string()), None, None).await?;
+            self.prompt(text, &Op::Reorient { up, inner_axis, mark_axis }, Some(up.name().to_string()), None, None)
+                .await?;
             self.catch_up().await?;
             self.wait_still().await?;
             // Check the face from gravity over a short still window.

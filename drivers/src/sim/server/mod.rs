@@ -215,14 +215,15 @@ impl SimServer {
         }
     }
 
-    /// Operator mode: put the unit down with body face `up_b` up.
-    pub fn operator_reorient(&self, up_b: [f64; 3]) -> Result<f64, ServeError> {
+    /// Operator mode: put the unit down with body face `up_b` up (and
+    /// `mark_b` toward the base's mark, when the prompt names one).
+    pub fn operator_reorient(&self, up_b: [f64; 3], mark_b: Option<[f64; 3]>) -> Result<f64, ServeError> {
         let mut w = lock(&self.world);
         let now = w.imu.time_s();
         match &mut w.mover {
             Mover::Operator(o) => {
                 o.idle_until(now);
-                o.reorient(up_b);
+                o.reorient(up_b, mark_b);
                 Ok(o.now_s())
             }
             Mover::Table(_) => Err(ServeError::NoTable("operator")),
