@@ -216,13 +216,7 @@ impl Increments {
         let (tx, blocks) = std::sync::mpsc::sync_channel(READ_AHEAD_BLOCKS);
         std::thread::Builder::new().name("capture-front-end".into()).spawn(move || {
             let error = Cell::new(None);
-            let samples = decoder.map_while(|s| match s {
-                Ok(s) => Some(s),
-                Err(e) => {
-                    error.set(Some(e));
-                    None
-                }
-            });
+            let samples = stop_at_error(decoder, &error);
             // The engine stopped reading (its pass ended early): so do we.
             crate::engine::run_front_end(front, samples, READ_AHEAD_BLOCK, &mut |block| {
                 let item = match error.take() {
@@ -293,20 +287,12 @@ fn until_error<'a>(
     alive: &'a dyn Fn(),
 ) -> impl Iterator<Item = Sample> + 'a {
     let mut n = 0u64;
-    samples
-        .map_while(move |s| match s {
-            Ok(s) => Some(s),
-            Err(e) => {
-                error.set(Some(e));
-                None
-            }
-        })
-        .inspect(move |_| {
-            if n.is_multiple_of(ALIVE_EVERY_SAMPLES) {
-                alive();
-            }
-            n += 1;
-        })
+    stop_at_error(samples, error).inspect(move |_| {
+        if n.is_multiple_of(ALIVE_EVERY_SAMPLES) {
+            alive();
+        }
+        n += 1;
+    })
 }
 
 /// [`until_error`] for front-end blocks; `alive` is called for each.
@@ -315,15 +301,21 @@ fn blocks_until_error<'a>(
     error: &'a Cell<Option<CaptureError>>,
     alive: &'a dyn Fn(),
 ) -> impl Iterator<Item = FrontEndBlock> + 'a {
-    blocks
-        .map_while(move |b| match b {
-            Ok(b) => Some(b),
-            Err(e) => {
-                error.set(Some(e));
-                None
-            }
-        })
-        .inspect(move |_| alive())
+    stop_at_error(blocks, error).inspect(move |_| alive())
+}
+
+/// `items` up to the first error, which is kept in `error`.
+fn stop_at_error<'a, T>(
+    items: impl Iterator<Item = Result<T, CaptureError>> + 'a,
+    error: &'a Cell<Option<CaptureError>>,
+) -> impl Iterator<Item = T> + 'a {
+    items.map_while(move |item| match item {
+        Ok(x) => Some(x),
+        Err(e) => {
+            error.set(Some(e));
+            None
+        }
+    })
 }
 
 /// Samples between two calls of a long computation's `alive`.

@@ -281,10 +281,8 @@ where
     E: std::fmt::Display,
 {
     let passes = passes.max(1);
-    let mut comp = Params::default();
-    let mut result = None;
     let mut buf = Vec::new();
-    for pass in 1..=passes {
+    over_passes(passes, |pass, comp| {
         let mut engine = Engine::with_compensation(cfg, stage1, comp, pass, passes)?;
         let samples = open(pass).map_err(|e| EngineError::Source { pass, message: e.to_string() })?;
         for s in samples {
@@ -293,10 +291,24 @@ where
                 events(pass, &e);
             }
         }
-        let (r, p) = engine.finish_with_params(&mut buf)?;
+        let pass_result = engine.finish_with_params(&mut buf)?;
         for e in buf.drain(..) {
             events(pass, &e);
         }
+        Ok(pass_result)
+    })
+}
+
+/// Passes 1 to `passes`, each started from the compensation the one before
+/// it estimated; the last one's result.
+fn over_passes(
+    passes: u32,
+    mut run_pass: impl FnMut(u32, Params) -> Result<(CalibrationResult, Params), EngineError>,
+) -> Result<CalibrationResult, EngineError> {
+    let mut comp = Params::default();
+    let mut result = None;
+    for pass in 1..=passes {
+        let (r, p) = run_pass(pass, comp)?;
         comp = p;
         result = Some(r);
     }
@@ -320,10 +332,8 @@ where
     E: std::fmt::Display,
 {
     let passes = passes.max(1);
-    let mut comp = Params::default();
-    let mut result = None;
     let mut buf = Vec::new();
-    for pass in 1..=passes {
+    over_passes(passes, |pass, comp| {
         let mut core = EngineCore::new(cfg, stage1, comp, pass, passes)?;
         let blocks = open(pass).map_err(|e| EngineError::Source { pass, message: e.to_string() })?;
         let mut end = None;
@@ -340,9 +350,6 @@ where
             pass,
             message: "the front-end's stream ended before the end of the data".into(),
         })?;
-        let (r, p) = core.finish(end)?;
-        comp = p;
-        result = Some(r);
-    }
-    result.ok_or(EngineError::NoData)
+        core.finish(end)
+    })
 }
